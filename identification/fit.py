@@ -1,0 +1,427 @@
+"""``fit``: estimate physical parameters from one or several experiments, in one compiled loop.
+
+Contract
+--------
+``fit(system, data, *, guess, fixed, method="lm", ...) -> FitResult``
+
+* ``data`` — an :class:`~identification.Experiment`, or a list of them sharing one parameter set
+  (each with its own initial state);
+* ``guess`` — starting values of the free parameters (default: the model's defaults for every
+  parameter not in ``fixed``); ``fixed`` — values held fixed;
+* ``method`` — ``"lm"`` (Levenberg–Marquardt, the default: measured fastest and most robust, see
+  ``benchmarks/fit.py``), ``"gd"`` (preconditioned gradient descent, Armijo) or ``"adam"``;
+* ``positive`` (default: every parameter, or the model's ``metadata["positive"]``) are estimated on a
+  log scale; ``bounds={name: (lo, hi)}`` uses a logistic transform;
+* the unknown initial state is estimated as a nuisance (the default when the data do not give it);
+* ``shooting="multiple"`` with ``segments=S`` cuts each record into ``S`` segments with their own
+  initial states (continuity as heavily weighted residuals), then polishes with single shooting.
+
+The whole optimisation (and the uncertainty analysis) is one jit-compiled program per problem
+structure and data shapes: a second fit with new data of the same shapes does not recompile.
+The result carries estimates, standard errors, 95 % confidence intervals, the correlation matrix,
+identifiability (see :mod:`identification.uncertainty`), per-channel fit quality, the history, and a
+status with an actionable message.
+
+Example
+-------
+>>> import identification as idf, jaxlag
+>>> cart = jaxlag.models.cart_pendulum()
+>>> data = idf.synthetic_experiment(cart, cart.defaults, duration=5.0, noise=1e-3, seed=0)
+>>> res = idf.fit(cart, data, guess={"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21},
+...               fixed={"l": 0.8, "g": 9.81})
+>>> res.converged, res.identifiable
+(True, True)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .experiment import Experiment
+from .optimizers import REASONS, LMState, adam, gradient_descent, levenberg_marquardt, minimize, residual_and_jacobian
+from .parameters import ParameterSpec, make_spec
+from .residuals import ExperimentLayout, Problem, initial_state_guess, make_residual, segment_layout
+from .uncertainty import analyse
+
+__all__ = ["fit", "FitResult", "METHODS", "prepare"]
+
+METHODS = ("lm", "gd", "adam")
+DEFAULT_MAX_ITER = {"lm": 100, "gd": 5000, "adam": 3000}
+
+
+def _optimizer(method: str, options: tuple):
+    opts = dict(options)
+    if method == "lm":
+        return levenberg_marquardt(**opts)
+    if method == "gd":
+        return gradient_descent(**opts)
+    if method == "adam":
+        return adam(**opts)
+    raise ValueError(f"unknown method {method!r}; choose one of {METHODS} (or 'ipopt' where available)")
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`. Dict fields are keyed by parameter name."""
+
+    params: dict[str, float]
+    stderr: dict[str, float]
+    ci95: dict[str, tuple[float, float]]
+    correlation: np.ndarray
+    covariance: np.ndarray
+    free: tuple[str, ...]
+    fixed: dict[str, float]
+    cost: float
+    iterations: int
+    converged: bool
+    status: int
+    reason: str
+    identifiable: bool
+    singular_values: np.ndarray
+    undetermined: list[dict[str, float]]
+    fit_quality: dict[str, dict[str, float]]
+    initial_states: list[dict[str, np.ndarray]]
+    history: dict[str, np.ndarray]
+    settings: dict[str, Any]
+    timings: dict[str, float] = field(default_factory=dict)
+    n_data: int = 0
+    sigma2: float = float("nan")
+
+    @property
+    def message(self) -> str:
+        msg = self.reason
+        if not self.identifiable:
+            dirs = "; ".join(_format_direction(d) for d in self.undetermined)
+            msg += (f". The parameters are NOT locally identifiable from these data: the direction {dirs} is "
+                    "undetermined (fix one of these parameters, or excite the system, e.g. with a known input)")
+        return msg
+
+    def summary(self, truth: Mapping[str, float] | None = None) -> str:
+        """A plain-text table of estimates, standard errors and 95 % intervals."""
+        head = f"{'param':>8} " + (f"{'true':>11} " if truth else "") + \
+               f"{'estimate':>12} {'stderr':>11} {'95% CI':>27}"
+        lines = [head, "-" * len(head)]
+        for k in self.free:
+            lo, hi = self.ci95[k]
+            tv = f"{truth[k]:11.6g} " if truth and k in truth else ("" if not truth else f"{'':11} ")
+            lines.append(f"{k:>8} {tv}{self.params[k]:12.7g} {self.stderr[k]:11.3g} [{lo:12.7g}, {hi:12.7g}]")
+        lines.append(f"cost {self.cost:.6g} after {self.iterations} iterations: {self.message}")
+        for ch, q in self.fit_quality.items():
+            lines.append(f"  {ch}: RMS {q['rms']:.3g}, fit {q['fit_percent']:.2f} %")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready content."""
+        def clean(x):
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, list | tuple):
+                return [clean(v) for v in x]
+            if isinstance(x, np.ndarray):
+                return clean(x.tolist())
+            if isinstance(x, float | np.floating):
+                x = float(x)
+                return x if np.isfinite(x) else str(x)
+            if isinstance(x, np.integer | np.bool_):
+                return x.item()
+            return x
+
+        return clean({
+            "params": self.params, "stderr": self.stderr, "ci95": self.ci95, "free": list(self.free),
+            "fixed": self.fixed, "correlation": self.correlation, "cost": self.cost,
+            "iterations": self.iterations, "converged": self.converged, "status": self.status,
+            "message": self.message, "identifiable": self.identifiable,
+            "singular_values": self.singular_values, "undetermined": self.undetermined,
+            "fit_quality": self.fit_quality, "initial_states": self.initial_states,
+            "settings": self.settings, "timings": self.timings, "n_data": self.n_data,
+            "history": {k: v for k, v in self.history.items()},
+        })
+
+
+def _format_direction(d: Mapping[str, float]) -> str:
+    return " ".join(f"{v:+.2f}·ln({k})" for k, v in d.items() if abs(v) > 1e-3)
+
+
+# ---------------------------------------------------------------------- problem setup
+def _as_experiments(data) -> list[Experiment]:
+    if isinstance(data, Experiment):
+        return [data]
+    if isinstance(data, Sequence) and data and all(isinstance(e, Experiment) for e in data):
+        return list(data)
+    raise TypeError("data must be an identification.Experiment or a non-empty list of them; "
+                    f"got {type(data).__name__}")
+
+
+def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bounds, shooting, segments,
+            solver, substeps, estimate_initial_state, continuity_weight):
+    """Validate and build ``(problem, spec values, per-experiment arrays, z0)``."""
+    if solver not in ("rk4", "dopri5", "midpoint"):
+        raise ValueError(f"unknown solver {solver!r}; choose rk4, dopri5 or midpoint")
+    if shooting not in ("single", "multiple"):
+        raise ValueError(f"shooting must be 'single' or 'multiple', got {shooting!r}")
+    fixed = dict(fixed or {})
+    if guess is None:
+        defaults = system.defaults
+        guess = {k: v for k, v in defaults.items() if k not in fixed}
+    spec, guess_v, fixed_v = make_spec(system, guess, fixed, positive, bounds)
+    kinds = {e.input_kind for e in experiments}
+    if len(kinds) > 1:
+        raise ValueError("all experiments of one fit must use the same input_kind")
+    layouts, arrays, z_nuis = [], [], []
+    for i, e in enumerate(experiments):
+        a = e.arrays(system)
+        known = "x0" in a
+        est = (not known) if estimate_initial_state is None else bool(estimate_initial_state)
+        if not known and not est:
+            raise ValueError(f"experiment {i} gives no initial state (q0, qd0) and estimate_initial_state=False; "
+                             "give q0= and qd0= or let the fit estimate them")
+        x0_known = known and not est
+        n_seg = 1
+        L = 0
+        if shooting == "multiple":
+            n_seg = int(segments) if segments else max(2, (e.n_samples - 1) // 200)
+            if n_seg < 2 or n_seg > (e.n_samples - 1) // 2:
+                raise ValueError(f"segments={segments} does not fit experiment {i} with {e.n_samples} samples; "
+                                 f"use 2..{(e.n_samples - 1) // 2}")
+            L, _ = segment_layout(e.n_samples, n_seg)
+        layouts.append(ExperimentLayout(tuple(int(k) for k in a["obs_index"]), x0_known, e.n_samples, n_seg, L))
+        d = {"t": a["t"], "y": a["y"], "u": a["u"], "w": a["w"]}
+        if x0_known:
+            d["x0"] = a["x0"]
+        arrays.append(d)
+        starts = []
+        first = 1 if x0_known else 0
+        for s in range(first, n_seg):
+            at = min(s * L, e.n_samples - 1) if n_seg > 1 else 0
+            if s == 0 and known:
+                starts.append(a["x0"])
+            else:
+                starts.append(initial_state_guess(a, system.n, at))
+        z_nuis.extend(starts)
+    problem = Problem(system, spec, tuple(layouts), solver, int(substeps), kinds.pop(),
+                      float(continuity_weight))
+    z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])
+    data = tuple({k: jnp.asarray(v) for k, v in d.items()} for d in arrays)
+    return problem, guess_v, fixed_v, data, jnp.asarray(z0)
+
+
+# ---------------------------------------------------------------------- the compiled program
+def _ms_to_ss(problem: Problem, z):
+    """Map a multiple-shooting decision vector to the single-shooting one (segment 0 states)."""
+    p = problem.spec.n_free
+    ns = problem.n_state
+    parts = [z[:p]]
+    off = p
+    for e, size in zip(problem.experiments, problem.nuisance_sizes(), strict=True):
+        if not e.x0_known:
+            parts.append(z[off:off + ns])
+        off += size
+    return jnp.concatenate(parts)
+
+
+def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
+           known_noise: bool, progress: bool, z0, data, fixed):
+    """Trace-level fit: optimisation, polish, analysis. Returns a dict of arrays."""
+    opt = _optimizer(method, options)
+    out: dict[str, Any] = {}
+    multiple = any(e.n_segments > 1 for e in problem.experiments)
+    fun = make_residual(problem, data, fixed)
+    if progress:
+        fun_progress = _with_progress(fun)
+    else:
+        fun_progress = fun
+    res = minimize(opt, fun_progress, z0, max_iter=max_iter)
+    if multiple:
+        out["history_multiple_shooting"] = res.history._asdict()
+        out["iterations_multiple_shooting"] = res.iterations
+        ss = problem.single_shooting()
+        fun = make_residual(ss, data, fixed)
+        z_ss = _ms_to_ss(problem, res.z)
+        if polish:
+            res = minimize(levenberg_marquardt(), fun, z_ss, max_iter=DEFAULT_MAX_ITER["lm"])
+        else:
+            res = res._replace(z=z_ss)
+        problem = ss
+    z = res.z
+    if isinstance(res.state, LMState):
+        r, J = res.state.r, res.state.J       # already evaluated at the accepted point
+    else:
+        r, J = residual_and_jacobian(fun, z)
+    cost = 0.5 * jnp.sum(r * r)
+    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    an = analyse(problem.spec, z, r, J, cost, n_data, known_noise, rtol)
+    sims, x0s = [], []
+    off_z, off_r = problem.spec.n_free, 0
+    for e, d, size in zip(problem.experiments, data, problem.nuisance_sizes(), strict=True):
+        x0s.append(d["x0"] if e.x0_known else z[off_z:off_z + size])
+        off_z += size
+        m = e.n_samples * len(e.obs_index)
+        sims.append(d["y"] - r[off_r:off_r + m].reshape(e.n_samples, -1) / d["w"])   # simulated observations
+        off_r += m
+    out.update(z=z, cost=cost, iterations=res.iterations, reason=res.reason, converged=res.converged,
+               history=res.history._asdict(), analysis=an._asdict(), sims=tuple(sims), x0s=tuple(x0s))
+    return out
+
+
+def _with_progress(fun):
+    """Print iteration and cost from inside the compiled loop once a fit has run for > 1 s."""
+    state = {"start": None, "count": 0, "last": 0.0}
+
+    def report(cost):
+        now = time.perf_counter()
+        if state["start"] is None:
+            state["start"] = now
+        state["count"] += 1
+        if now - state["start"] > 1.0 and now - state["last"] > 0.5:
+            state["last"] = now
+            print(f"  evaluation {state['count']:5d}  cost {float(cost):.6e}", flush=True)
+
+    def wrapped(z):
+        r = fun(z)
+        jax.debug.callback(report, 0.5 * jnp.sum(jax.lax.stop_gradient(r) ** 2))
+        return r
+
+    return wrapped
+
+
+@lru_cache(maxsize=64)
+def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
+                 known_noise: bool, progress: bool, batched: bool):
+    """The jitted program for one problem structure (cached: no retrace for new data)."""
+    def run(z0, data, fixed):
+        return _solve(problem, method, options, max_iter, polish, rtol, known_noise, progress, z0, data, fixed)
+
+    if batched:
+        return jax.jit(jax.vmap(run, in_axes=(0, 0, None)))
+    return jax.jit(run)
+
+
+# ---------------------------------------------------------------------- packaging
+def _t975(dof: int) -> float:
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(0.975, max(dof, 1)))
+
+
+def _intervals(spec: ParameterSpec, z, se_z, q):
+    zp = z[..., :spec.n_free]
+    lo = spec.from_z(zp - q * se_z)
+    hi = spec.from_z(zp + q * se_z)
+    return {k: (np.asarray(lo[k]), np.asarray(hi[k])) for k in spec.free}
+
+
+def _quality(y, ysim, names):
+    out = {}
+    for j, nm in enumerate(names):
+        e = y[:, j] - ysim[:, j]
+        dev = y[:, j] - y[:, j].mean()
+        out[nm] = {"rms": float(np.sqrt(np.mean(e**2))),
+                   "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / max(np.linalg.norm(dev), 1e-300)))}
+    return out
+
+
+def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> FitResult:
+    spec = problem.spec
+    z = np.asarray(raw["z"])
+    an = {k: np.asarray(v) for k, v in raw["analysis"].items()}
+    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    q = _t975(n_data - z.shape[0])
+    pv = {k: float(v) for k, v in spec.from_z(z[:spec.n_free]).items()}
+    dpdz = np.asarray(spec.dp_dz(z[:spec.n_free]))
+    se_z = an["se_z"]
+    stderr = {k: float(dpdz[i] * se_z[i]) for i, k in enumerate(spec.free)}
+    ci = {k: (float(a), float(b)) for k, (a, b) in _intervals(spec, z, se_z, q).items()}
+    cov_z = an["cov_z"]
+    cov_p = cov_z * dpdz[:, None] * dpdz[None, :]
+    d = np.sqrt(np.maximum(np.diagonal(cov_z), 1e-300))
+    corr = cov_z / (d[:, None] * d[None, :])
+    corr[~np.isfinite(se_z), :] = np.nan
+    corr[:, ~np.isfinite(se_z)] = np.nan
+    S = an["singular_values"]
+    rel = S / max(S[0], 1e-300)
+    und = []
+    for i in np.flatnonzero(rel <= settings["identifiability_rtol"]):
+        v = an["directions"][i]
+        v = v * np.sign(v[np.argmax(np.abs(v))])
+        und.append({k: float(v[j]) for j, k in enumerate(spec.free)})
+    quality, x0s = {}, []
+    names = list(problem.system.coordinates) + [c + "_dot" for c in problem.system.coordinates]
+    n = problem.system.n
+    for i, (e, lay, sim, x0) in enumerate(zip(experiments, problem.experiments, raw["sims"], raw["x0s"],
+                                              strict=True)):
+        sim = np.asarray(sim)
+        obs_names = [names[k] for k in lay.obs_index]
+        y = np.stack([e.observations[k] for k in obs_names], axis=1)
+        qual = _quality(y, sim, obs_names)
+        for ch, v in qual.items():
+            quality[ch if len(experiments) == 1 else f"{ch}[{i}]"] = v
+        x0 = np.asarray(x0)
+        x0s.append({"q0": x0[:n], "qd0": x0[n:]})
+    hist_raw = {k: np.asarray(v) for k, v in raw["history"].items()}
+    it = int(raw["iterations"])
+    history = {k: v[: it + 1] for k, v in hist_raw.items()}
+    if "history_multiple_shooting" in raw:
+        itm = int(raw["iterations_multiple_shooting"])
+        for k, v in raw["history_multiple_shooting"].items():
+            history[f"multiple_shooting_{k}"] = np.asarray(v)[: itm + 1]
+    status = int(raw["reason"])
+    return FitResult(params=pv, stderr=stderr, ci95=ci, correlation=corr, covariance=cov_p, free=spec.free,
+                     fixed=dict(fixed_v), cost=float(raw["cost"]), iterations=it,
+                     converged=bool(raw["converged"]), status=status, reason=REASONS[status],
+                     identifiable=bool(an["identifiable"]), singular_values=S, undetermined=und,
+                     fit_quality=quality, initial_states=x0s, history=history, settings=settings,
+                     timings=timings, n_data=n_data, sigma2=float(an["sigma2"]))
+
+
+def _check_method(method):
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS} or 'ipopt'")
+
+
+def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
+        method: str = "lm", positive="auto", bounds=None, shooting: str = "single", segments: int | None = None,
+        solver: str = "rk4", substeps: int = 1, estimate_initial_state: bool | None = None,
+        max_iter: int | None = None, options: Mapping[str, Any] | None = None, polish: bool = True,
+        continuity_weight: float = 10.0, identifiability_rtol: float = 1e-7,
+        progress: bool = False) -> FitResult:
+    """Fit the free parameters of ``system`` to ``data``; see the module docstring."""
+    _check_method(method)
+    exps = _as_experiments(data)
+    problem, guess_v, fixed_v, arrays, z0 = prepare(
+        system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
+        segments=segments, solver=solver, substeps=substeps, estimate_initial_state=estimate_initial_state,
+        continuity_weight=continuity_weight)
+    max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
+    known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
+    opts = tuple(sorted((options or {}).items()))
+    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
+                        bool(progress), False)
+    fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
+    key = (jax.tree_util.tree_structure((z0, arrays, fixed_j)),
+           tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves((z0, arrays, fixed_j))))
+    t0 = time.perf_counter()
+    compiled = _COMPILED.get((prog, key))
+    if compiled is None:
+        compiled = prog.lower(z0, arrays, fixed_j).compile()
+        _COMPILED[(prog, key)] = compiled
+    t1 = time.perf_counter()
+    raw = jax.block_until_ready(compiled(z0, arrays, fixed_j))
+    t2 = time.perf_counter()
+    settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
+                "segments": [e.n_segments for e in problem.experiments], "max_iter": max_iter,
+                "options": dict(opts), "estimate_initial_state": [not e.x0_known for e in problem.experiments],
+                "transforms": dict(zip(problem.spec.free, problem.spec.transforms, strict=True)),
+                "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise}
+    timings = {"compile_s": t1 - t0, "run_s": t2 - t1}
+    return package(problem, raw, fixed_v, exps, settings, timings)
+
+
+_COMPILED: dict = {}

@@ -1,0 +1,358 @@
+"""Least-squares optimizers in plain jax.numpy: gradient descent, Adam, Levenberg–Marquardt.
+
+Contract
+--------
+Each optimizer is a small :class:`Optimizer` of pure functions over NamedTuple state, for a residual
+function ``fun(z) -> r`` (cost ``½‖r‖²``):
+
+* ``init(fun, z0) -> state``
+* ``step(fun, state) -> (state, info)`` — one iteration; ``info`` holds per-step diagnostics
+  (:class:`StepInfo`: cost, gradient norm, damping or step size, accepted), kept apart from the carried
+  state in the manner of blackjax's ``HMCState``/``HMCInfo``;
+* ``terminate(state) -> (done, reason)``.
+
+:func:`minimize` runs ``step`` inside one ``lax.while_loop`` (no per-iteration Python), records a
+fixed-length history, and is jit- and vmap-able. Derivatives use forward mode (``jax.jacfwd``),
+which for a handful of parameters is several times cheaper than reverse mode through a ``lax.scan``
+integrator; the gradient is ``g = Jᵀr``.
+
+Algorithms
+----------
+* ``levenberg_marquardt`` — solves ``(JᵀJ + λ D) δ = -Jᵀr`` with Marquardt scaling ``D = diag(JᵀJ)``
+  (running maximum, as in MINPACK) by a small Cholesky solve; gain ratio ``ρ`` = actual / predicted
+  reduction; accept when ``ρ > 1e-4`` and the new residual is finite (a non-finite simulation is
+  always rejected); Nielsen's damping update. Initial damping ``λ₀ = 1``: measured, textbook
+  ``1e-3`` lands some fits in wrong minima.
+* ``gradient_descent`` — Jacobi-preconditioned steepest descent ``δ = -α D⁻¹ g``, with
+  Barzilai–Borwein trial steps and Armijo backtracking (``line_search="armijo"``) or a fixed step.
+* ``adam`` — Kingma & Ba with bias correction and an exponentially decaying learning rate, so it
+  converges to a point rather than hovering at the learning-rate scale.
+
+Reasons (``REASONS``): 0 running, 1 gradient small (gtol), 2 cost decrease small (ftol), 3 step small
+(xtol), 4 zero residual, 5 max iterations, 6 non-finite start, 7 cannot make progress.
+
+Example
+-------
+>>> import jax.numpy as jnp
+>>> from identification.optimizers import levenberg_marquardt, minimize
+>>> rosen = lambda z: jnp.stack([10 * (z[1] - z[0] ** 2), 1 - z[0]])
+>>> out = minimize(levenberg_marquardt(), rosen, jnp.array([-1.2, 1.0]), max_iter=100)
+>>> [round(float(v), 6) for v in out.state.z]
+[1.0, 1.0]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxlag.linalg import spd_solve
+
+__all__ = ["Optimizer", "StepInfo", "LMState", "GDState", "AdamState", "levenberg_marquardt",
+           "gradient_descent", "adam", "minimize", "MinimizeResult", "REASONS", "residual_and_jacobian"]
+
+REASONS = {
+    0: "running",
+    1: "converged: gradient below gtol",
+    2: "converged: relative cost decrease below ftol",
+    3: "converged: relative step below xtol",
+    4: "converged: zero residual",
+    5: "not converged: max_iter reached; raise max_iter or improve the guess",
+    6: "not converged: the residual is not finite at the initial guess; check the guess and the data",
+    7: "not converged: no step reduces the cost (damping exhausted); the problem may be non-identifiable "
+       "or the simulation unstable near the guess",
+}
+CONVERGED = (1, 2, 3, 4)
+
+
+class Optimizer(NamedTuple):
+    init: Callable
+    step: Callable
+    terminate: Callable
+    name: str
+
+
+class StepInfo(NamedTuple):
+    cost: jax.Array        # cost after the step
+    grad_norm: jax.Array   # ‖g‖∞ at the point after the step
+    damping: jax.Array     # λ for LM, step size α / learning rate for GD and Adam
+    accepted: jax.Array    # the step changed z
+
+
+def residual_and_jacobian(fun, z):
+    """``(r, J)`` in one forward-mode pass (``jacfwd`` with the residual as auxiliary output)."""
+    def f(z_):
+        r = fun(z_)
+        return r, r
+
+    J, r = jax.jacfwd(f, has_aux=True)(z)
+    return r, J
+
+
+def _cost(r):
+    return 0.5 * jnp.sum(r * r)
+
+
+def _finite(x):
+    return jnp.all(jnp.isfinite(x))
+
+
+# ---------------------------------------------------------------------- Levenberg–Marquardt
+class LMState(NamedTuple):
+    z: jax.Array            # accepted point
+    r: jax.Array            # residual at z
+    J: jax.Array            # Jacobian at z
+    cost: jax.Array
+    z_trial: jax.Array      # the next point to evaluate
+    pred: jax.Array         # predicted reduction of the trial step
+    damping: jax.Array
+    nu: jax.Array
+    scale: jax.Array        # running max of diag(JᵀJ)
+    iteration: jax.Array    # evaluations so far (the first is the starting point)
+    reason: jax.Array
+
+
+def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-14,
+                        xtol: float = 1e-10, max_damping: float = 1e16) -> Optimizer:
+    """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
+
+    Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
+    compiled loop holds a single copy of the (expensive) forward-mode simulation.
+    """
+
+    def init(fun, z0):
+        r = jax.eval_shape(fun, z0)
+        nan = jnp.asarray(jnp.nan, z0.dtype)
+        return LMState(z0, jnp.full(r.shape, jnp.nan, z0.dtype), jnp.full(r.shape + z0.shape, jnp.nan, z0.dtype),
+                       jnp.asarray(jnp.inf, z0.dtype), z0, nan, jnp.asarray(damping, z0.dtype),
+                       jnp.asarray(2.0, z0.dtype), jnp.full(z0.shape, 1e-300, z0.dtype),
+                       jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def step(fun, s: LMState):
+        first = s.iteration == 0
+        r_t, J_t = residual_and_jacobian(fun, s.z_trial)
+        cost_t = _cost(r_t)
+        ok = _finite(r_t) & _finite(J_t) & jnp.isfinite(cost_t)
+        actual = s.cost - cost_t
+        rho = jnp.where(ok & (s.pred > 0), actual / jnp.where(s.pred > 0, s.pred, 1.0), -1.0)
+        accept = ok & (first | (rho > 1e-4))
+        lam = jnp.where(first, s.damping,
+                        jnp.where(accept, s.damping * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                                  s.damping * s.nu))
+        nu = jnp.where(accept | first, 2.0, 2.0 * s.nu)
+        pick = lambda a, b: jnp.where(accept, a, b)
+        z, r, J, cost = pick(s.z_trial, s.z), pick(r_t, s.r), pick(J_t, s.J), pick(cost_t, s.cost)
+        f_rel = jnp.abs(actual) / jnp.maximum(s.cost, 1e-300)
+        x_rel = jnp.linalg.norm(s.z_trial - s.z) / (jnp.linalg.norm(s.z) + xtol)
+        # termination tests on the accepted point
+        A = J.T @ J
+        g = J.T @ r
+        rnorm = jnp.sqrt(2.0 * cost)
+        colnorm = jnp.sqrt(jnp.diagonal(A))
+        gcos = jnp.max(jnp.abs(g) / jnp.maximum(colnorm * rnorm, 1e-300))
+        reason = jnp.where(first & ~ok, 6, 0)
+        reason = jnp.where((reason == 0) & (cost <= 1e-300), 4, reason)
+        reason = jnp.where((reason == 0) & (gcos <= gtol), 1, reason)
+        # as in MINPACK, the ftol and xtol tests also apply to a rejected trial: near the optimum the
+        # predicted decrease and the trial step shrink to roundoff, and that is convergence
+        reason = jnp.where((reason == 0) & ~first & (f_rel <= ftol) &
+                           (s.pred / jnp.maximum(s.cost, 1e-300) <= ftol), 2, reason)
+        reason = jnp.where((reason == 0) & ~first & (x_rel <= xtol), 3, reason)
+        reason = jnp.where((reason == 0) & (lam > max_damping), 7, reason).astype(jnp.int32)
+        # propose the next trial point from the accepted one
+        scale = jnp.maximum(s.scale, jnp.diagonal(A))
+        delta = -spd_solve(A + lam * jnp.diag(scale), g)
+        pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
+        new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, s.iteration + 1, reason)
+        return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)
+
+    def terminate(s):
+        return s.reason != 0
+
+    return Optimizer(init, step, terminate, "lm")
+
+
+# ---------------------------------------------------------------------- gradient descent
+class GDState(NamedTuple):
+    z: jax.Array
+    cost: jax.Array
+    g: jax.Array
+    precond: jax.Array
+    alpha: jax.Array
+    z_prev: jax.Array
+    g_prev: jax.Array
+    iteration: jax.Array
+    reason: jax.Array
+
+
+def _value_grad_precond(fun, z):
+    r, J = residual_and_jacobian(fun, z)
+    return _cost(r), J.T @ r, jnp.sum(J * J, axis=0), _finite(r) & _finite(J)
+
+
+def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", precondition: bool = True,
+                     gtol: float = 1e-12, xtol: float = 1e-12, armijo: float = 1e-4,
+                     max_backtracks: int = 30) -> Optimizer:
+    """Preconditioned steepest descent with Barzilai–Borwein steps and Armijo backtracking.
+
+    The Jacobi preconditioner ``D = diag(JᵀJ)`` is taken at the starting point and kept fixed, so the
+    iteration is plain gradient descent in rescaled coordinates.
+    """
+    if line_search not in ("armijo", "fixed"):
+        raise ValueError(f"line_search must be 'armijo' or 'fixed', got {line_search!r}")
+
+    def init(fun, z0):
+        nan = jnp.asarray(jnp.nan, z0.dtype)
+        return GDState(z0, nan, jnp.zeros_like(z0), jnp.ones_like(z0), jnp.asarray(step_size, z0.dtype), z0,
+                       jnp.zeros_like(z0), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def step(fun, s: GDState):
+        first = s.iteration == 0
+        cost, g, P, ok = _value_grad_precond(fun, s.z)
+        if precondition:
+            P = jnp.maximum(P, 1e-12 * jnp.max(P))
+            precond = jnp.where(first, P, s.precond)
+        else:
+            precond = s.precond
+        d = -g / precond
+        sv, yv = s.z - s.z_prev, g - s.g_prev
+        step_rel = jnp.linalg.norm(sv) / (jnp.linalg.norm(s.z) + xtol)
+        gscaled = jnp.max(jnp.abs(g) / jnp.sqrt(precond)) / jnp.maximum(jnp.sqrt(2 * cost), 1e-300)
+        reason = jnp.where(first & ~ok, 6, 0)
+        reason = jnp.where((reason == 0) & (cost <= 1e-300), 4, reason)
+        reason = jnp.where((reason == 0) & (gscaled <= gtol), 1, reason)
+        reason = jnp.where((reason == 0) & ~first & (step_rel <= xtol), 3, reason)
+        if line_search == "armijo":
+            sy = sv @ yv
+            bb = jnp.where((sy > 0) & ~first, (sv @ (precond * sv)) / jnp.where(sy > 0, sy, 1.0), s.alpha)
+            alpha0 = jnp.clip(bb, 1e-12, 1e6)
+            slope = g @ d
+
+            def cond(c):
+                a, cost_a, k = c
+                bad = ~jnp.isfinite(cost_a) | (cost_a > cost + armijo * a * slope)
+                return bad & (k < max_backtracks)
+
+            def body(c):
+                a, _, k = c
+                a = 0.5 * a
+                return a, _cost(fun(s.z + a * d)), k + 1
+
+            alpha, cost_a, _ = jax.lax.while_loop(cond, body, (alpha0, _cost(fun(s.z + alpha0 * d)), 0))
+            moved = jnp.isfinite(cost_a) & (cost_a <= cost + armijo * alpha * slope)
+            reason = jnp.where((reason == 0) & ~moved, 7, reason)
+        else:
+            alpha = s.alpha
+            moved = jnp.asarray(True)
+        reason = reason.astype(jnp.int32)
+        go = moved & (reason == 0)
+        z_new = jnp.where(go, s.z + alpha * d, s.z)
+        new = GDState(z_new, cost, g, precond, alpha, s.z, g, s.iteration + 1, reason)
+        return new, StepInfo(cost, jnp.max(jnp.abs(g)), alpha, go)
+
+    def terminate(s):
+        return s.reason != 0
+
+    return Optimizer(init, step, terminate, "gd")
+
+
+# ---------------------------------------------------------------------- Adam
+class AdamState(NamedTuple):
+    z: jax.Array
+    cost: jax.Array
+    g: jax.Array
+    m: jax.Array
+    v: jax.Array
+    best_z: jax.Array
+    best_cost: jax.Array
+    iteration: jax.Array
+    reason: jax.Array
+
+
+def adam(*, learning_rate: float = 0.05, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-12,
+         decay_steps: float = 150.0, gtol: float = 1e-12, xtol: float = 1e-13) -> Optimizer:
+    """Adam with bias correction and learning rate ``lr·2^(-k/decay_steps)``; keeps the best iterate."""
+
+    def init(fun, z0):
+        zeros = jnp.zeros_like(z0)
+        inf = jnp.asarray(jnp.inf, z0.dtype)
+        return AdamState(z0, inf, zeros, zeros, zeros, z0, inf, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def step(fun, s: AdamState):
+        first = s.iteration == 0
+        cost, g, _, ok = _value_grad_precond(fun, s.z)
+        ok = ok & jnp.isfinite(cost)
+        better = ok & (cost < s.best_cost)
+        best_z = jnp.where(better, s.z, s.best_z)
+        best_cost = jnp.where(better, cost, s.best_cost)
+        k = s.iteration + 1
+        # a non-finite simulation is rejected: step back to the best point and damp the momentum
+        g = jnp.where(ok, g, 0.0)
+        m = jnp.where(ok, b1 * s.m + (1 - b1) * g, 0.5 * s.m)
+        v = jnp.where(ok, b2 * s.v + (1 - b2) * g * g, s.v)
+        mhat = m / (1 - b1**k)
+        vhat = v / (1 - b2**k)
+        lr = learning_rate * 2.0 ** (-k / decay_steps)
+        upd = -lr * mhat / (jnp.sqrt(vhat) + eps)
+        base = jnp.where(ok, s.z, s.best_z)
+        step_rel = jnp.linalg.norm(upd) / (jnp.linalg.norm(base) + xtol)
+        reason = jnp.where(first & ~ok, 6, 0)
+        reason = jnp.where((reason == 0) & ok & (cost <= 1e-300), 4, reason)
+        reason = jnp.where((reason == 0) & ok & (jnp.max(jnp.abs(g)) <= gtol * jnp.maximum(1.0, cost)), 1, reason)
+        reason = jnp.where((reason == 0) & ok & ~first & (step_rel <= xtol), 3, reason).astype(jnp.int32)
+        z_new = jnp.where(reason == 0, base + upd, base)
+        new = AdamState(z_new, jnp.where(ok, cost, s.cost), g, m, v, best_z, best_cost, k, reason)
+        return new, StepInfo(cost, jnp.max(jnp.abs(g)), lr, ok)
+
+    def terminate(s):
+        return s.reason != 0
+
+    return Optimizer(init, step, terminate, "adam")
+
+
+# ---------------------------------------------------------------------- the loop
+class MinimizeResult(NamedTuple):
+    state: Any
+    z: jax.Array            # best point (Adam: best iterate; others: final)
+    cost: jax.Array
+    iterations: jax.Array
+    reason: jax.Array
+    converged: jax.Array
+    history: StepInfo       # arrays of length max_iter + 1 (entry 0: the start); NaN past the end
+
+
+def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200) -> MinimizeResult:
+    """Run ``opt`` on ``fun`` from ``z0`` in one ``lax.while_loop``; jit- and vmap-able.
+
+    ``iterations`` counts gradient/Jacobian evaluations (the first is at ``z0``); ``history`` has
+    ``max_iter`` entries, entry ``i`` after evaluation ``i + 1``, NaN past the end.
+    """
+    s0 = opt.init(fun, z0)
+    nan = jnp.full((max_iter,), jnp.nan, dtype=z0.dtype)
+    hist0 = StepInfo(nan, nan, nan, jnp.zeros((max_iter,), bool))
+
+    def cond(c):
+        s, _ = c
+        return (~opt.terminate(s)) & (s.iteration < max_iter)
+
+    def body(c):
+        s, h = c
+        i = s.iteration
+        s, info = opt.step(fun, s)
+        h = StepInfo(h.cost.at[i].set(info.cost), h.grad_norm.at[i].set(info.grad_norm),
+                     h.damping.at[i].set(info.damping), h.accepted.at[i].set(info.accepted))
+        return s, h
+
+    s, hist = jax.lax.while_loop(cond, body, (s0, hist0))
+    reason = jnp.where(s.reason == 0, 5, s.reason).astype(jnp.int32)
+    if isinstance(s, AdamState):
+        z, cost = s.best_z, s.best_cost
+    elif isinstance(s, GDState):
+        z, cost = s.z_prev, s.cost      # the last evaluated point
+    else:
+        z, cost = s.z, s.cost
+    converged = (reason == 1) | (reason == 2) | (reason == 3) | (reason == 4)
+    return MinimizeResult(s, z, cost, s.iteration, reason, converged, hist)

@@ -1,0 +1,182 @@
+"""Residual vectors for output-error identification: single and multiple shooting.
+
+Contract
+--------
+A :class:`Problem` is the static (hashable) part of an estimation problem: the system, the parameter
+spec, per experiment which state components are observed, whether its initial state is known, the
+shooting scheme and the integrator settings. Data are a tuple of dicts of arrays, one per experiment
+(``t``, ``y``, ``u``, ``w`` and, when known, ``x0``), so the same compiled residual serves any data of
+the same shapes, and ``vmap`` over a leading batch axis fits many experiments at once.
+
+The decision vector is ``z = [free parameters (transformed) | nuisance]``. The nuisance is, per
+experiment, its initial state ``(q0, qd0)`` when unknown (single shooting) or the initial state of
+every shooting segment (multiple shooting; segment 0's is fixed when the initial state is known).
+
+* single shooting: ``r = w ⊙ (y - h(simulate(params, x0)))``, observed components ``h``;
+* multiple shooting: the record is cut into ``S`` segments of equal length (the last is padded and
+  masked), all simulated in parallel by ``vmap``; data residuals as above, plus continuity residuals
+  ``c ⊙ (x_end(segment s) - x0(segment s+1))`` with ``c`` scaled from the data weights (velocity
+  components multiplied by the segment duration so the units agree). The fit polishes the
+  multiple-shooting estimate with single shooting, so continuity holds exactly in the final result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxlag
+from jaxlag.simulate import simulate_core
+
+from .parameters import ParameterSpec
+
+__all__ = ["Problem", "ExperimentLayout", "make_residual", "state_trajectory", "initial_state_guess",
+           "segment_layout"]
+
+
+@dataclass(frozen=True)
+class ExperimentLayout:
+    obs_index: tuple[int, ...]
+    x0_known: bool
+    n_samples: int
+    n_segments: int = 1          # 1: single shooting
+    segment_length: int = 0      # intervals per segment (multiple shooting)
+
+
+@dataclass(frozen=True)
+class Problem:
+    system: jaxlag.LagrangianSystem
+    spec: ParameterSpec
+    experiments: tuple[ExperimentLayout, ...]
+    solver: str = "rk4"
+    substeps: int = 1
+    input_kind: str = "linear"
+    continuity_weight: float = 10.0
+
+    @property
+    def n_state(self) -> int:
+        return 2 * self.system.n
+
+    def nuisance_sizes(self) -> tuple[int, ...]:
+        sizes = []
+        for e in self.experiments:
+            k = e.n_segments - (1 if e.x0_known else 0)
+            sizes.append(k * self.n_state)
+        return tuple(sizes)
+
+    @property
+    def n_z(self) -> int:
+        return self.spec.n_free + sum(self.nuisance_sizes())
+
+    def single_shooting(self) -> Problem:
+        exps = tuple(ExperimentLayout(e.obs_index, e.x0_known, e.n_samples) for e in self.experiments)
+        return Problem(self.system, self.spec, exps, self.solver, self.substeps, self.input_kind,
+                       self.continuity_weight)
+
+
+def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
+    """``(segment_length, padded_samples)`` for cutting ``n_samples`` into ``n_segments``."""
+    L = -(-(n_samples - 1) // n_segments)
+    return L, n_segments * L + 1
+
+
+def state_trajectory(problem: Problem, params, x0, d):
+    """Full state trajectory ``(N, 2n)`` of one experiment from ``x0`` (single shooting)."""
+    n = problem.system.n
+    sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
+    tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
+                       substeps=problem.substeps)
+    return jnp.concatenate([tr.q, tr.qd], axis=1)
+
+
+def _pad(a, total):
+    extra = total - a.shape[0]
+    if extra == 0:
+        return a
+    return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)], axis=0)
+
+
+def _segments(problem: Problem, e: ExperimentLayout, d, params, starts):
+    """Simulate all segments in parallel; returns states ``(S, L+1, 2n)`` and the padded data."""
+    S, L = e.n_segments, e.segment_length
+    total = S * L + 1
+    N = e.n_samples
+    t = d["t"]
+    dt_last = t[-1] - t[-2]
+    t_pad = jnp.concatenate([t, t[-1] + dt_last * jnp.arange(1, total - N + 1, dtype=t.dtype)])
+    u_pad = _pad(d["u"], total)
+    idx = np.arange(S)[:, None] * L + np.arange(L + 1)[None, :]
+    n = problem.system.n
+
+    def one(x0, ts, us):
+        sig = jaxlag.Signal(ts, us, kind=problem.input_kind)
+        tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts, sig, solver=problem.solver,
+                           substeps=problem.substeps)
+        return jnp.concatenate([tr.q, tr.qd], axis=1)
+
+    X = jax.vmap(one)(starts, t_pad[idx], u_pad[idx])
+    return X, idx, t_pad
+
+
+def make_residual(problem: Problem, data, fixed):
+    """``fun(z) -> r`` for the problem on ``data`` (tuple of per-experiment dicts)."""
+    p = problem.spec.n_free
+    sizes = problem.nuisance_sizes()
+    ns = problem.n_state
+
+    def fun(z):
+        params = problem.spec.params(z[:p], fixed)
+        out = []
+        off = p
+        for e, d, size in zip(problem.experiments, data, sizes, strict=True):
+            nz = z[off:off + size]
+            off += size
+            obs = np.asarray(e.obs_index)
+            if e.n_segments == 1:
+                x0 = d["x0"] if e.x0_known else nz
+                X = state_trajectory(problem, params, x0, d)
+                out.append(((d["y"] - X[:, obs]) * d["w"]).ravel())
+                continue
+            starts = nz.reshape(-1, ns)
+            if e.x0_known:
+                starts = jnp.concatenate([d["x0"][None], starts], axis=0)
+            X, idx, _ = _segments(problem, e, d, params, starts)
+            S, L = e.n_segments, e.segment_length
+            N = e.n_samples
+            y_pad = _pad(d["y"], S * L + 1)
+            mask = np.zeros((S, L + 1))
+            mask[:, :L] = 1.0
+            mask[-1, L] = 1.0
+            mask = mask * (idx < N)
+            res = (y_pad[idx] - X[:, :, obs]) * d["w"] * mask[:, :, None]
+            out.append(res.ravel())
+            seg_T = (d["t"][-1] - d["t"][0]) / S
+            wq = problem.continuity_weight * jnp.mean(d["w"])
+            cw = jnp.concatenate([jnp.full((ns // 2,), 1.0), jnp.full((ns // 2,), 1.0) * seg_T]) * wq
+            out.append(((X[:-1, -1, :] - starts[1:]) * cw).ravel())
+        return jnp.concatenate(out)
+
+    return fun
+
+
+def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
+    """Guess ``(q, qd)`` at sample ``at`` from the data: a local quadratic fit of each observed
+    position (value and slope), observed velocities directly, and 0 for unobserved components."""
+    t, y, idx = arrays["t"], arrays["y"], arrays["obs_index"]
+    N = t.shape[0]
+    lo = max(0, min(at - window // 2, N - window))
+    hi = min(N, lo + window)
+    x = np.zeros(2 * n)
+    for j, k in enumerate(idx):
+        tt = t[lo:hi] - t[at]
+        coef = np.polyfit(tt, y[lo:hi, j], deg=min(2, hi - lo - 1))
+        if k < n:
+            x[k] = np.polyval(coef, 0.0)
+            if (k + n) not in idx:
+                x[k + n] = np.polyval(np.polyder(coef), 0.0)
+        else:
+            x[k] = np.polyval(coef, 0.0)
+    return x

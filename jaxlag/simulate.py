@@ -1,0 +1,229 @@
+"""``simulate``: the one front door for integrating a :class:`~jaxlag.LagrangianSystem`.
+
+Contract
+--------
+``simulate(system=, params=, q0=, qd0=, ts=, inputs=None, *, solver="rk4", ...)`` returns a
+:class:`Trajectory` whose ``t``, ``q`` and ``qd`` are given at exactly the requested sample times
+``ts`` (``q[0] == q0``). The integration runs in one ``lax.scan`` over the sample intervals; every
+solver is jit-compiled once per (system, solver options, shapes), vmappable over params, initial
+states and inputs, and differentiable in forward mode (``jacfwd``) and reverse mode (``grad``; for
+``dopri5`` pass ``loop="scan"``).
+
+Solvers: ``"rk4"`` (default, ``substeps`` fixed steps per interval), ``"dopri5"`` (adaptive,
+``rtol``/``atol``, at most ``max_substeps`` attempts per interval), ``"midpoint"`` (symplectic
+implicit midpoint, ``substeps`` per interval, ``iterations`` fixed-point sweeps).
+
+Status
+------
+``Trajectory.status`` is an int code (see :data:`RESULTS`): ``0`` success, ``1`` the state became
+non-finite (divergence; ``q``/``qd`` after that point are not meaningful), ``2`` the adaptive solver
+ran out of steps. Called eagerly, ``simulate`` warns on a non-zero status, or raises if
+``throw=True``; under ``jit``/``vmap`` the status is returned per trajectory.
+
+Inputs are validated eagerly (outside a trace): shapes, NaN/inf, strictly increasing ``ts``, missing
+parameter names, and a mass matrix that is not positive definite at ``q0``.
+
+Example
+-------
+>>> import jax.numpy as jnp, jaxlag
+>>> cart = jaxlag.models.cart_pendulum()
+>>> ts = jnp.linspace(0.0, 1.0, 101)
+>>> traj = jaxlag.simulate(system=cart, params=cart.defaults, q0=jnp.array([0.1, 0.0]),
+...                        qd0=jnp.zeros(2), ts=ts)
+>>> traj.q.shape, int(traj.status)
+((101, 2), 0)
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import integrators as _int
+from .scalarize import scalarize
+from .signals import Signal, as_input_fn
+
+__all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
+
+SOLVERS = ("rk4", "dopri5", "midpoint")
+
+RESULTS = {
+    0: "successful",
+    1: "diverged: the state became non-finite; reduce the step (more substeps), check the parameters "
+       "(positive masses, stiffness) or use solver='dopri5'",
+    2: "max_substeps reached: the adaptive solver needed more steps per sample interval; raise "
+       "max_substeps or loosen rtol/atol",
+}
+
+
+class Trajectory(NamedTuple):
+    """Sampled solution: ``t`` (N,), ``q`` (N, n), ``qd`` (N, n), ``status`` and solver ``stats``."""
+
+    t: jax.Array
+    q: jax.Array
+    qd: jax.Array
+    status: jax.Array
+    stats: dict[str, Any]
+
+    @property
+    def successful(self):
+        return self.status == 0
+
+    @property
+    def message(self) -> str:
+        s = np.asarray(self.status)
+        if s.ndim == 0:
+            return RESULTS[int(s)]
+        bad = np.flatnonzero(s != 0)
+        if bad.size == 0:
+            return RESULTS[0]
+        return f"{bad.size} of {s.size} trajectories failed; first (index {bad[0]}): {RESULTS[int(s.flat[bad[0]])]}"
+
+
+def _is_traced(*xs) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for x in xs for leaf in jax.tree_util.tree_leaves(x))
+
+
+def _validate(system, params, q0, qd0, ts, inputs):
+    n = system.n
+    for name, v in (("q0", q0), ("qd0", qd0)):
+        a = np.asarray(v, dtype=float)
+        if a.shape != (n,):
+            raise ValueError(
+                f"{name} must have shape ({n},) for coordinates {system.coordinates}; got {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(a))[0])}")
+    t = np.asarray(ts, dtype=float)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise ValueError(f"ts must be a 1-D array of at least 2 sample times; got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"ts contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(t))[0])}")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise ValueError(f"ts must be strictly increasing; ts[{i}] = {t[i]!r} <= ts[{i - 1}] = {t[i - 1]!r}")
+    system.check_params(params)
+    if isinstance(params, dict):
+        for k, v in params.items():
+            if not np.all(np.isfinite(np.asarray(v, dtype=float))):
+                raise ValueError(f"parameter {k!r} is NaN or inf")
+    if isinstance(inputs, Signal) and inputs.n_inputs != system.n_inputs:
+        raise ValueError(
+            f"inputs have {inputs.n_inputs} channels but the system has {system.n_inputs} inputs {system.inputs}"
+        )
+    system.check_state(q0, qd0, params)
+
+
+def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, *, solver: str = "rk4",
+             substeps: int = 1, rtol: float = 1e-8, atol: float = 1e-10, max_substeps: int = 64,
+             loop: str = "while", iterations: int = 6, throw: bool = False) -> Trajectory:
+    """Integrate ``system`` from ``(q0, qd0)`` and return the trajectory at the times ``ts``.
+
+    ``inputs`` may be ``None`` (zero inputs), a :class:`~jaxlag.Signal`, an array of samples of shape
+    ``(len(ts), n_inputs)`` (linear interpolation on ``ts``) or a callable ``u(t)``. See the module
+    docstring for solvers, status codes and differentiability.
+    """
+    if system is None or params is None or q0 is None or qd0 is None or ts is None:
+        raise TypeError("simulate needs system=, params=, q0=, qd0= and ts=")
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    ts_ = ts if isinstance(ts, jax.core.Tracer) else jnp.asarray(ts, dtype=jnp.float64)
+    if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):
+        arr = inputs if isinstance(inputs, jax.core.Tracer) else jnp.asarray(inputs, dtype=jnp.float64)
+        if arr.ndim == 1 and system.n_inputs == 1:
+            arr = arr[:, None]
+        inputs = Signal(ts_, arr)
+    traced = _is_traced(params, q0, qd0, ts, inputs)
+    if not traced:
+        _validate(system, params, q0, qd0, ts_, inputs)
+    sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
+    fn = None if sig is not None or inputs is None else inputs
+    traj = _simulate_jit(system, solver, int(substeps), float(rtol), float(atol), int(max_substeps), loop,
+                         int(iterations), fn, params, jnp.asarray(q0, jnp.float64),
+                         jnp.asarray(qd0, jnp.float64), ts_, sig)
+    if not traced and int(traj.status) != 0:
+        msg = f"simulate: {traj.message}"
+        if throw:
+            raise RuntimeError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return traj
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 5, 6, 7, 8))
+def _simulate_jit(system, solver, substeps, rtol, atol, max_substeps, loop, iterations, input_callable,
+                  params, q0, qd0, ts, signal):
+    return simulate_core(system, params, q0, qd0, ts, signal if input_callable is None else input_callable,
+                         solver=solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps,
+                         loop=loop, iterations=iterations)
+
+
+def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
+                  atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True) -> Trajectory:
+    """Trace-level simulation without validation or jit: for use inside other jitted code."""
+    n = system.n
+    u_fn = as_input_fn(inputs, system.n_inputs)
+    rhs = scalarize(system.rhs) if scalar else system.rhs
+    y0 = jnp.concatenate([q0, qd0])
+    intervals = (ts[:-1], ts[1:])
+    stats: dict[str, Any] = {}
+    status = jnp.zeros((), jnp.int32)
+
+    if solver in ("rk4", "midpoint"):
+        # every stage input of a fixed-step solver is known in advance: evaluate them all at once,
+        # vectorised, so the time loop does no interpolation search
+        t_st, t_ref = _int.stage_times(ts, substeps)
+        U = jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(t_st.shape + (system.n_inputs,))
+
+    if solver == "rk4":
+        field = lambda t, y, u: rhs(t, y, params, u)
+
+        def body(y, xs):
+            t0, t1, Ui = xs
+            y = _int.rk4_advance(field, t0, t1, y, substeps, Ui)
+            return y, y
+
+        _, ys = jax.lax.scan(body, y0, (*intervals, U))
+    elif solver == "dopri5":
+        def field(t, y, t_ref):
+            return rhs(t, y, params, u_fn(t, t_ref))
+
+        carry0 = _int.AdaptiveCarry(
+            _int.initial_step(field, ts[0], y0, rtol, atol, ts[1] - ts[0]),
+            jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+
+        def body(c, tt):
+            y, ac = c
+            y, ac = _int.dopri5_advance(field, tt[0], tt[1], y, ac, rtol=rtol, atol=atol,
+                                        max_substeps=max_substeps, loop=loop)
+            return (y, ac), y
+
+        (_, ac), ys = jax.lax.scan(body, (y0, carry0), intervals)
+        stats = {"n_steps": ac.n_steps, "n_rejected": ac.n_rejected}
+        status = jnp.where(ac.exhausted, 2, status)
+    elif solver == "midpoint":
+        cf = _int.canonical_field(system)
+        cf = scalarize(cf) if scalar else cf
+        rhs_q = lambda t, z, u: cf(t, z, params, u)
+        z0 = _int.to_canonical(system, params, y0)
+
+        def body(z, xs):
+            t0, t1, Ui = xs
+            z = _int.midpoint_advance(system, params, rhs_q, t0, t1, z, substeps, iterations, Ui)
+            return z, _int.from_canonical(system, params, z)
+
+        _, ys = jax.lax.scan(body, z0, (*intervals, U))
+    else:
+        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+
+    ys = jnp.concatenate([y0[None], ys], axis=0)
+    finite = jnp.all(jnp.isfinite(ys))
+    status = jnp.where(finite, status, 1)
+    return Trajectory(t=ts, q=ys[:, :n], qd=ys[:, n:], status=status.astype(jnp.int32), stats=stats)

@@ -1,0 +1,494 @@
+"""``jaxlag.simulate`` against scipy (solve_ivp on the hand-written closed form), convergence orders,
+energy behaviour, vmap, derivatives (vs central finite differences), tracing and failure reporting.
+
+Compile time dominates this module, so the time grids and solver options are deliberately shared
+between tests: every distinct (solver, substeps, tolerances, grid length, input kind) is one compile.
+"""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import simpson
+
+import jaxlag
+from jaxlag.simulate import _simulate_jit
+
+# grid A: the multisine comparison (5 s at 100 Hz)
+Q0_A, QD0_A = np.array([0.05, 0.2]), np.zeros(2)
+# grid B: free motion, 2 s at 10 Hz (convergence, vmap, derivatives, divergence)
+TS_B = np.linspace(0.0, 2.0, 21)
+Y0_B = np.array([0.1, 1.0, 0.0, 0.5])
+# grid C: 1000 steps at dt = 0.01 / 0.005 (energy)
+N_C = 1001
+
+
+def _state(traj):
+    return np.concatenate([np.asarray(traj.q), np.asarray(traj.qd)], axis=1)
+
+
+def _sim(system, params, y0, ts, **kw):
+    n = system.n
+    return jaxlag.simulate(system=system, params=params, q0=jnp.asarray(y0[:n]), qd0=jnp.asarray(y0[n:]),
+                           ts=jnp.asarray(ts), **kw)
+
+
+# ---------------------------------------------------------------------------------------- scipy reference
+@pytest.fixture(scope="module")
+def forced(cart, closed_form, ivp):
+    """Default parameters, multisine F1 (F2 = 0), reference by DOP853 restarted at every sample."""
+    p = cart.defaults
+    ts = np.linspace(0.0, 5.0, 501)
+    F1 = np.asarray(jaxlag.multisine(ts, amplitude=2.0))
+    u = np.stack([F1, np.zeros_like(F1)], axis=1)
+    f = closed_form.ode(p, F1=lambda t: np.interp(t, ts, F1))
+    y0 = np.concatenate([Q0_A, QD0_A])
+    ref = ivp.piecewise(lambda t, y, i: f(t, y), ts, y0, rtol=1e-12, atol=1e-12)
+    return {"p": p, "ts": ts, "u": u, "y0": y0, "ref": ref}
+
+
+def test_reference_is_driven(forced, closed_form, ivp):
+    """The comparison is not vacuous: the input moves the cart well away from the free response."""
+    free = ivp.piecewise(lambda t, y, i: closed_form.ode(forced["p"])(t, y), forced["ts"][:101], forced["y0"])
+    assert np.abs(forced["ref"][:101, 0] - free[:, 0]).max() > 0.05
+
+
+@pytest.fixture(scope="module")
+def forced_rk4(cart, forced):
+    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]), solver="rk4",
+                substeps=4)
+
+
+@pytest.fixture(scope="module")
+def forced_dopri5(cart, forced):
+    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]), solver="dopri5",
+                rtol=1e-10, atol=1e-12)
+
+
+def test_trajectory_contract(forced, forced_rk4):
+    traj = forced_rk4
+    assert int(traj.status) == 0 and traj.successful and traj.message == jaxlag.RESULTS[0]
+    assert traj.q.shape == (501, 2) and traj.qd.shape == (501, 2)
+    np.testing.assert_array_equal(np.asarray(traj.t), forced["ts"])
+    np.testing.assert_array_equal(np.asarray(traj.q[0]), Q0_A)
+    np.testing.assert_array_equal(np.asarray(traj.qd[0]), QD0_A)
+
+
+def test_rk4_matches_scipy(forced, forced_rk4):
+    """RK4, 4 substeps (h = 2.5 ms): measured max error 5.6e-9 (on θ̇, |θ̇| ≤ 3.6)."""
+    err = np.abs(_state(forced_rk4) - forced["ref"]).max(axis=0)
+    assert err.max() <= 1.5e-8, f"max error per state component {err}"
+
+
+def test_dopri5_matches_scipy(forced, forced_dopri5):
+    """dopri5 rtol 1e-10, atol 1e-12: measured max error 3.6e-10."""
+    traj = forced_dopri5
+    assert int(traj.status) == 0
+    err = np.abs(_state(traj) - forced["ref"]).max(axis=0)
+    assert err.max() <= 2e-9, f"max error per state component {err}"
+    assert int(traj.stats["n_steps"]) >= 500
+
+
+# ---------------------------------------------------------------------------------------- convergence
+@pytest.fixture(scope="module")
+def free_ref(cart, closed_form, ivp):
+    return ivp.smooth(closed_form.ode(cart.defaults), TS_B, Y0_B, rtol=1e-13, atol=1e-13)
+
+
+def _fit(h, errs):
+    fitted = np.polyfit(np.log(h), np.log(errs), 1)[0]
+    return fitted, np.log2(errs[:-1] / errs[1:])
+
+
+def test_rk4_order_four(cart, free_ref):
+    """Halving the step by substeps 1, 2, 4, 8 (unrolled and fori_loop paths) on grid B.
+
+    Measured: errors 1.6e-2, 9.7e-4, 6.2e-5, 4.0e-6; fitted order 3.99."""
+    subs = (1, 2, 4, 8)
+    errs = np.array([np.abs(_state(_sim(cart, cart.defaults, Y0_B, TS_B, substeps=s)) - free_ref).max()
+                     for s in subs])
+    fitted, local = _fit(0.1 / np.array(subs), errs)
+    assert 3.8 <= fitted <= 4.3, (fitted, errs)
+    assert np.all((local > 3.6) & (local < 4.4)), (local, errs)
+
+
+def test_midpoint_order_two(cart, free_ref):
+    """Halving the step by doubling the sample rate (2 s at 10, 20, 40, 80 Hz, one midpoint step per
+    sample); errors on grid B's samples. Measured: 4.6e-1, 1.2e-1, 3.0e-2, 7.4e-3; fitted order 1.98."""
+    errs = []
+    for r in (1, 2, 4, 8):
+        ts = np.linspace(0.0, 2.0, 20 * r + 1)
+        traj = _sim(cart, cart.defaults, Y0_B, ts, solver="midpoint")
+        errs.append(np.abs(_state(traj)[::r] - free_ref).max())
+    errs = np.array(errs)
+    fitted, local = _fit(0.1 / np.array([1, 2, 4, 8]), errs)
+    assert 1.8 <= fitted <= 2.3, (fitted, errs)
+    assert np.all((local > 1.8) & (local < 2.3)), (local, errs)
+
+
+# ---------------------------------------------------------------------------------------- energy
+@pytest.fixture(scope="module")
+def conservative(cart):
+    return {**cart.defaults, "b": 0.0}
+
+
+def test_rk4_energy_drift_1000_steps(cart, closed_form, conservative):
+    """b = 0, no input, 1000 RK4 steps of 0.01 s: measured max |E − E0|/E0 = 1.6e-7 (the method's own
+    dissipation: an independent numpy RK4 gives the same trajectory, see the next test). Bound 1.6e-6."""
+    traj = _sim(cart, conservative, Y0_B, np.linspace(0.0, 10.0, N_C), solver="rk4")
+    E = closed_form.energy(np.asarray(traj.q), np.asarray(traj.qd), conservative)
+    drift = np.abs(E - E[0]).max() / E[0]
+    assert drift < 1.6e-6, drift
+
+
+def test_rk4_is_classical_rk4(cart, closed_form, conservative):
+    """Step-for-step against RK4 written in numpy on the closed form (1000 steps)."""
+    ts = np.linspace(0.0, 10.0, N_C)
+    traj = _sim(cart, conservative, Y0_B, ts, solver="rk4")
+    f = closed_form.ode(conservative)
+
+    def F(y):
+        return np.asarray(f(0.0, y))
+
+    h = ts[1] - ts[0]
+    y = Y0_B.copy()
+    ys = [y]
+    for _ in range(N_C - 1):
+        k1 = F(y)
+        k2 = F(y + h / 2 * k1)
+        k3 = F(y + h / 2 * k2)
+        k4 = F(y + h * k3)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ys.append(y)
+    np.testing.assert_allclose(_state(traj), np.array(ys), rtol=0, atol=1e-12)
+
+
+def test_midpoint_energy_bounded_10000_steps(cart, closed_form, conservative):
+    """Symplectic: measured max |ΔE|/E0 = 6.5e-5, first-quarter max 6.45e-5, last-quarter max 6.33e-5."""
+    traj = _sim(cart, conservative, Y0_B, np.linspace(0.0, 100.0, 10001), solver="midpoint")
+    assert int(traj.status) == 0
+    E = closed_form.energy(np.asarray(traj.q), np.asarray(traj.qd), conservative)
+    dE = np.abs(E - E[0])
+    quarter = len(E) // 4
+    first, last = dE[:quarter].max(), dE[-quarter:].max()
+    assert dE.max() / E[0] < 5e-4, dE.max() / E[0]
+    assert last <= 2 * first, (first, last)
+
+
+def test_dissipated_energy_equals_dashpot_work(cart, closed_form):
+    """b > 0, no input: E is non-increasing and E(0) − E(T) = ∫ b ẋ² dt (measured rel. mismatch 7.6e-9)."""
+    p = cart.defaults
+    ts = np.linspace(0.0, 5.0, N_C)
+    traj = _sim(cart, p, Y0_B, ts, solver="rk4")
+    q, qd = np.asarray(traj.q), np.asarray(traj.qd)
+    E = closed_form.energy(q, qd, p)
+    assert np.diff(E).max() <= 1e-12 * E[0], np.diff(E).max()
+    work = simpson(p["b"] * qd[:, 0] ** 2, x=ts)
+    assert work > 0.1 * E[0]
+    assert abs((E[0] - E[-1]) - work) <= 1e-6 * work, (E[0] - E[-1], work)
+
+
+# ---------------------------------------------------------------------------------------- vmap
+@pytest.fixture(scope="module")
+def vrun(cart):
+    """simulate vmapped over all parameters and q0 (one compile for the module)."""
+    ts = jnp.asarray(TS_B)
+
+    def run(p, q0):
+        return jaxlag.simulate(system=cart, params=p, q0=q0, qd0=jnp.zeros(2), ts=ts)
+
+    return jax.jit(jax.vmap(run)), run
+
+
+def _batch(cart, B, seed):
+    rng = np.random.default_rng(seed)
+    params = {k: v * rng.uniform(0.8, 1.25, B) for k, v in cart.defaults.items()}
+    q0 = rng.uniform(-0.5, 0.5, (B, 2))
+    return params, q0
+
+
+def test_vmap_equals_loop(cart, vrun):
+    batched_run, run = vrun
+    B = 4
+    params, q0 = _batch(cart, B, 7)
+    batched = batched_run({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(q0))
+    assert batched.q.shape == (B, len(TS_B), 2) and batched.status.shape == (B,)
+    for i in range(B):
+        single = run({k: float(v[i]) for k, v in params.items()}, jnp.asarray(q0[i]))
+        np.testing.assert_allclose(np.asarray(batched.q[i]), np.asarray(single.q), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(batched.qd[i]), np.asarray(single.qd), rtol=1e-13, atol=1e-15)
+        assert int(batched.status[i]) == 0
+    assert not np.allclose(np.asarray(batched.q[0]), np.asarray(batched.q[1]))
+
+
+def test_vmapped_divergence_is_per_trajectory(cart, vrun):
+    """Under vmap nothing warns; the status is reported per trajectory."""
+    batched_run, _ = vrun
+    params, q0 = _batch(cart, 4, 8)
+    params["k"][2] = 1e8
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        traj = batched_run({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(q0))
+    np.testing.assert_array_equal(np.asarray(traj.status), [0, 0, 1, 0])
+    assert "1 of 4 trajectories failed; first (index 2)" in traj.message
+
+
+# ---------------------------------------------------------------------------------------- derivatives
+def _fd_check(loss_eager, grad_fn, theta, rel_step=1e-6, rtol=1e-6):
+    theta = np.asarray(theta, dtype=float)
+    g = np.asarray(grad_fn(jnp.asarray(theta)))
+    fd = np.empty_like(theta)
+    for i in range(theta.size):
+        h = rel_step * theta[i]
+        e = np.zeros_like(theta)
+        e[i] = h
+        fd[i] = (loss_eager(theta + e) - loss_eager(theta - e)) / (2 * h)
+    assert np.all(np.isfinite(g)), g
+    rel = np.abs(g - fd) / np.abs(fd)
+    assert rel.max() <= rtol, f"autodiff {g}, central differences {fd}, relative error {rel}"
+
+
+@pytest.fixture(scope="module")
+def cart_loss(cart, free_ref):
+    """sum((q − q_ref)²) over grid B as a function of (m1, m2, k, b) at a point away from the reference."""
+    names = ("m1", "m2", "k", "b")
+    base = cart.defaults
+    theta0 = np.array([base[n] for n in names]) * np.array([1.1, 0.9, 1.05, 1.3])
+    q_ref = jnp.asarray(free_ref[:, :2])
+
+    def loss(theta, **kw):
+        p = {**base, **{n: theta[i] for i, n in enumerate(names)}}
+        return jnp.sum((_sim(cart, p, Y0_B, TS_B, **kw).q - q_ref) ** 2)
+
+    def eager(theta, **kw):
+        return float(loss(tuple(float(x) for x in theta), **kw))
+
+    return loss, eager, theta0
+
+
+def test_rk4_grad_matches_finite_differences(cart_loss):
+    loss, eager, theta0 = cart_loss
+    _fd_check(eager, jax.jit(jax.grad(loss)), theta0)
+
+
+def test_rk4_jacfwd_matches_finite_differences(cart_loss):
+    loss, eager, theta0 = cart_loss
+    _fd_check(eager, jax.jit(jax.jacfwd(loss)), theta0)
+
+
+@pytest.fixture(scope="module")
+def pend():
+    return jaxlag.models.damped_pendulum()
+
+
+PEND_TS = np.linspace(0.0, 2.0, 21)
+PEND_TAU = 0.5 * np.sin(3.0 * PEND_TS)
+PEND_Y0 = np.array([0.6, -0.2])
+DOPRI = {"solver": "dopri5", "rtol": 1e-9, "atol": 1e-11, "max_substeps": 16}
+
+
+@pytest.fixture(scope="module")
+def pend_tau():
+    return jaxlag.Signal(jnp.asarray(PEND_TS), jnp.asarray(PEND_TAU)[:, None])
+
+
+def _pend_ode(p):
+    """m l² θ̈ = −m g l sin θ − b θ̇ + τ, τ linearly interpolated (np.interp)."""
+    m, l, b, g = (float(p[k]) for k in ("m", "l", "b", "g"))
+
+    def f(t, y, i):
+        th, w = y
+        return [w, (-m * g * l * np.sin(th) - b * w + np.interp(t, PEND_TS, PEND_TAU)) / (m * l * l)]
+
+    return f
+
+
+def test_dopri5_meets_tolerance(pend, pend_tau, ivp):
+    """Driven damped pendulum vs DOP853 (restarted at every sample).
+
+    Measured: rtol 1e-6 -> 1.4e-6, rtol 1e-9 -> 1.2e-9 (state scale max|y| ≈ 2)."""
+    ref = ivp.piecewise(_pend_ode(pend.defaults), PEND_TS, PEND_Y0)
+    scale = np.abs(ref).max()
+    errs, steps = [], []
+    for kw in ({**DOPRI, "rtol": 1e-6, "atol": 1e-8}, DOPRI):
+        traj = _sim(pend, pend.defaults, PEND_Y0, PEND_TS, inputs=pend_tau, **kw)
+        assert int(traj.status) == 0
+        errs.append(np.abs(_state(traj) - ref).max())
+        steps.append(int(traj.stats["n_steps"]))
+        assert errs[-1] <= 10 * kw["rtol"] * scale, (kw["rtol"], errs[-1])
+    assert errs[1] < errs[0] / 100, errs
+    assert steps[1] > steps[0], steps
+
+
+@pytest.fixture(scope="module")
+def pend_loss(pend, pend_tau):
+    """Driven damped pendulum: sum((θ − θ_ref)²) as a function of all its parameters (m, l, b, g).
+
+    midpoint and dopri5 derivatives are checked on this 1-DOF model: through the 2-DOF cart-pendulum
+    each of those derivative programs costs 8-30 s of XLA compile on two cores."""
+    names = pend.parameter_names
+    base = pend.defaults
+    theta0 = np.array([base[n] for n in names]) * np.array([1.1, 0.9, 1.3, 1.05])
+    ref = jnp.asarray(0.6 * np.cos(3.1 * PEND_TS))[:, None]
+
+    def loss(theta, **kw):
+        p = {n: theta[i] for i, n in enumerate(names)}
+        return jnp.sum((_sim(pend, p, PEND_Y0, PEND_TS, inputs=pend_tau, **kw).q - ref) ** 2)
+
+    def eager(theta, **kw):
+        p = {n: float(theta[i]) for i, n in enumerate(names)}
+        traj = _sim(pend, p, PEND_Y0, PEND_TS, inputs=pend_tau, **kw)
+        assert int(traj.status) == 0
+        return float(jnp.sum((traj.q - ref) ** 2))
+
+    return loss, eager, theta0
+
+
+@pytest.mark.parametrize("mode", ["grad", "jacfwd"])
+def test_midpoint_derivatives_match_finite_differences(pend_loss, mode):
+    loss, eager, theta0 = pend_loss
+    diff = jax.grad if mode == "grad" else jax.jacfwd
+    _fd_check(lambda th: eager(th, solver="midpoint"), jax.jit(diff(lambda th: loss(th, solver="midpoint"))),
+              theta0)
+
+
+def test_dopri5_jacfwd_while_matches_finite_differences(pend_loss):
+    loss, eager, theta0 = pend_loss
+    kw = {**DOPRI, "loop": "while"}
+    _fd_check(lambda th: eager(th, **kw), jax.jit(jax.jacfwd(lambda th: loss(th, **kw))), theta0)
+
+
+def test_dopri5_grad_scan_matches_finite_differences(pend_loss):
+    """Reverse mode through loop="scan" (documented as differentiable in both modes).
+
+    The finite differences use loop="while", whose primal values are the same steps."""
+    loss, eager, theta0 = pend_loss
+    _fd_check(lambda th: eager(th, **DOPRI, loop="while"),
+              jax.jit(jax.grad(lambda th: loss(th, **DOPRI, loop="scan"))), theta0)
+
+
+# ---------------------------------------------------------------------------------------- tracing
+def test_no_retrace_for_new_parameter_values(cart):
+    _sim(cart, cart.defaults, Y0_B, TS_B)
+    before = _simulate_jit._cache_size()
+    for scale in (1.1, 0.7):
+        traj = _sim(cart, {k: v * scale for k, v in cart.defaults.items()}, Y0_B * scale, TS_B + 1.0)
+        assert int(traj.status) == 0
+    assert _simulate_jit._cache_size() == before
+
+
+def test_user_functions_traced_once():
+    """A Python counter in the kinetic energy counts traces: new values must not re-trace."""
+    traces = []
+
+    def kinetic(q, qd, p):
+        traces.append(1)
+        return 0.5 * p["m"] * qd[0] ** 2
+
+    osc = jaxlag.LagrangianSystem(kinetic=kinetic, potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
+                                  coordinates=("x",), parameters={"m": 1.0, "k": 4.0})
+    ts = jnp.linspace(0.0, 1.0, 11)
+    a = jaxlag.simulate(system=osc, params={"m": 1.0, "k": 4.0}, q0=jnp.array([1.0]), qd0=jnp.array([0.0]), ts=ts,
+                        substeps=4)
+    n_first = len(traces)
+    assert n_first > 0
+    b = jaxlag.simulate(system=osc, params={"m": 2.0, "k": 3.0}, q0=jnp.array([0.5]), qd0=jnp.array([0.1]), ts=ts,
+                        substeps=4)
+    assert len(traces) == n_first
+    # and the second call really used the new values: x(t) = x0 cos ωt + v0/ω sin ωt
+    np.testing.assert_allclose(float(a.q[-1, 0]), np.cos(2.0), rtol=1e-6)
+    w = np.sqrt(3.0 / 2.0)
+    np.testing.assert_allclose(float(b.q[-1, 0]), 0.5 * np.cos(w) + 0.1 / w * np.sin(w), rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------- failure reporting
+def test_divergence_sets_status_and_warns(cart):
+    stiff = {**cart.defaults, "k": 1e8}  # ω h ≈ 800 at h = 0.1 s: far outside RK4's stability region
+    with pytest.warns(RuntimeWarning, match="diverged"):
+        traj = _sim(cart, stiff, Y0_B, TS_B)
+    assert int(traj.status) == 1 and not bool(traj.successful)
+    assert not np.all(np.isfinite(np.asarray(traj.q)))
+    with pytest.raises(RuntimeError, match="diverged"):
+        _sim(cart, stiff, Y0_B, TS_B, throw=True)
+
+
+def test_healthy_run_does_not_warn(cart):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        traj = _sim(cart, cart.defaults, Y0_B, TS_B, throw=True)
+    assert int(traj.status) == 0
+
+
+def test_dopri5_out_of_steps_sets_status_two(pend):
+    with pytest.warns(RuntimeWarning, match="max_substeps"):
+        traj = _sim(pend, pend.defaults, PEND_Y0, PEND_TS, solver="dopri5", rtol=1e-9, atol=1e-11, max_substeps=2)
+    assert int(traj.status) == 2
+
+
+# ---------------------------------------------------------------------------------------- validation
+@pytest.fixture(scope="module")
+def good(cart):
+    return {"system": cart, "params": cart.defaults, "q0": np.array([0.1, 0.2]), "qd0": np.zeros(2),
+            "ts": TS_B}
+
+
+def test_q0_wrong_shape(good):
+    with pytest.raises(ValueError, match=r"q0 must have shape \(2,\).*\(3,\)"):
+        jaxlag.simulate(**{**good, "q0": np.zeros(3)})
+    with pytest.raises(ValueError, match=r"qd0 must have shape \(2,\)"):
+        jaxlag.simulate(**{**good, "qd0": np.zeros((2, 1))})
+
+
+def test_nan_in_q0(good):
+    with pytest.raises(ValueError, match=r"q0 contains NaN or inf at index 1"):
+        jaxlag.simulate(**{**good, "q0": np.array([0.0, np.nan])})
+
+
+def test_ts_not_increasing(good):
+    ts = np.array([0.0, 0.1, 0.2, 0.2, 0.3])
+    with pytest.raises(ValueError, match=r"strictly increasing.*ts\[3\]"):
+        jaxlag.simulate(**{**good, "ts": ts})
+    with pytest.raises(ValueError, match=r"strictly increasing.*ts\[1\]"):
+        jaxlag.simulate(**{**good, "ts": np.array([0.0, -0.1])})
+
+
+def test_missing_parameter(good):
+    params = {k: v for k, v in good["params"].items() if k != "k"}
+    with pytest.raises(KeyError, match=r"params lack \['k'\]") as exc:
+        jaxlag.simulate(**{**good, "params": params})
+    assert "m1" in str(exc.value)  # lists the valid names
+
+
+def test_negative_mass_not_positive_definite(good):
+    with pytest.raises(ValueError, match=r"not positive definite") as exc:
+        jaxlag.simulate(**{**good, "params": {**good["params"], "m1": -1.0}})
+    assert "mass matrix" in str(exc.value) and "eigenvalues" in str(exc.value)
+
+
+def test_nan_parameter(good):
+    with pytest.raises(ValueError, match=r"parameter 'b' is NaN"):
+        jaxlag.simulate(**{**good, "params": {**good["params"], "b": float("nan")}})
+
+
+def test_bad_solver_options(good):
+    with pytest.raises(ValueError, match="unknown solver"):
+        jaxlag.simulate(**good, solver="euler")
+    with pytest.raises(ValueError, match="substeps"):
+        jaxlag.simulate(**good, substeps=0)
+
+
+def test_input_channel_mismatch(good):
+    sig = jaxlag.Signal(good["ts"], np.zeros((21, 3)))
+    with pytest.raises(ValueError, match=r"3 channels.*2 inputs"):
+        jaxlag.simulate(**good, inputs=sig)
+    with pytest.raises(ValueError, match=r"\(21, n_inputs\)"):
+        jaxlag.simulate(**good, inputs=np.zeros((22, 2)))
+
+
+def test_integer_initial_state_is_accepted(cart, good):
+    """q0 = [0, 1] (Python ints) is a valid shape-(2,) state, and must behave like [0.0, 1.0]."""
+    ref = jaxlag.simulate(**{**good, "q0": np.array([0.0, 1.0]), "qd0": np.zeros(2)})
+    traj = jaxlag.simulate(**{**good, "q0": [0, 1], "qd0": [0, 0]})
+    np.testing.assert_array_equal(np.asarray(traj.q), np.asarray(ref.q))
