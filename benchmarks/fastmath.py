@@ -12,6 +12,8 @@ Rows
   scalar, the pattern inside an integrator (latency of a scalar evaluation, no dispatch).
 * ``fast_math(jnp) n=16384``: :func:`jaxlag.trace.fast_math` applied to the ``jnp`` version, which must
   cost the same as calling ``fastmath`` directly.
+* ``--simulate``: whole :func:`jaxlag.simulate` runs of the double pendulum (RK4, 2000 steps) with its
+  Lagrangian and with ``fast_math`` of it, for one trajectory and for a ``vmap`` over 64.
 """
 
 from __future__ import annotations
@@ -51,21 +53,54 @@ def _scan_version(sincos):
     return run
 
 
-def median_seconds(fn, arg, repeats: int, warmup: int = 20) -> float:
-    fn = jax.jit(fn)
-    for _ in range(warmup):
-        jax.block_until_ready(fn(arg))
-    times = np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(arg))
-        times[i] = time.perf_counter() - t0
-    return float(np.median(times))
+def median_seconds(fns, arg, repeats: int, warmup: int = 20, blocks: int = 10) -> list[float]:
+    """Median wall time of each jitted ``fn(arg)``; the functions are timed in interleaved blocks so
+    that a noisy machine (other processes on the 2 cores) affects them alike."""
+    fns = [jax.jit(f) for f in fns]
+    for f in fns:
+        for _ in range(warmup):
+            jax.block_until_ready(f(arg))
+    samples: list[list[float]] = [[] for _ in fns]
+    per_block = max(1, repeats // blocks)
+    for _ in range(blocks):
+        for f, out in zip(fns, samples, strict=True):
+            for _ in range(per_block):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(arg))
+                out.append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in samples]
+
+
+def _simulation_rows(repeats: int):
+    """Whole simulations: double pendulum, RK4, 2000 steps, one trajectory and a vmap of 64."""
+    import dataclasses
+    import importlib
+
+    from jaxlag import simulate
+
+    module = importlib.import_module("jaxlag.models.double_pendulum")  # (the package re-exports a
+    ref = module.double_pendulum()  # function of the same name)
+    fast = dataclasses.replace(ref, lagrangian=fast_math(module.lagrangian))
+    params, ts = ref.defaults, jnp.linspace(0.0, 2.0, 2001)
+
+    def one(system):
+        return lambda q0: simulate(system, params, q0, jnp.zeros(2), ts).q
+
+    q0 = jnp.array([0.6, -0.4])
+    batch = q0 + 0.01 * jnp.arange(64.0)[:, None]
+    steps = ts.size - 1
+    return [
+        ("simulate 1 trajectory (per step)", one(ref), one(fast), q0, steps),
+        ("simulate vmap 64 (per step and trajectory)", jax.vmap(one(ref)), jax.vmap(one(fast)), batch,
+         steps * 64),
+    ], max(5, repeats // 50)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=500)
+    parser.add_argument("--simulate", action="store_true",
+                        help="also time whole jaxlag simulations with and without fast_math")
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -90,9 +125,15 @@ def main(argv=None) -> None:
     print("| case | jnp.sin + jnp.cos (ns/elem) | fastmath.sincos (ns/elem) | speed-up |")
     print("| --- | ---: | ---: | ---: |")
     for name, ref, fast, x, n in rows:
-        t_ref = median_seconds(ref, x, args.repeats) / n * 1e9
-        t_fast = median_seconds(fast, x, args.repeats) / n * 1e9
-        print(f"| {name} | {t_ref:.2f} | {t_fast:.2f} | {t_ref / t_fast:.2f}x |")
+        t_ref, t_fast = (t / n * 1e9 for t in median_seconds([ref, fast], x, args.repeats))
+        print(f"| {name} | {t_ref:.2f} | {t_fast:.2f} | {t_ref / t_fast:.2f}x |", flush=True)
+    if args.simulate:
+        sim_rows, reps = _simulation_rows(args.repeats)
+        print("\n| simulation (double pendulum, RK4) | L (ns) | fast_math(L) (ns) | speed-up |")
+        print("| --- | ---: | ---: | ---: |")
+        for name, ref, fast, x, n in sim_rows:
+            t_ref, t_fast = (t / n * 1e9 for t in median_seconds([ref, fast], x, reps, warmup=2, blocks=5))
+            print(f"| {name} | {t_ref:.1f} | {t_fast:.1f} | {t_ref / t_fast:.2f}x |", flush=True)
 
 
 if __name__ == "__main__":

@@ -71,7 +71,8 @@ class BatchFitResult:
                  f"({self.fits_per_second:.1f} fits/s), compile {self.timings['compile_s']:.2f} s"]
         for k in self.free:
             v = self.params[k]
-            lines.append(f"{k:>8}: median {np.median(v):.6g}, spread (IQR) {np.subtract(*np.percentile(v, [75, 25])):.3g}")
+            iqr = np.subtract(*np.percentile(v, [75, 25]))
+            lines.append(f"{k:>8}: median {np.median(v):.6g}, spread (IQR) {iqr:.3g}")
         return "\n".join(lines)
 
 
@@ -86,7 +87,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
               shooting: str = "single", segments: int | None = None, solver: str = "rk4", substeps: int = 1,
               estimate_initial_state: bool | None = None, max_iter: int | None = None,
               options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
-              identifiability_rtol: float = 1e-7, shard: bool | None = None) -> BatchFitResult:
+              identifiability_rtol: float = 1e-7, shard: bool | None = None,
+              fast_math: bool = False) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring."""
     _check_method(method)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
@@ -102,7 +104,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
             problem, _, fixed_v, data, z0 = prepare(
                 system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
                 segments=segments, solver=solver, substeps=substeps,
-                estimate_initial_state=estimate_initial_state, continuity_weight=continuity_weight)
+                estimate_initial_state=estimate_initial_state, continuity_weight=continuity_weight,
+                fast_math=fast_math)
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None
         if probs and problem != probs[0]:

@@ -77,7 +77,7 @@ class Experiment:
         if bad.size:
             i = int(bad[0]) + 1
             raise ValueError(
-                f"t must be strictly increasing: row {i} has t={t[i]!r} <= t[{i - 1}]={t[i - 1]!r}; "
+                f"t must be strictly increasing: row {i} has t={float(t[i])!r} <= t[{i - 1}]={float(t[i - 1])!r}; "
                 "sort the rows and drop duplicate time stamps"
             )
         if not self.observations:

@@ -57,10 +57,10 @@ METHODS = ("lm", "gd", "adam")
 DEFAULT_MAX_ITER = {"lm": 100, "gd": 5000, "adam": 3000}
 
 
-def _optimizer(method: str, options: tuple):
+def _optimizer(method: str, options: tuple, residual_size: int | None = None):
     opts = dict(options)
     if method == "lm":
-        return levenberg_marquardt(**opts)
+        return levenberg_marquardt(residual_shape=(residual_size,) if residual_size else None, **opts)
     if method == "gd":
         return gradient_descent(**opts)
     if method == "adam":
@@ -161,7 +161,7 @@ def _as_experiments(data) -> list[Experiment]:
 
 
 def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bounds, shooting, segments,
-            solver, substeps, estimate_initial_state, continuity_weight):
+            solver, substeps, estimate_initial_state, continuity_weight, fast_math=False):
     """Validate and build ``(problem, spec values, per-experiment arrays, z0)``."""
     if solver not in ("rk4", "dopri5", "midpoint"):
         raise ValueError(f"unknown solver {solver!r}; choose rk4, dopri5 or midpoint")
@@ -207,7 +207,7 @@ def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bo
                 starts.append(initial_state_guess(a, system.n, at))
         z_nuis.extend(starts)
     problem = Problem(system, spec, tuple(layouts), solver, int(substeps), kinds.pop(),
-                      float(continuity_weight))
+                      float(continuity_weight), bool(fast_math))
     z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])
     data = tuple({k: jnp.asarray(v) for k, v in d.items()} for d in arrays)
     return problem, guess_v, fixed_v, data, jnp.asarray(z0)
@@ -230,7 +230,7 @@ def _ms_to_ss(problem: Problem, z):
 def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
            known_noise: bool, progress: bool, z0, data, fixed):
     """Trace-level fit: optimisation, polish, analysis. Returns a dict of arrays."""
-    opt = _optimizer(method, options)
+    opt = _optimizer(method, options, problem.residual_size())
     out: dict[str, Any] = {}
     multiple = any(e.n_segments > 1 for e in problem.experiments)
     fun = make_residual(problem, data, fixed)
@@ -246,7 +246,8 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         fun = make_residual(ss, data, fixed)
         z_ss = _ms_to_ss(problem, res.z)
         if polish:
-            res = minimize(levenberg_marquardt(), fun, z_ss, max_iter=DEFAULT_MAX_ITER["lm"])
+            res = minimize(levenberg_marquardt(residual_shape=(ss.residual_size(),)), fun, z_ss,
+                           max_iter=DEFAULT_MAX_ITER["lm"])
         else:
             res = res._replace(z=z_ss)
         problem = ss
@@ -391,14 +392,14 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
         solver: str = "rk4", substeps: int = 1, estimate_initial_state: bool | None = None,
         max_iter: int | None = None, options: Mapping[str, Any] | None = None, polish: bool = True,
         continuity_weight: float = 10.0, identifiability_rtol: float = 1e-7,
-        progress: bool = False) -> FitResult:
+        progress: bool = False, fast_math: bool = False) -> FitResult:
     """Fit the free parameters of ``system`` to ``data``; see the module docstring."""
     _check_method(method)
     exps = _as_experiments(data)
     problem, guess_v, fixed_v, arrays, z0 = prepare(
         system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
         segments=segments, solver=solver, substeps=substeps, estimate_initial_state=estimate_initial_state,
-        continuity_weight=continuity_weight)
+        continuity_weight=continuity_weight, fast_math=fast_math)
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
     opts = tuple(sorted((options or {}).items()))
@@ -419,7 +420,8 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
                 "segments": [e.n_segments for e in problem.experiments], "max_iter": max_iter,
                 "options": dict(opts), "estimate_initial_state": [not e.x0_known for e in problem.experiments],
                 "transforms": dict(zip(problem.spec.free, problem.spec.transforms, strict=True)),
-                "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise}
+                "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise,
+                "fast_math": bool(fast_math)}
     timings = {"compile_s": t1 - t0, "run_s": t2 - t1}
     return package(problem, raw, fixed_v, exps, settings, timings)
 

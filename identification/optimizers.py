@@ -115,8 +115,9 @@ class LMState(NamedTuple):
     reason: jax.Array
 
 
-def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-14,
-                        xtol: float = 1e-10, max_damping: float = 1e16) -> Optimizer:
+def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-8, ftol: float = 1e-10,
+                        xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
+                        residual_shape: tuple[int, ...] | None = None) -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
 
     Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
@@ -124,7 +125,7 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
     """
 
     def init(fun, z0):
-        r = jax.eval_shape(fun, z0)
+        r = jax.ShapeDtypeStruct(residual_shape, z0.dtype) if residual_shape else jax.eval_shape(fun, z0)
         nan = jnp.asarray(jnp.nan, z0.dtype)
         return LMState(z0, jnp.full(r.shape, jnp.nan, z0.dtype), jnp.full(r.shape + z0.shape, jnp.nan, z0.dtype),
                        jnp.asarray(jnp.inf, z0.dtype), z0, nan, jnp.asarray(damping, z0.dtype),
@@ -140,7 +141,7 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         rho = jnp.where(ok & (s.pred > 0), actual / jnp.where(s.pred > 0, s.pred, 1.0), -1.0)
         accept = ok & (first | (rho > 1e-4))
         lam = jnp.where(first, s.damping,
-                        jnp.where(accept, s.damping * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                        jnp.where(accept, s.damping * jnp.maximum(min_decrease, 1.0 - (2.0 * rho - 1.0) ** 3),
                                   s.damping * s.nu))
         nu = jnp.where(accept | first, 2.0, 2.0 * s.nu)
         pick = lambda a, b: jnp.where(accept, a, b)
@@ -272,8 +273,8 @@ class AdamState(NamedTuple):
     reason: jax.Array
 
 
-def adam(*, learning_rate: float = 0.05, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-12,
-         decay_steps: float = 150.0, gtol: float = 1e-12, xtol: float = 1e-13) -> Optimizer:
+def adam(*, learning_rate: float = 0.1, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-12,
+         decay_steps: float = 400.0, gtol: float = 1e-12, xtol: float = 1e-13) -> Optimizer:
     """Adam with bias correction and learning rate ``lr·2^(-k/decay_steps)``; keeps the best iterate."""
 
     def init(fun, z0):

@@ -55,6 +55,7 @@ class Problem:
     substeps: int = 1
     input_kind: str = "linear"
     continuity_weight: float = 10.0
+    fast_math: bool = False
 
     @property
     def n_state(self) -> int:
@@ -71,10 +72,21 @@ class Problem:
     def n_z(self) -> int:
         return self.spec.n_free + sum(self.nuisance_sizes())
 
+    def residual_size(self) -> int:
+        """Length of the residual vector (static)."""
+        m = 0
+        for e in self.experiments:
+            k = len(e.obs_index)
+            if e.n_segments == 1:
+                m += e.n_samples * k
+            else:
+                m += e.n_segments * (e.segment_length + 1) * k + (e.n_segments - 1) * self.n_state
+        return m
+
     def single_shooting(self) -> Problem:
         exps = tuple(ExperimentLayout(e.obs_index, e.x0_known, e.n_samples) for e in self.experiments)
         return Problem(self.system, self.spec, exps, self.solver, self.substeps, self.input_kind,
-                       self.continuity_weight)
+                       self.continuity_weight, self.fast_math)
 
 
 def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
@@ -88,7 +100,7 @@ def state_trajectory(problem: Problem, params, x0, d):
     n = problem.system.n
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
     tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
-                       substeps=problem.substeps)
+                       substeps=problem.substeps, fast_math=problem.fast_math)
     return jnp.concatenate([tr.q, tr.qd], axis=1)
 
 
@@ -114,7 +126,7 @@ def _segments(problem: Problem, e: ExperimentLayout, d, params, starts):
     def one(x0, ts, us):
         sig = jaxlag.Signal(ts, us, kind=problem.input_kind)
         tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts, sig, solver=problem.solver,
-                           substeps=problem.substeps)
+                           substeps=problem.substeps, fast_math=problem.fast_math)
         return jnp.concatenate([tr.q, tr.qd], axis=1)
 
     X = jax.vmap(one)(starts, t_pad[idx], u_pad[idx])

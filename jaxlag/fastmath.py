@@ -2,35 +2,50 @@
 
 Why
 ---
-XLA's CPU backend evaluates float64 ``sin``/``cos`` one element at a time (about 15-30 ns per
-element on the 2-core machines this project runs on), which dominates the cost of simulating a
-mechanical system whose equations of motion are full of ``sin(q)``/``cos(q)``. The functions here are
-written only with element-wise arithmetic, comparisons and ``select`` (no gathers, no ``lax.cond``,
-no integer tables), so XLA fuses them with their neighbours and vectorises them (see
-``benchmarks/fastmath.py`` for the measured speed-up).
+XLA's CPU backend evaluates float64 ``sin``/``cos`` element by element through a scalar routine
+(about 15 ns per element and function on the 2-core machines this project runs on), which dominates
+batched simulations of mechanisms whose equations of motion are full of ``sin(q)``/``cos(q)``. The
+functions here use only element-wise arithmetic, comparisons and ``select`` (no gathers, no
+``lax.cond``, no integer tables), so XLA vectorises them.
+
+Performance (measured on this project's 2-core x86 machines; ``benchmarks/fastmath.py``)
+------------------------------------------------------------------------------------------
+* Large arrays: ``sincos`` about 5 ns per element against about 30 ns for ``jnp.sin`` + ``jnp.cos``
+  (5-6x); ``sin`` alone about 3 ns against 15 ns.
+* Whole simulations (:func:`jaxlag.trace.fast_math` on a double pendulum Lagrangian, RK4, 2000
+  steps): 1.7x faster for a ``vmap``-ed batch of 64 trajectories, but about 1.5x *slower* for a
+  single trajectory, where every ``sin`` is a scalar: the ~30 ns latency of this dependent chain
+  and the extra XLA fusions it creates cost more than XLA's scalar routine. Compilation takes about
+  3x longer. Use it for batched work.
 
 Algorithm
 ---------
 * Range reduction by pi/2, Cody-Waite style with the four-part split of fdlibm's
   ``__ieee754_rem_pio2``: ``n = round(x * 2/pi)``, then ``x - n*P1 - n*P2 - n*P3 - n*P3t`` with
   ``P1, P2, P3`` holding 33 bits of pi/2 each (so the products ``n*Pi`` are exact while
-  ``|n| < 2**20``) and ``P3t`` the next 53 bits. The subtractions use exact TwoSum steps and keep
-  the reduced argument as an unevaluated double-double ``r_hi + r_lo`` with ~150 bits of pi/2,
-  enough for the worst cancellation near multiples of pi/2 in this range.
+  ``|n| < 2**20``) and ``P3t`` the next 53 bits. The subtractions are exact Fast2Sum steps (see
+  :func:`_reduce` for why they are exact here) and keep the reduced argument as an unevaluated
+  double-double ``r_hi + r_lo`` with ~150 bits of pi/2, enough for the worst cancellation next to
+  multiples of pi/2 in this range. No step relies on FMA contraction, but none is hurt by it.
 * On ``[-pi/4, pi/4]`` the minimax polynomials of fdlibm/FreeBSD ``__kernel_sin`` (degree 13) and
   ``__kernel_cos`` (degree 14), including their first-order correction for ``r_lo``.
-* The quadrant ``n mod 4`` is computed in floating point and applied with ``jnp.where`` (swap
-  sin/cos on odd quadrants, negate on quadrants 2 and 3).
+* The quadrant ``n mod 4`` is computed in floating point; sin/cos are swapped with ``jnp.where`` on
+  odd quadrants and the sign is applied by an exact *division* by ``+-1``. The division is a
+  deliberate fusion barrier: XLA duplicates chains of cheap element-wise ops into every consumer
+  fusion (each broadcast, concatenate and derivative term that reads ``sin(q)``), which made whole
+  simulations 3-5x slower than with ``jnp.sin``; ending the chain with an op XLA classes as
+  expensive stops that, at no measurable cost on arrays.
 
 Accuracy (float64)
 ------------------
 * ``|x| <= FAST_MAX = 2**20 * pi/2`` (about 1.647e6): max error below 1 ulp (measured against
   mpmath; see ``tests/test_fastmath.py``), including arguments next to multiples of pi/2, where the
   result is tiny and a naive reduction loses every digit.
-* ``FAST_MAX < |x| < NAN_FROM = 2**53`` (about 9e15): degraded. The products ``n*Pi`` are no longer
-  exact and the absolute error grows like ``|x| * 2**-52`` (about 2e-8 at ``|x| = 1e8``, 2e-3 at
-  1e13); results are clamped to ``[-1, 1]``.
-* ``|x| >= 2**53``: nan (every such double is an even integer; nothing of the phase is left).
+* ``FAST_MAX < |x| < NAN_FROM = 2**50`` (about 1.1e15): degraded, results within ``[-1, 1]``. The
+  products ``n*Pi`` are no longer exact; the guaranteed absolute error is ``~|x| * 2**-53``. Where
+  XLA/LLVM contract ``x - n*P1`` into an FMA (x86 with FMA, as on this project's machines) it is
+  much smaller: measured ``<= 1.2e-16`` up to 1e10, ``3e-14`` up to 1e13, ``4e-12`` up to 2**50.
+* ``|x| >= 2**50``: nan (the error would reach ~0.06; at 2**53 no phase information is left).
   Use ``jnp.sin``/``jnp.cos`` if you need these arguments. (A ``jnp.where`` fallback to ``jnp.sin``
   is deliberately *not* built in: ``where`` evaluates both branches, so it would cost as much as the
   slow ``jnp.sin`` it is meant to replace.)
@@ -81,8 +96,10 @@ _PIO2_3T = float.fromhex("0x1.b839a252049c1p-104")  # pi/2 - (P1 + P2 + P3), rou
 #: Largest ``|x|`` for which the reduction is exact and the error below 1 ulp.
 FAST_MAX = float((2**20) * (math.pi / 2))
 
-#: From this ``|x|`` (2**53) on, every double is an even integer and the results are nan.
-NAN_FROM = _NAN_FROM = 2.0**53
+#: From this ``|x|`` (2**50, about 1.13e15) on the results are nan: the absolute error of the
+#: reduction would reach ~0.06 (at 2**53 every double is an even integer and no phase is left).
+#: Below it the reduced argument stays within ~0.86 of 0, where the kernels stay within [-1, 1].
+NAN_FROM = _NAN_FROM = 2.0**50
 
 _TINY = 2.0**-26  # |x| below this, sin(x) rounds to x
 
@@ -102,25 +119,29 @@ _C5 = 2.08757232129817482790e-09
 _C6 = -1.13596475577881948265e-11
 
 
-def _two_sum(a, b):
-    """Exact ``a + b = s + e`` (Knuth's TwoSum; branch-free, valid for any magnitudes)."""
+def _fast_two_sum(a, b):
+    """``a + b = s + e`` exactly when ``exponent(a) >= exponent(b)`` or ``a + b`` is exact (Dekker)."""
     s = a + b
-    bb = s - a
-    e = (a - (s - bb)) + (b - bb)
+    e = b - (s - a)
     return s, e
 
 
 def _reduce(x):
-    """``x = n*pi/2 + (r_hi + r_lo)`` with ``|r_hi + r_lo| <~ pi/4``; returns (n, r_hi, r_lo)."""
-    # ``+ 0.0`` turns a -0.0 multiple into +0.0 so that ``x - 0*P1`` keeps the sign of x = -0.0.
-    n = jnp.round(x * _INV_PIO2) + 0.0
-    a = x - n * _PIO2_1  # exact (Sterbenz) while |n| < 2**20
-    s, e1 = _two_sum(a, -(n * _PIO2_2))  # n*P2 exact
-    s, e2 = _two_sum(s, -(n * _PIO2_3))  # n*P3 exact
-    t = (e1 + e2) - n * _PIO2_3T
-    r_hi = s + t  # Fast2Sum: |s| >= |t|
-    r_lo = t - (r_hi - s)
-    return n, r_hi, r_lo
+    """``x = n*pi/2 + (r_hi + r_lo)`` with ``|r_hi + r_lo| <~ pi/4``; returns (n, r_hi, r_lo).
+
+    Exactness for ``|n| < 2**20``: ``n*P1``, ``n*P2``, ``n*P3`` are exact (33-bit constants), and
+    ``a = x - n*P1`` is exact (Sterbenz). The two Fast2Sum steps are exact: either the larger operand
+    comes first, or the difference is exactly representable (both operands lie on the grid
+    ``2**-65 Z`` resp. ``2**-96 Z`` and the difference is below ``2**53`` grid units); see
+    ``tests/test_fastmath.py`` for the adversarial arguments (nearest doubles to ``k*pi/2``). The
+    tail ``t`` is far below ``ulp(s)``, so the last step is a plain Fast2Sum.
+    """
+    n = jnp.round(x * _INV_PIO2)  # (x = -0.0 gives r = +0.0; sin's tiny-argument branch fixes it)
+    a = x - n * _PIO2_1
+    s, e1 = _fast_two_sum(a, -(n * _PIO2_2))
+    s, e2 = _fast_two_sum(s, -(n * _PIO2_3))
+    t = (e1 - n * _PIO2_3T) + e2  # e1 - n*P3t is off the critical path
+    return (n, *_fast_two_sum(s, t))
 
 
 def _kernel_sin(x, y):
@@ -149,19 +170,19 @@ def _sincos_impl(x):
     kc = _kernel_cos(r_hi, r_lo)
     q = n - 4.0 * jnp.floor(n * 0.25)  # n mod 4 in {0, 1, 2, 3}, exact in floating point
     odd = (q == 1.0) | (q == 3.0)
-    s = jnp.where(odd, kc, ks)
-    c = jnp.where(odd, ks, kc)
-    s = jnp.where(q >= 2.0, -s, s)
-    c = jnp.where((q == 1.0) | (q == 2.0), -c, c)
-    # beyond FAST_MAX the reduction degrades: keep the results in range (a no-op below FAST_MAX),
-    # and give up (nan) where not even the integer part of x/(pi/2) is representable
-    s = jnp.clip(s, -1.0, 1.0)
-    c = jnp.clip(c, -1.0, 1.0)
+    # Quadrant signs, and nan where the phase is lost (|x| >= 2**50), applied by a *division* by
+    # +-1 (or nan), which is exact. The division is deliberate: it ends the chain with an operation
+    # that XLA classes as expensive, so XLA's fusion passes do not duplicate the whole ~60-op chain
+    # into every consumer (a broadcast, a concatenate, each user of a derivative term), which they
+    # do for chains of cheap ops and which made whole simulations several times slower.
     hopeless = jnp.abs(x) >= _NAN_FROM
-    s = jnp.where(hopeless, jnp.nan, s)
-    c = jnp.where(hopeless, jnp.nan, c)
-    # tiny (and +-0, subnormal) arguments: sin x = x, correctly rounded and sign-preserving
-    # (cos needs no special case: the kernel returns 1 for them)
+    sign_s = jnp.where(hopeless, jnp.nan, jnp.where(q >= 2.0, -1.0, 1.0))
+    sign_c = jnp.where(hopeless, jnp.nan, jnp.where((q == 1.0) | (q == 2.0), -1.0, 1.0))
+    s = jnp.where(odd, kc, ks) / sign_s
+    c = jnp.where(odd, ks, kc) / sign_c
+    # tiny (and +-0, subnormal) arguments: sin x = x, correctly rounded and sign-preserving. This
+    # comes after the division, which XLA's CPU runtime would flush to zero for subnormals; a
+    # trailing select is cheap to duplicate. (cos needs no special case: the kernel gives 1.)
     s = jnp.where(jnp.abs(x) < _TINY, x, s)
     return s, c
 

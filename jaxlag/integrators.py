@@ -55,11 +55,22 @@ def rk4_step(field, t, y, h, u=None):
 
 
 def rk4_advance(field, t0, t1, y, substeps: int, U=None):
-    """``substeps`` equal RK4 steps from ``t0`` to ``t1``; ``U[k]`` holds substep ``k``'s stage inputs."""
+    """``substeps`` equal RK4 steps from ``t0`` to ``t1``.
+
+    ``U`` is a flat vector ``(substeps * 3 * m,)`` of stage inputs (start, midpoint, end of each substep).
+    A flat row layout matters: measured, slicing a ``(3, m)`` block out of a 3-D table inside the
+    time loop made the loop 8x slower than static slices of one flat row.
+    """
     h = (t1 - t0) / substeps
 
     def stage_inputs(k):
-        return None if U is None else (U[k, 0], U[k, 1], U[k, 2])
+        if U is None:
+            return None
+        m = U.shape[0] // (3 * substeps)
+        base = 3 * m * k
+        if isinstance(k, int):
+            return U[base:base + m], U[base + m:base + 2 * m], U[base + 2 * m:base + 3 * m]
+        return tuple(jax.lax.dynamic_slice(U, (base + j * m,), (m,)) for j in range(3))
 
     if substeps <= 4:
         for k in range(substeps):
@@ -142,7 +153,9 @@ def dopri5_advance(field, t0, t1, y, carry: AdaptiveCarry, *, rtol, atol, max_su
         h_eff = jnp.where(last, remaining, h)
         y_new, err = dopri5_step(field, t, y, h_eff)
         scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y_new))
-        err_norm = jnp.sqrt(jnp.mean((err / scale) ** 2))
+        ms = jnp.mean((err / scale) ** 2)
+        # a masked (finished) step has err = 0: keep sqrt's derivative finite there
+        err_norm = jnp.where(ms > 0, jnp.sqrt(jnp.where(ms > 0, ms, 1.0)), 0.0)
         finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(err_norm)
         accept = finite & (err_norm <= 1.0)
         factor = jnp.where(finite, jnp.clip(0.9 * jnp.maximum(err_norm, 1e-10) ** -0.2, 0.2, 5.0), 0.2)
@@ -178,7 +191,14 @@ def midpoint_advance(system, params, rhs_q, t0, t1, z, substeps: int, iterations
     def step(k, z_):
         t = t0 + k * h
         tm = t + 0.5 * h
-        u0, um = (None, None) if U is None else (U[k, 0], U[k, 1])
+        if U is None:
+            u0 = um = None
+        else:
+            m = U.shape[0] // (3 * substeps)
+            if isinstance(k, int):
+                u0, um = U[3 * m * k:3 * m * k + m], U[3 * m * k + m:3 * m * k + 2 * m]
+            else:
+                u0, um = (jax.lax.dynamic_slice(U, (3 * m * k + j * m,), (m,)) for j in range(2))
         z1 = z_ + h * rhs_q(t, z_, u0)
         for _ in range(iterations):
             z1 = z_ + h * rhs_q(tm, 0.5 * (z_ + z1), um)

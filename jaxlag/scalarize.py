@@ -17,9 +17,10 @@ re-evaluates the jaxpr with every array value held as a NumPy *object array of J
   ``concatenate``, ``pad``, ``rev``, ``split``, ``stack``/``unstack``, ``iota``) become free NumPy
   index bookkeeping — no operation at all in the output program;
 * ``dot_general`` and reductions become explicit sums of scalar products;
-* nested ``jit``/``closed_call``/``custom_jvp_call``/``custom_vjp_call`` bodies are inlined;
-* anything else (``scan``, ``cond``, ``while``, gathers with traced indices, ...) falls back to the
-  original primitive on re-assembled arrays, so the result is always correct.
+* nested ``jit``/``closed_call``/``checkpoint`` bodies are inlined;
+* anything else (``scan``, ``cond``, ``while``, gathers with traced indices, and ``custom_jvp_call`` /
+  ``custom_vjp_call``, whose custom derivative rules must be kept) falls back to the original
+  primitive on re-assembled arrays, so the result and its derivatives are always correct.
 
 The output program is mathematically identical (same primitives, same order of scalar operations up
 to the summation order of small dot products) and is itself jit-, vmap-, grad- and jacfwd-able. Under
@@ -48,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.extend import core as jcore
 
-__all__ = ["scalarize", "ELEMENTWISE"]
+__all__ = ["scalarize", "scalarize_objects", "ELEMENTWISE", "FAST_TRIG"]
 
 ELEMENTWISE = frozenset("""
 abs acos acosh add add_any and asin asinh atan atan2 atanh cbrt ceil clamp convert_element_type copy cos cosh
@@ -56,8 +57,9 @@ div eq exp exp2 expm1 floor ge gt integer_pow is_finite le log log1p logistic lt
 or pow rem round rsqrt select_n sign sin sinh sqrt square sub tan tanh xor erf erfc erf_inv lgamma digamma
 """.split())
 
-_CALLS = ("pjit", "jit", "closed_call", "core_call", "remat", "checkpoint", "custom_jvp_call", "custom_vjp_call",
-          "custom_vjp_call_jaxpr", "custom_lin")
+# Calls whose bodies are inlined. custom_jvp_call / custom_vjp_call are deliberately NOT inlined: their
+# custom derivative rules must survive (jnp.sinc, relu at 0, ...), so they take the exact fallback.
+_CALLS = ("pjit", "jit", "closed_call", "core_call", "remat", "remat2", "checkpoint")
 
 
 def _obj(x) -> np.ndarray:
@@ -340,6 +342,23 @@ def _eval(jaxpr, consts, args, rules):
     return [read(v) for v in jaxpr.outvars]
 
 
+def _fast_sin(x, **_):
+    from . import fastmath
+
+    return fastmath.sin(x)
+
+
+def _fast_cos(x, **_):
+    from . import fastmath
+
+    return fastmath.cos(x)
+
+
+#: Rules replacing float64 sin/cos by :mod:`jaxlag.fastmath` (≤ 1 ulp, vectorisable). Measured: faster
+#: for batched simulations (vmap), slower for a single trajectory, where each call is a scalar.
+FAST_TRIG = {"sin": _fast_sin, "cos": _fast_cos}
+
+
 def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Callable:
     """Return a function equal to ``fun`` whose program is scalar element-wise arithmetic."""
     rules = dict(rules or {})
@@ -353,5 +372,35 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Cal
         leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
         return jax.tree_util.tree_unflatten(
             out_tree, [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)])
+
+    return wrapped
+
+
+def scalarize_objects(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Callable:
+    """Like :func:`scalarize`, but arguments and results are NumPy object arrays of JAX scalars.
+
+    Leaves given as object arrays are used as they are (no slicing); other leaves are split into
+    scalars. Results are returned as object arrays, so a caller that keeps its state as scalars (an
+    integrator carrying a tuple of state components) never stacks or slices.
+    """
+    rules = dict(rules or {})
+
+    def aval(x):
+        if isinstance(x, np.ndarray) and x.dtype == object:
+            el = next((e for e in x.ravel() if not _is_const(e)), None)
+            dt = el.dtype if el is not None else jnp.result_type(float)
+            return jax.ShapeDtypeStruct(x.shape, dt)
+        x = jnp.asarray(x)
+        return jax.ShapeDtypeStruct(x.shape, x.dtype)
+
+    def wrapped(*args):
+        flat, tree = jax.tree_util.tree_flatten(args)
+        avals = [aval(x) for x in flat]
+        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
+                                           return_shape=True)(*avals)
+        ins = [x if isinstance(x, np.ndarray) and x.dtype == object else _obj(jnp.asarray(x)) for x in flat]
+        outs = _eval(closed.jaxpr, closed.consts, ins, rules)
+        _, out_tree = jax.tree_util.tree_flatten(out_shape)
+        return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return wrapped

@@ -116,7 +116,8 @@ def _validate(ts: np.ndarray, values: np.ndarray) -> None:
     if bad.size:
         i = bad[0] + 1
         raise ValueError(
-            f"Signal times must be strictly increasing; ts[{i}] = {ts[i]!r} <= ts[{i - 1}] = {ts[i - 1]!r}. "
+            f"Signal times must be strictly increasing; ts[{i}] = {float(ts[i])!r} <= "
+            f"ts[{i - 1}] = {float(ts[i - 1])!r}. "
             "Sort the samples and drop duplicates."
         )
 

@@ -13,6 +13,9 @@ Solvers: ``"rk4"`` (default, ``substeps`` fixed steps per interval), ``"dopri5"`
 ``rtol``/``atol``, at most ``max_substeps`` attempts per interval), ``"midpoint"`` (symplectic
 implicit midpoint, ``substeps`` per interval, ``iterations`` fixed-point sweeps).
 
+``fast_math=True`` evaluates float64 sin/cos with :mod:`jaxlag.fastmath` (≤ 1 ulp, vectorisable):
+faster for batches under ``vmap``, slower for one trajectory (measured; see ``benchmarks/``).
+
 Status
 ------
 ``Trajectory.status`` is an int code (see :data:`RESULTS`): ``0`` success, ``1`` the state became
@@ -45,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import integrators as _int
-from .scalarize import scalarize
+from .scalarize import FAST_TRIG, scalarize
 from .signals import Signal, as_input_fn
 
 __all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
@@ -107,7 +110,8 @@ def _validate(system, params, q0, qd0, ts, inputs):
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise ValueError(f"ts must be strictly increasing; ts[{i}] = {t[i]!r} <= ts[{i - 1}] = {t[i - 1]!r}")
+        raise ValueError(f"ts must be strictly increasing; ts[{i}] = {float(t[i])!r} <= "
+                         f"ts[{i - 1}] = {float(t[i - 1])!r}")
     system.check_params(params)
     if isinstance(params, dict):
         for k, v in params.items():
@@ -122,7 +126,7 @@ def _validate(system, params, q0, qd0, ts, inputs):
 
 def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, *, solver: str = "rk4",
              substeps: int = 1, rtol: float = 1e-8, atol: float = 1e-10, max_substeps: int = 64,
-             loop: str = "while", iterations: int = 6, throw: bool = False) -> Trajectory:
+             loop: str = "while", iterations: int = 6, fast_math: bool = False, throw: bool = False) -> Trajectory:
     """Integrate ``system`` from ``(q0, qd0)`` and return the trajectory at the times ``ts``.
 
     ``inputs`` may be ``None`` (zero inputs), a :class:`~jaxlag.Signal`, an array of samples of shape
@@ -147,7 +151,7 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
     sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
     fn = None if sig is not None or inputs is None else inputs
     traj = _simulate_jit(system, solver, int(substeps), float(rtol), float(atol), int(max_substeps), loop,
-                         int(iterations), fn, params, jnp.asarray(q0, jnp.float64),
+                         int(iterations), bool(fast_math), fn, params, jnp.asarray(q0, jnp.float64),
                          jnp.asarray(qd0, jnp.float64), ts_, sig)
     if not traced and int(traj.status) != 0:
         msg = f"simulate: {traj.message}"
@@ -157,20 +161,22 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
     return traj
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 5, 6, 7, 8))
-def _simulate_jit(system, solver, substeps, rtol, atol, max_substeps, loop, iterations, input_callable,
+@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 5, 6, 7, 8, 9))
+def _simulate_jit(system, solver, substeps, rtol, atol, max_substeps, loop, iterations, fast_math, input_callable,
                   params, q0, qd0, ts, signal):
     return simulate_core(system, params, q0, qd0, ts, signal if input_callable is None else input_callable,
                          solver=solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps,
-                         loop=loop, iterations=iterations)
+                         loop=loop, iterations=iterations, fast_math=fast_math)
 
 
 def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
-                  atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True) -> Trajectory:
+                  atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
+                  fast_math: bool = False) -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code."""
     n = system.n
     u_fn = as_input_fn(inputs, system.n_inputs)
-    rhs = scalarize(system.rhs) if scalar else system.rhs
+    rules = FAST_TRIG if fast_math else None
+    rhs = scalarize(system.rhs, rules) if scalar else system.rhs
     y0 = jnp.concatenate([q0, qd0])
     intervals = (ts[:-1], ts[1:])
     stats: dict[str, Any] = {}
@@ -180,7 +186,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
         # every stage input of a fixed-step solver is known in advance: evaluate them all at once,
         # vectorised, so the time loop does no interpolation search
         t_st, t_ref = _int.stage_times(ts, substeps)
-        U = jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(t_st.shape + (system.n_inputs,))
+        U = jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(ts.shape[0] - 1, -1)
 
     if solver == "rk4":
         field = lambda t, y, u: rhs(t, y, params, u)
@@ -210,7 +216,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
         status = jnp.where(ac.exhausted, 2, status)
     elif solver == "midpoint":
         cf = _int.canonical_field(system)
-        cf = scalarize(cf) if scalar else cf
+        cf = scalarize(cf, rules) if scalar else cf
         rhs_q = lambda t, z, u: cf(t, z, params, u)
         z0 = _int.to_canonical(system, params, y0)
 

@@ -138,9 +138,9 @@ def eval_jaxpr_with(jaxpr: Jaxpr | ClosedJaxpr, consts, args, rules: Mapping | N
     def read(v):
         return v.val if isinstance(v, Literal) else env[v]
 
-    for v, x in zip(jaxpr.constvars, consts):
+    for v, x in zip(jaxpr.constvars, consts, strict=True):
         env[v] = x
-    for v, x in zip(jaxpr.invars, args):
+    for v, x in zip(jaxpr.invars, args, strict=True):
         env[v] = x
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
@@ -157,7 +157,7 @@ def eval_jaxpr_with(jaxpr: Jaxpr | ClosedJaxpr, consts, args, rules: Mapping | N
             if len(out) != len(eqn.outvars):
                 raise TypeError(f"rule for {eqn.primitive.name} returned {len(out)} values, "
                                 f"expected {len(eqn.outvars)}")
-            for v, x in zip(eqn.outvars, out):
+            for v, x in zip(eqn.outvars, out, strict=True):
                 env[v] = x  # DropVars are written too, harmlessly
         else:
             env[eqn.outvars[0]] = out
@@ -178,12 +178,12 @@ def _trace_flat(fn: Callable, args) -> tuple[ClosedJaxpr, list, Callable]:
     float0 outputs (symbolic-zero tangents of integer values, constant by construction).
     """
     is_dyn = [not _is_float0(a) for a in args]
-    dyn = [a for a, d in zip(args, is_dyn) if d]
+    dyn = [a for a, d in zip(args, is_dyn, strict=True) if d]
     out_info: dict = {}
 
     def flat_fn(*dyn_args):
         it = iter(dyn_args)
-        full = [next(it) if d else a for a, d in zip(args, is_dyn)]
+        full = [next(it) if d else a for a, d in zip(args, is_dyn, strict=True)]
         outs = list(fn(*full))
         out_info["float0"] = [o if _is_float0(o) else None for o in outs]
         return [o for o in outs if not _is_float0(o)]
@@ -412,12 +412,12 @@ def transform(fn: Callable, rules: Mapping, *, static_argnums: int | tuple[int, 
         dyn_args = [a for i, a in enumerate(args) if i not in static_pos]
         leaves, treedef = jax.tree_util.tree_flatten((dyn_args, kwargs))
         is_dyn = [_is_traceable_leaf(x) for x in leaves]
-        dyn_leaves = [x for x, d in zip(leaves, is_dyn) if d]
+        dyn_leaves = [x for x, d in zip(leaves, is_dyn, strict=True) if d]
         out_tree: list = []
 
         def flat_fn(*dyn):
             it = iter(dyn)
-            full = [next(it) if d else x for x, d in zip(leaves, is_dyn)]
+            full = [next(it) if d else x for x, d in zip(leaves, is_dyn, strict=True)]
             dargs, kw = jax.tree_util.tree_unflatten(treedef, full)
             dit = iter(dargs)
             call_args = [args[i] if i in static_pos else next(dit) for i in range(nargs)]

@@ -18,8 +18,9 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
-import jaxlag  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
+
+import jaxlag  # noqa: E402
 
 PARAM_NAMES = ("m1", "m2", "k", "b", "l", "g")
 
@@ -130,6 +131,12 @@ def smooth_ivp(fun, ts, y0, rtol=1e-12, atol=1e-12, method="DOP853"):
 def cart():
     """The flagship model, shared by every module so jit caches keyed on the system are reused."""
     return jaxlag.models.cart_pendulum()
+
+
+@pytest.fixture(scope="session")
+def pend():
+    """The damped pendulum (1 DOF), shared across modules for the same reason as ``cart``."""
+    return jaxlag.models.damped_pendulum()
 
 
 @pytest.fixture(scope="session")

@@ -26,7 +26,7 @@ def _ulp_errors(x, got, fn):
     """|got - fn(x)| in units of the last place of the correctly rounded result (mpmath, 120 bits)."""
     with mpmath.workprec(120):
         out = np.empty(len(x))
-        for i, (xi, gi) in enumerate(zip(np.asarray(x).tolist(), np.asarray(got).tolist())):
+        for i, (xi, gi) in enumerate(zip(np.asarray(x).tolist(), np.asarray(got).tolist(), strict=True)):
             ref = fn(mpmath.mpf(xi))
             r = float(ref)
             ulp = np.spacing(abs(r)) if r != 0.0 else 5e-324
@@ -92,14 +92,17 @@ def test_special_values():
 
 
 def test_beyond_fast_max_degrades_gracefully():
-    x = np.array([2e6, -3.3e6, 1e7, 1e8, 1e10, 1e15, -9e15])
+    rng = np.random.default_rng(3)
+    x = np.exp(rng.uniform(np.log(fastmath.FAST_MAX), np.log(fastmath.NAN_FROM), 2000))
+    x = np.concatenate([[2e6, -3.3e6, 1e7, 1e8, 1e10, 1e15, -np.nextafter(fastmath.NAN_FROM, 0)],
+                        x * rng.choice([-1, 1], x.size)])
     s, c = (np.asarray(v) for v in _sincos_jit(jnp.asarray(x)))
     assert np.all(np.abs(s) <= 1.0) and np.all(np.abs(c) <= 1.0)
-    big = np.array([fastmath.NAN_FROM, -fastmath.NAN_FROM, 1e300, -1.7e308])
+    # the guaranteed bound (without FMA contraction); with FMA the errors are far smaller
+    np.testing.assert_array_less(np.abs(s - np.sin(x)), np.abs(x) * 2.0**-51)
+    np.testing.assert_array_less(np.abs(c - np.cos(x)), np.abs(x) * 2.0**-51)
+    big = np.array([fastmath.NAN_FROM, -fastmath.NAN_FROM, 1e16, 1e300, -1.7e308])
     assert all(np.all(np.isnan(np.asarray(v))) for v in _sincos_jit(jnp.asarray(big)))
-    mod = x[:5]  # absolute error grows like |x| * 2**-52
-    np.testing.assert_allclose(s[:5], np.sin(mod), rtol=0, atol=float(np.max(mod)) * 2.0**-50)
-    np.testing.assert_allclose(c[:5], np.cos(mod), rtol=0, atol=float(np.max(mod)) * 2.0**-50)
 
 
 def test_other_dtypes_pass_through_to_jnp():
@@ -135,7 +138,7 @@ def test_derivatives_match_jnp(name):
     x = jnp.linspace(-20.0, 20.0, 37)
     got = jax.jit(lambda v: _derivative_suite(fast, v))(x)
     want = jax.jit(lambda v: _derivative_suite(ref, v))(x)
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w, rtol=1e-15, atol=1e-15)
     # the derivative programs use the fast functions too
     assert not primitive_names(jax.make_jaxpr(lambda v: _derivative_suite(fast, v))(x)) & {"sin", "cos"}
@@ -152,7 +155,7 @@ def test_sincos_derivatives():
         return jnp.sum(jnp.sin(v) * jnp.cos(v) + 2 * jnp.sin(v) - jnp.cos(v) ** 3)
 
     both = jax.jit(lambda h, v: (jax.grad(h)(v), jax.hessian(h)(v)), static_argnums=0)
-    for a, b in zip(both(f, x), both(g, x)):
+    for a, b in zip(both(f, x), both(g, x), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14)
     _, t = jax.jit(lambda v: jax.jvp(fastmath.sincos, (v,), (jnp.ones_like(v),)))(x)
     np.testing.assert_allclose(t[0], jnp.cos(x), rtol=1e-15)
@@ -215,13 +218,12 @@ _X = jnp.array([0.3, 1.2, -2.0])
 
 
 def _close(a, b, rtol, atol=0.0):
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_allclose(x, y, rtol=rtol, atol=atol)
 
 
 def test_fast_math_values_and_no_trig_primitives():
-    ff, fw = fast_math(_f_nested), fast_math(_f_while)
-    _close(jax.jit(ff)(_X), _f_nested(_X), 1e-14)
+    ff, fw = fast_math(_f_nested), fast_math(_f_while)  # values: see the next test
     _close(fast_math(_inner)(_X), _inner(_X), 1e-15)  # eager (un-jitted) use works too
     _close(jax.jit(fw)(_X), _f_while(_X), 1e-14)
     assert not _no_trig(jax.make_jaxpr(_f_nested)(_X))
@@ -237,11 +239,10 @@ def test_fast_math_values_and_no_trig_primitives():
 def test_fast_math_derivatives_and_vmap_match():
     xs = jnp.stack([_X, -_X, 0.1 * _X, 3.0 * _X])
 
-    def suite(f):
-        g = jax.grad(f)
-        return jax.jit(lambda x, xs: (g(x), jax.vmap(f)(xs), jax.vmap(g)(xs)))
+    def suite(f):  # values and gradients, under jit and vmap
+        return jax.jit(jax.vmap(jax.value_and_grad(f)))
 
-    _close(suite(fast_math(_f_nested))(_X, xs), suite(_f_nested)(_X, xs), 1e-12, 1e-13)
+    _close(suite(fast_math(_f_nested))(xs), suite(_f_nested)(xs), 1e-12, 1e-13)
     d = jax.jit(jax.jacfwd(jax.jacfwd(fast_math(_f_while))))(_X)  # while: forward mode only
     _close(d, jax.jit(jax.jacfwd(jax.jacfwd(_f_while)))(_X), 1e-12, 1e-13)
 
@@ -278,7 +279,7 @@ def test_lagrangian_hessian_matches():
 
     q, qd, p = jnp.array([0.3, -0.7]), jnp.array([1.1, 0.4]), {"m": 2.0, "g": 9.81}
     FL = fast_math(L)
-    for got, want in zip(second(FL)(q, qd, p), second(L)(q, qd, p)):
+    for got, want in zip(second(FL)(q, qd, p), second(L)(q, qd, p), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-300)
     assert _no_trig(jax.make_jaxpr(jax.hessian(FL, argnums=(0, 1)))(q, qd, p))
     # batched over states

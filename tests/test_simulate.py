@@ -1,8 +1,12 @@
 """``jaxlag.simulate`` against scipy (solve_ivp on the hand-written closed form), convergence orders,
 energy behaviour, vmap, derivatives (vs central finite differences), tracing and failure reporting.
 
-Compile time dominates this module, so the time grids and solver options are deliberately shared
-between tests: every distinct (solver, substeps, tolerances, grid length, input kind) is one compile.
+Compile time dominates this module (a cart-pendulum program costs 1-10 s of XLA compile on two cores),
+so the grids and solver options are deliberately shared between tests: each distinct (system, solver,
+substeps, tolerances, number of samples, input kind) is one compile, while parameter values, initial
+states and the sample *times* are runtime data. The convergence-order tests use that: they halve the
+step by changing the spacing of a fixed-length grid (longer horizon, errors read on the first 2 s),
+so they reuse the energy tests' programs instead of compiling four new ones each.
 """
 
 import warnings
@@ -21,8 +25,9 @@ Q0_A, QD0_A = np.array([0.05, 0.2]), np.zeros(2)
 # grid B: free motion, 2 s at 10 Hz (convergence, vmap, derivatives, divergence)
 TS_B = np.linspace(0.0, 2.0, 21)
 Y0_B = np.array([0.1, 1.0, 0.0, 0.5])
-# grid C: 1000 steps at dt = 0.01 / 0.005 (energy)
+# grid C: 1000 RK4 steps (energy; RK4 order) and grid D: 10000 midpoint steps (energy; midpoint order)
 N_C = 1001
+N_D = 10001
 
 
 def _state(traj):
@@ -102,27 +107,28 @@ def _fit(h, errs):
     return fitted, np.log2(errs[:-1] / errs[1:])
 
 
-def test_rk4_order_four(cart, free_ref):
-    """Halving the step by substeps 1, 2, 4, 8 (unrolled and fori_loop paths) on grid B.
+def _errors_on_grid_b(cart, free_ref, solver, n_samples):
+    """Max state error on grid B's 21 samples for steps 0.1, 0.05, 0.025, 0.0125 s (one step per sample)."""
+    errs = []
+    for r in (1, 2, 4, 8):
+        dt = 0.1 / r
+        traj = _sim(cart, cart.defaults, Y0_B, dt * np.arange(n_samples), solver=solver)
+        assert int(traj.status) == 0
+        errs.append(np.abs(_state(traj)[: 20 * r + 1: r] - free_ref).max())
+    return np.array(errs)
 
-    Measured: errors 1.6e-2, 9.7e-4, 6.2e-5, 4.0e-6; fitted order 3.99."""
-    subs = (1, 2, 4, 8)
-    errs = np.array([np.abs(_state(_sim(cart, cart.defaults, Y0_B, TS_B, substeps=s)) - free_ref).max()
-                     for s in subs])
-    fitted, local = _fit(0.1 / np.array(subs), errs)
+
+def test_rk4_order_four(cart, free_ref):
+    """Measured: errors 1.6e-2, 9.7e-4, 6.2e-5, 4.0e-6 (local orders 4.04, 3.96, 3.98; fitted 3.99)."""
+    errs = _errors_on_grid_b(cart, free_ref, "rk4", N_C)
+    fitted, local = _fit(0.1 / np.array([1, 2, 4, 8]), errs)
     assert 3.8 <= fitted <= 4.3, (fitted, errs)
     assert np.all((local > 3.6) & (local < 4.4)), (local, errs)
 
 
 def test_midpoint_order_two(cart, free_ref):
-    """Halving the step by doubling the sample rate (2 s at 10, 20, 40, 80 Hz, one midpoint step per
-    sample); errors on grid B's samples. Measured: 4.6e-1, 1.2e-1, 3.0e-2, 7.4e-3; fitted order 1.98."""
-    errs = []
-    for r in (1, 2, 4, 8):
-        ts = np.linspace(0.0, 2.0, 20 * r + 1)
-        traj = _sim(cart, cart.defaults, Y0_B, ts, solver="midpoint")
-        errs.append(np.abs(_state(traj)[::r] - free_ref).max())
-    errs = np.array(errs)
+    """Measured: errors 4.6e-1, 1.2e-1, 3.0e-2, 7.4e-3 (local orders 1.95, 1.99, 2.00; fitted 1.98)."""
+    errs = _errors_on_grid_b(cart, free_ref, "midpoint", N_D)
     fitted, local = _fit(0.1 / np.array([1, 2, 4, 8]), errs)
     assert 1.8 <= fitted <= 2.3, (fitted, errs)
     assert np.all((local > 1.8) & (local < 2.3)), (local, errs)
@@ -167,7 +173,7 @@ def test_rk4_is_classical_rk4(cart, closed_form, conservative):
 
 def test_midpoint_energy_bounded_10000_steps(cart, closed_form, conservative):
     """Symplectic: measured max |ΔE|/E0 = 6.5e-5, first-quarter max 6.45e-5, last-quarter max 6.33e-5."""
-    traj = _sim(cart, conservative, Y0_B, np.linspace(0.0, 100.0, 10001), solver="midpoint")
+    traj = _sim(cart, conservative, Y0_B, np.linspace(0.0, 100.0, N_D), solver="midpoint")
     assert int(traj.status) == 0
     E = closed_form.energy(np.asarray(traj.q), np.asarray(traj.qd), conservative)
     dE = np.abs(E - E[0])
@@ -278,11 +284,6 @@ def test_rk4_jacfwd_matches_finite_differences(cart_loss):
     _fd_check(eager, jax.jit(jax.jacfwd(loss)), theta0)
 
 
-@pytest.fixture(scope="module")
-def pend():
-    return jaxlag.models.damped_pendulum()
-
-
 PEND_TS = np.linspace(0.0, 2.0, 21)
 PEND_TAU = 0.5 * np.sin(3.0 * PEND_TS)
 PEND_Y0 = np.array([0.6, -0.2])
@@ -308,7 +309,7 @@ def _pend_ode(p):
 def test_dopri5_meets_tolerance(pend, pend_tau, ivp):
     """Driven damped pendulum vs DOP853 (restarted at every sample).
 
-    Measured: rtol 1e-6 -> 1.4e-6, rtol 1e-9 -> 1.2e-9 (state scale max|y| ≈ 2)."""
+    Measured: rtol 1e-6 -> 8.8e-7, rtol 1e-9 -> 9.5e-10 (state scale max|y| ≈ 1.7)."""
     ref = ivp.piecewise(_pend_ode(pend.defaults), PEND_TS, PEND_Y0)
     scale = np.abs(ref).max()
     errs, steps = [], []
@@ -390,17 +391,16 @@ def test_user_functions_traced_once():
     osc = jaxlag.LagrangianSystem(kinetic=kinetic, potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
                                   coordinates=("x",), parameters={"m": 1.0, "k": 4.0})
     ts = jnp.linspace(0.0, 1.0, 11)
-    a = jaxlag.simulate(system=osc, params={"m": 1.0, "k": 4.0}, q0=jnp.array([1.0]), qd0=jnp.array([0.0]), ts=ts,
-                        substeps=4)
+    a = jaxlag.simulate(system=osc, params={"m": 1.0, "k": 4.0}, q0=jnp.array([1.0]), qd0=jnp.array([0.0]), ts=ts)
     n_first = len(traces)
     assert n_first > 0
-    b = jaxlag.simulate(system=osc, params={"m": 2.0, "k": 3.0}, q0=jnp.array([0.5]), qd0=jnp.array([0.1]), ts=ts,
-                        substeps=4)
+    b = jaxlag.simulate(system=osc, params={"m": 2.0, "k": 3.0}, q0=jnp.array([0.5]), qd0=jnp.array([0.1]), ts=ts)
     assert len(traces) == n_first
-    # and the second call really used the new values: x(t) = x0 cos ωt + v0/ω sin ωt
-    np.testing.assert_allclose(float(a.q[-1, 0]), np.cos(2.0), rtol=1e-6)
+    # and the second call really used the new values: x(t) = x0 cos ωt + v0/ω sin ωt (RK4 at ωh ≤ 0.2:
+    # measured relative error 6e-5)
+    np.testing.assert_allclose(float(a.q[-1, 0]), np.cos(2.0), rtol=2e-4)
     w = np.sqrt(3.0 / 2.0)
-    np.testing.assert_allclose(float(b.q[-1, 0]), 0.5 * np.cos(w) + 0.1 / w * np.sin(w), rtol=1e-6)
+    np.testing.assert_allclose(float(b.q[-1, 0]), 0.5 * np.cos(w) + 0.1 / w * np.sin(w), rtol=2e-4)
 
 
 # ---------------------------------------------------------------------------------------- failure reporting
@@ -422,9 +422,15 @@ def test_healthy_run_does_not_warn(cart):
 
 
 def test_dopri5_out_of_steps_sets_status_two(pend):
+    """10 s sample intervals cannot be crossed in max_substeps=16 steps at rtol 1e-9 (same program as
+    the pendulum dopri5 tests: only the sample times differ)."""
+    ts = 100.0 * PEND_TS
+    tau = jaxlag.Signal(jnp.asarray(ts), jnp.asarray(PEND_TAU)[:, None])
     with pytest.warns(RuntimeWarning, match="max_substeps"):
-        traj = _sim(pend, pend.defaults, PEND_Y0, PEND_TS, solver="dopri5", rtol=1e-9, atol=1e-11, max_substeps=2)
+        traj = _sim(pend, pend.defaults, PEND_Y0, ts, inputs=tau, **DOPRI)
     assert int(traj.status) == 2
+    with pytest.raises(RuntimeError, match="max_substeps"):
+        _sim(pend, pend.defaults, PEND_Y0, ts, inputs=tau, **DOPRI, throw=True)
 
 
 # ---------------------------------------------------------------------------------------- validation

@@ -133,9 +133,11 @@ def case(request):
     u = rng.uniform(0.5, 4.0, (N_SAMPLES, m)) * rng.choice([-1.0, 1.0], (N_SAMPLES, m))
     p = {k: rng.uniform(lo, hi, N_SAMPLES) for k, (lo, hi) in ranges.items()}
     t = np.zeros(N_SAMPLES)
-    jax_M = jax.jit(jax.vmap(system.mass_matrix))(q, qd, p)
-    jax_f = jax.jit(jax.vmap(system.forcing))(t, q, qd, p, u)
-    jax_a = jax.jit(jax.vmap(system.accelerations))(t, q, qd, p, u)
+
+    def one(t, q, qd, p, u):
+        return system.mass_matrix(q, qd, p), system.forcing(t, q, qd, p, u), system.accelerations(t, q, qd, p, u)
+
+    jax_M, jax_f, jax_a = jax.jit(jax.vmap(one))(t, q, qd, p, u)
     ref = derive()
     ref_M, ref_f = [], []
     for i in range(N_SAMPLES):

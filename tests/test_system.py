@@ -33,15 +33,15 @@ def samples():
 
 
 @pytest.fixture(scope="module")
-def batched(cart):
-    """Each method vmapped over samples and jitted once for the module."""
-    return {
-        "acc": jax.jit(jax.vmap(cart.accelerations)),
-        "Q": jax.jit(jax.vmap(cart.generalized_forces_at)),
-        "M": jax.jit(jax.vmap(cart.mass_matrix)),
-        "f": jax.jit(jax.vmap(cart.forcing)),
-        "E": jax.jit(jax.vmap(cart.energy)),
-    }
+def batched(cart, samples):
+    """All methods at all samples: one vmapped, jitted program (one compile for the module)."""
+
+    def one(t, q, qd, p, u):
+        return {"acc": cart.accelerations(t, q, qd, p, u), "Q": cart.generalized_forces_at(t, q, qd, p, u),
+                "M": cart.mass_matrix(q, qd, p), "f": cart.forcing(t, q, qd, p, u), "E": cart.energy(q, qd, p)}
+
+    out = jax.jit(jax.vmap(one))(*samples)
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +66,7 @@ def test_parameter_names_and_defaults(cart):
 
 def test_accelerations_match_closed_form(cart, closed_form, samples, batched):
     t, q, qd, p, u = samples
-    acc = np.asarray(batched["acc"](t, q, qd, p, u))
+    acc = batched["acc"]
     ref = closed_form.accelerations(q, qd, p, u)
     assert acc.shape == (N_SAMPLES, 2)
     err = _rel_rows(acc, ref)
@@ -75,7 +75,7 @@ def test_accelerations_match_closed_form(cart, closed_form, samples, batched):
 
 def test_forcing_matches_closed_form(closed_form, samples, batched):
     t, q, qd, p, u = samples
-    f = np.asarray(batched["f"](t, q, qd, p, u))
+    f = batched["f"]
     err = _rel_rows(f, closed_form.forcing(q, qd, p, u))
     assert err.max() <= 1e-12, f"worst relative error {err.max():.3e}"
 
@@ -83,7 +83,7 @@ def test_forcing_matches_closed_form(closed_form, samples, batched):
 def test_generalized_forces_are_virtual_work(closed_form, samples, batched):
     """Q_x = F1 − b ẋ + F2 and Q_θ = F2 l cos θ, to the last couple of ulps (only the summation order differs)."""
     t, q, qd, p, u = samples
-    Q = np.asarray(batched["Q"](t, q, qd, p, u))
+    Q = batched["Q"]
     ref = closed_form.generalized_forces(q, qd, p, u)
     scale_x = np.abs(u[:, 0]) + np.abs(p["b"] * qd[:, 0]) + np.abs(u[:, 1])
     assert np.all(np.abs(Q[:, 0] - ref[:, 0]) <= 4 * np.finfo(float).eps * scale_x)
@@ -103,7 +103,7 @@ def test_generalized_forces_each_input_alone(cart, single):
 
 def test_mass_matrix_matches_closed_form(closed_form, samples, batched):
     t, q, qd, p, u = samples
-    M = np.asarray(batched["M"](q, qd, p))
+    M = batched["M"]
     ref = closed_form.mass_matrix(q, p)
     np.testing.assert_allclose(M, ref, rtol=1e-14, atol=1e-15 * np.abs(ref).max())
     # symmetric up to roundoff (forward-over-reverse Hessian entries are computed separately)
@@ -112,7 +112,7 @@ def test_mass_matrix_matches_closed_form(closed_form, samples, batched):
 
 def test_energy_is_T_plus_V(closed_form, samples, batched):
     t, q, qd, p, u = samples
-    E = np.asarray(batched["E"](q, qd, p))
+    E = batched["E"]
     ref = closed_form.energy(q, qd, p)
     scale = np.abs(ref) + 1e-300
     assert np.max(np.abs(E - ref) / scale) <= 1e-13
