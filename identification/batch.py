@@ -21,7 +21,6 @@ or use ``jax.make_array_from_process_local_data``).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,7 +31,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .experiment import Experiment
-from .fit import DEFAULT_MAX_ITER, _check_method, _intervals, _t975, compiled_fit, prepare
+from .fit import DEFAULT_MAX_ITER, _check_method, _intervals, _t975, compiled_fit, prepare, run_compiled
 from .optimizers import REASONS
 
 __all__ = ["fit_batch", "BatchFitResult"]
@@ -132,11 +131,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         data = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), data)
     if use_shard:
         z0, data = _mesh_put((z0, data), n_dev)
-    t0 = time.perf_counter()
-    compiled = prog.lower(z0, data, fixed_j).compile()
-    t1 = time.perf_counter()
-    raw = jax.block_until_ready(compiled(z0, data, fixed_j))
-    t2 = time.perf_counter()
+    raw, timings = run_compiled(prog, z0, data, fixed_j)
     raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
     spec = problem.spec
     z = raw["z"]
@@ -152,4 +147,4 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
                           converged=raw["converged"].astype(bool), status=raw["reason"],
                           identifiable=raw["analysis"]["identifiable"].astype(bool), free=spec.free,
-                          settings=settings, timings={"compile_s": t1 - t0, "run_s": t2 - t1})
+                          settings=settings, timings=timings)

@@ -298,8 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--free", help="free parameters, e.g. m1,m2,k,b (default: all not fixed)")
     f.add_argument("--fixed", help="fixed values, e.g. l=0.8,g=9.81 (others not free take the model defaults)")
     f.add_argument("--guess", help="starting values (default: the model defaults)")
-    f.add_argument("--method", default="lm", choices=["lm", "gd", "adam"])
-    f.add_argument("--shooting", default="single", choices=["single", "multiple"])
+    f.add_argument("--method", default="lm", choices=["lm", "gd", "adam", "ipopt"])
+    f.add_argument("--shooting", default=None, choices=["single", "multiple"],
+                   help="default: single for lm/gd/adam, multiple for ipopt")
     f.add_argument("--segments", type=int)
     f.add_argument("--substeps", type=int, default=1)
     f.add_argument("--out", help="write the result as JSON to this file")

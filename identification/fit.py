@@ -9,7 +9,9 @@ Contract
 * ``guess`` — starting values of the free parameters (default: the model's defaults for every
   parameter not in ``fixed``); ``fixed`` — values held fixed;
 * ``method`` — ``"lm"`` (Levenberg–Marquardt, the default: measured fastest and most robust, see
-  ``benchmarks/fit.py``), ``"gd"`` (preconditioned gradient descent, Armijo) or ``"adam"``;
+  ``benchmarks/fit.py``), ``"gd"`` (preconditioned gradient descent, Armijo), ``"adam"``, or
+  ``"ipopt"`` (the CasADi + IPOPT reference estimator, :func:`identification.ipopt.fit_ipopt`;
+  ``options`` are then IPOPT options and ``shooting`` defaults to ``"multiple"``);
 * ``positive`` (default: every parameter, or the model's ``metadata["positive"]``) are estimated on a
   log scale; ``bounds={name: (lo, hi)}`` uses a logistic transform;
 * the unknown initial state is estimated as a nuisance (the default when the data do not give it);
@@ -36,6 +38,7 @@ Example
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -265,7 +268,7 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         x0s.append(d["x0"] if e.x0_known else z[off_z:off_z + size])
         off_z += size
         m = e.n_samples * len(e.obs_index)
-        sims.append(d["y"] - r[off_r:off_r + m].reshape(e.n_samples, -1) / d["w"])   # simulated observations
+        sims.append(d["y"] - r[off_r:off_r + m].reshape(e.n_samples, -1) / d["w"][None, :])   # simulated observations
         off_r += m
     out.update(z=z, cost=cost, iterations=res.iterations, reason=res.reason, converged=res.converged,
                history=res.history._asdict(), analysis=an._asdict(), sims=tuple(sims), x0s=tuple(x0s))
@@ -384,16 +387,24 @@ def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> F
 
 def _check_method(method):
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {METHODS} or 'ipopt'")
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}, or 'ipopt' for fit()")
 
 
 def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
-        method: str = "lm", positive="auto", bounds=None, shooting: str = "single", segments: int | None = None,
+        method: str = "lm", positive="auto", bounds=None, shooting: str | None = None, segments: int | None = None,
         solver: str = "rk4", substeps: int = 1, estimate_initial_state: bool | None = None,
         max_iter: int | None = None, options: Mapping[str, Any] | None = None, polish: bool = True,
         continuity_weight: float = 10.0, identifiability_rtol: float = 1e-7,
         progress: bool = False, fast_math: bool = False) -> FitResult:
     """Fit the free parameters of ``system`` to ``data``; see the module docstring."""
+    if method == "ipopt":
+        from .ipopt import fit_ipopt  # lazy: CasADi is imported only when asked for
+
+        return fit_ipopt(system, data, guess=guess, fixed=fixed, positive=positive, bounds=bounds, solver=solver,
+                         substeps=substeps, shooting=shooting or "multiple", segments=segments,
+                         estimate_initial_state=estimate_initial_state, ipopt_options=options,
+                         max_iter=int(max_iter or 500), identifiability_rtol=identifiability_rtol)
+    shooting = shooting or "single"
     _check_method(method)
     exps = _as_experiments(data)
     problem, guess_v, fixed_v, arrays, z0 = prepare(
@@ -406,24 +417,35 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
     prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
                         bool(progress), False)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    key = (jax.tree_util.tree_structure((z0, arrays, fixed_j)),
-           tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves((z0, arrays, fixed_j))))
-    t0 = time.perf_counter()
-    compiled = _COMPILED.get((prog, key))
-    if compiled is None:
-        compiled = prog.lower(z0, arrays, fixed_j).compile()
-        _COMPILED[(prog, key)] = compiled
-    t1 = time.perf_counter()
-    raw = jax.block_until_ready(compiled(z0, arrays, fixed_j))
-    t2 = time.perf_counter()
+    raw, timings = run_compiled(prog, z0, arrays, fixed_j)
     settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
                 "segments": [e.n_segments for e in problem.experiments], "max_iter": max_iter,
                 "options": dict(opts), "estimate_initial_state": [not e.x0_known for e in problem.experiments],
                 "transforms": dict(zip(problem.spec.free, problem.spec.transforms, strict=True)),
                 "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise,
                 "fast_math": bool(fast_math)}
-    timings = {"compile_s": t1 - t0, "run_s": t2 - t1}
     return package(problem, raw, fixed_v, exps, settings, timings)
 
 
-_COMPILED: dict = {}
+_COMPILED: OrderedDict = OrderedDict()     # bounded: least recently used executables are dropped
+_COMPILED_MAX = 64
+
+
+def run_compiled(prog, *args):
+    """Compile ``prog`` once per argument shapes/shardings (cached), run it; return (outputs, timings)."""
+    leaves = jax.tree_util.tree_leaves(args)
+    key = (prog, jax.tree_util.tree_structure(args),
+           tuple((a.shape, str(a.dtype), str(getattr(a, "sharding", ""))) for a in leaves))
+    t0 = time.perf_counter()
+    compiled = _COMPILED.get(key)
+    if compiled is None:
+        compiled = prog.lower(*args).compile()
+        _COMPILED[key] = compiled
+        while len(_COMPILED) > _COMPILED_MAX:
+            _COMPILED.popitem(last=False)
+    else:
+        _COMPILED.move_to_end(key)
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    t2 = time.perf_counter()
+    return out, {"compile_s": t1 - t0, "run_s": t2 - t1}

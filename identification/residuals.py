@@ -150,7 +150,7 @@ def make_residual(problem: Problem, data, fixed):
             if e.n_segments == 1:
                 x0 = d["x0"] if e.x0_known else nz
                 X = state_trajectory(problem, params, x0, d)
-                out.append(((d["y"] - X[:, obs]) * d["w"]).ravel())
+                out.append(((d["y"] - X[:, obs]) * d["w"][None, :]).ravel())
                 continue
             starts = nz.reshape(-1, ns)
             if e.x0_known:
@@ -163,12 +163,12 @@ def make_residual(problem: Problem, data, fixed):
             mask[:, :L] = 1.0
             mask[-1, L] = 1.0
             mask = mask * (idx < N)
-            res = (y_pad[idx] - X[:, :, obs]) * d["w"] * mask[:, :, None]
+            res = (y_pad[idx] - X[:, :, obs]) * d["w"][None, None, :] * mask[:, :, None]
             out.append(res.ravel())
             seg_T = (d["t"][-1] - d["t"][0]) / S
             wq = problem.continuity_weight * jnp.mean(d["w"])
             cw = jnp.concatenate([jnp.full((ns // 2,), 1.0), jnp.full((ns // 2,), 1.0) * seg_T]) * wq
-            out.append(((X[:-1, -1, :] - starts[1:]) * cw).ravel())
+            out.append(((X[:-1, -1, :] - starts[1:]) * cw[None, :]).ravel())
         return jnp.concatenate(out)
 
     return fun
