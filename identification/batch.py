@@ -95,7 +95,6 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     B = len(batch)
     guess = dict(guess) if guess is not None else None
     per_elem = {k: np.broadcast_to(np.asarray(v, dtype=float), (B,)) for k, v in (guess or {}).items()}
-    first_guess = {k: float(v[0]) for k, v in per_elem.items()} if guess is not None else None
     probs, z0s, datas = [], [], []
     for i, e in enumerate(batch):
         g = {k: float(v[i]) for k, v in per_elem.items()} if guess is not None else None
@@ -113,7 +112,6 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         probs.append(problem)
         z0s.append(z0)
         datas.append(data)
-    del first_guess
     problem = probs[0]
     z0 = jnp.stack(z0s)
     data = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *datas)

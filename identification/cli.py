@@ -158,8 +158,6 @@ def cmd_demo(args) -> int:
 
 # ---------------------------------------------------------------------- simulate
 def cmd_simulate(args) -> int:
-    import numpy as np
-
     from .synthetic import synthetic_experiment
 
     system = _model(args.model)
@@ -189,7 +187,6 @@ def cmd_simulate(args) -> int:
                                                                                   *data.inputs]}))
     else:
         print(f"wrote {args.out}: {data.n_samples} samples, columns t,{','.join([*data.observed, *data.inputs])}")
-    del np
     return 0
 
 

@@ -143,7 +143,6 @@ class Experiment:
         """Dense arrays in the system's order: ``t (N,)``, ``y (N, n_obs)``, ``u (N, n_inputs)``,
         ``w (n_obs,)`` (1/σ or 1), ``obs_index (n_obs,)`` into the stacked state ``(q, qd)``."""
         self.check_against(system)
-        n = system.n
         names = list(system.coordinates) + [c + "_dot" for c in system.coordinates]
         idx = np.array([names.index(k) for k in self.observations], dtype=np.int32)
         y = np.stack([self.observations[k] for k in self.observations], axis=1)
@@ -157,7 +156,6 @@ class Experiment:
             out["x0"] = np.concatenate([self.q0, self.qd0])
         elif self.q0 is not None or self.qd0 is not None:
             raise ValueError("give both q0 and qd0, or neither (then the initial state is estimated)")
-        del n
         return out
 
     # ------------------------------------------------------------------ I/O

@@ -66,12 +66,13 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from functools import reduce
 
 import casadi as ca
 import jax
 import numpy as np
 from jax.extend import core as jcore
+
+from .objarray import find_subjaxpr, structural
 
 __all__ = ["CasadiModel", "translate", "export_c", "UnsupportedPrimitiveError", "SUPPORTED", "sx_elements",
            "sx_scalar", "to_sx"]
@@ -262,55 +263,6 @@ def _add(a, b):
     return a + b
 
 
-def _dot_general(a, b, dimension_numbers):
-    (lc, rc), (lb, rb) = dimension_numbers
-    lf = [i for i in range(a.ndim) if i not in lc and i not in lb]
-    rf = [i for i in range(b.ndim) if i not in rc and i not in rb]
-    A = np.transpose(a, list(lb) + lf + list(lc))
-    B = np.transpose(b, list(rb) + list(rc) + rf)
-    bs = [a.shape[i] for i in lb]
-    nb = int(np.prod(bs)) if bs else 1
-    fa = [a.shape[i] for i in lf]
-    fb = [b.shape[i] for i in rf]
-    nc = int(np.prod([a.shape[i] for i in lc])) if lc else 1
-    A = A.reshape(nb, int(np.prod(fa)) if fa else 1, nc)
-    B = B.reshape(nb, nc, int(np.prod(fb)) if fb else 1)
-    out = np.empty((nb, A.shape[1], B.shape[2]), dtype=object)
-    for i in range(nb):
-        for j in range(A.shape[1]):
-            for k in range(B.shape[2]):
-                terms = [A[i, j, c] * B[i, c, k] for c in range(nc)]
-                out[i, j, k] = reduce(_add, terms) if terms else 0.0
-    return out.reshape(tuple(bs) + tuple(fa) + tuple(fb))
-
-
-def _pad(x, padval, padding_config):
-    for axis, (lo, hi, interior) in enumerate(padding_config):
-        n = x.shape[axis]
-        if interior > 0 and n > 1:
-            size = n + (n - 1) * interior
-            shape = list(x.shape)
-            shape[axis] = size
-            y = np.empty(shape, dtype=object)
-            y[...] = padval
-            idx = [slice(None)] * x.ndim
-            idx[axis] = slice(0, size, interior + 1)
-            y[tuple(idx)] = x
-            x = y
-        for amount, at_start in ((lo, True), (hi, False)):
-            if amount > 0:
-                shape = list(x.shape)
-                shape[axis] = amount
-                block = np.empty(shape, dtype=object)
-                block[...] = padval
-                x = np.concatenate([block, x] if at_start else [x, block], axis=axis)
-            elif amount < 0:
-                idx = [slice(None)] * x.ndim
-                idx[axis] = slice(-amount, None) if at_start else slice(0, x.shape[axis] + amount)
-                x = x[tuple(idx)]
-    return x
-
-
 def _fmax(a, b):
     if _is_sym(a) or _is_sym(b):
         return ca.fmax(_f(a), _f(b))
@@ -323,67 +275,8 @@ def _fmin(a, b):
     return min(a, b)
 
 
-def _reduce(x, axes, op):
-    axes = tuple(axes)
-    if not axes:
-        return x
-    moved = np.moveaxis(x, axes, tuple(range(x.ndim - len(axes), x.ndim)))
-    keep = moved.shape[: x.ndim - len(axes)]
-    flat = moved.reshape(keep + (-1,))
-    out = np.empty(keep, dtype=object)
-    for idx in np.ndindex(*keep):
-        out[idx] = reduce(op, list(flat[idx]))
-    return out
-
-
 def _structural(eqn, ins):
-    name, params = eqn.primitive.name, eqn.params
-    x = ins[0] if ins else None
-    if name == "slice":
-        strides = params.get("strides") or (1,) * x.ndim
-        return [x[tuple(slice(s, e, st) for s, e, st in zip(params["start_indices"], params["limit_indices"],
-                                                                 strides, strict=True))]]
-    if name == "squeeze":
-        return [np.squeeze(x, axis=tuple(params["dimensions"]))]
-    if name == "expand_dims":
-        return [np.expand_dims(x, tuple(params["dimensions"]))]
-    if name == "reshape":
-        if params.get("dimensions") not in (None, ()):
-            return None
-        return [np.reshape(x, params["new_sizes"])]
-    if name == "broadcast_in_dim":
-        shape, dims = params["shape"], params["broadcast_dimensions"]
-        tmp = [1] * len(shape)
-        for i, d in enumerate(dims):
-            tmp[d] = x.shape[i]
-        return [np.broadcast_to(np.reshape(x, tmp), shape).copy()]
-    if name == "transpose":
-        return [np.transpose(x, params["permutation"])]
-    if name == "concatenate":
-        return [np.concatenate(ins, axis=params["dimension"])]
-    if name == "pad":
-        return [_pad(x, ins[1][()], params["padding_config"])]
-    if name == "rev":
-        return [np.flip(x, axis=tuple(params["dimensions"]))]
-    if name == "split":
-        cuts = np.cumsum(params["sizes"])[:-1]
-        return list(np.split(x, cuts, axis=params["axis"]))
-    if name == "stack":
-        return [np.stack(ins, axis=params.get("axis", 0))]
-    if name == "unstack":
-        ax = params.get("axis", 0)
-        return [np.take(x, i, axis=ax) for i in range(x.shape[ax])]
-    if name == "dot_general":
-        return [_dot_general(ins[0], ins[1], params["dimension_numbers"])]
-    if name == "reduce_sum":
-        return [_reduce(x, params["axes"], _add)]
-    if name == "reduce_prod":
-        return [_reduce(x, params["axes"], lambda a, b: a * b)]
-    if name == "reduce_max":
-        return [_reduce(x, params["axes"], _fmax)]
-    if name == "reduce_min":
-        return [_reduce(x, params["axes"], _fmin)]
-    return None
+    return structural(eqn.primitive.name, ins, eqn.params, add=_add, fmax=_fmax, fmin=_fmin)
 
 
 def _movement(eqn, ins):
@@ -413,17 +306,6 @@ def _movement(eqn, ins):
     return [out]
 
 
-def _find_subjaxpr(params):
-    for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
-        if key in params:
-            j = params[key]
-            if isinstance(j, jcore.ClosedJaxpr):
-                return j.jaxpr, j.consts
-            if isinstance(j, jcore.Jaxpr):
-                return j, ()
-    return None
-
-
 def _eval(jaxpr, consts, args, ctx: _Context):
     env: dict = {}
 
@@ -449,8 +331,8 @@ def _eval(jaxpr, consts, args, ctx: _Context):
             outs = [_const_obj(r) for r in res]
         elif name in _ELEMENTWISE:
             outs = _elementwise(eqn, ins, ctx)
-        elif name in _CALLS and _find_subjaxpr(eqn.params) is not None:
-            sub, sub_consts = _find_subjaxpr(eqn.params)
+        elif name in _CALLS and find_subjaxpr(eqn.params) is not None:
+            sub, sub_consts = find_subjaxpr(eqn.params)
             label = eqn.params.get("name", name)
             ctx.path.append(f"{name} {label!r}" if label != name else name)
             ctx.calls.append(eqn)

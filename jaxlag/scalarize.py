@@ -42,14 +42,15 @@ True
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from functools import reduce
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.extend import core as jcore
 
-__all__ = ["scalarize", "scalarize_objects", "ELEMENTWISE", "FAST_TRIG"]
+from .objarray import find_subjaxpr, structural
+
+__all__ = ["scalarize", "ELEMENTWISE", "FAST_TRIG"]
 
 ELEMENTWISE = frozenset("""
 abs acos acosh add add_any and asin asinh atan atan2 atanh cbrt ceil clamp convert_element_type copy cos cosh
@@ -166,132 +167,6 @@ def _fold(name, xs, params, dtype):
     return _NOFOLD
 
 
-def _find_subjaxpr(params):
-    for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
-        if key in params:
-            j = params[key]
-            if isinstance(j, jcore.ClosedJaxpr):
-                return j.jaxpr, j.consts
-            if isinstance(j, jcore.Jaxpr):
-                return j, ()
-    return None
-
-
-def _dot_general(a, b, dimension_numbers, **_):
-    (lc, rc), (lb, rb) = dimension_numbers
-    lf = [i for i in range(a.ndim) if i not in lc and i not in lb]
-    rf = [i for i in range(b.ndim) if i not in rc and i not in rb]
-    A = np.transpose(a, list(lb) + lf + list(lc))
-    Bm = np.transpose(b, list(rb) + list(rc) + rf)
-    bs = [a.shape[i] for i in lb]
-    nb = int(np.prod(bs)) if bs else 1
-    fa = [a.shape[i] for i in lf]
-    fb = [b.shape[i] for i in rf]
-    nc = int(np.prod([a.shape[i] for i in lc])) if lc else 1
-    A = A.reshape(nb, int(np.prod(fa)) if fa else 1, nc)
-    Bm = Bm.reshape(nb, nc, int(np.prod(fb)) if fb else 1)
-    out = np.empty((nb, A.shape[1], Bm.shape[2]), dtype=object)
-    for i in range(nb):
-        for j in range(A.shape[1]):
-            for k in range(Bm.shape[2]):
-                terms = [A[i, j, c] * Bm[i, c, k] for c in range(nc)]
-                out[i, j, k] = reduce(lambda x, y: x + y, terms) if terms else 0.0
-    return out.reshape(tuple(bs) + tuple(fa) + tuple(fb))
-
-
-def _pad(x, padval, padding_config):
-    for axis, (lo, hi, interior) in enumerate(padding_config):
-        n = x.shape[axis]
-        if interior > 0 and n > 1:
-            size = n + (n - 1) * interior
-            shape = list(x.shape)
-            shape[axis] = size
-            y = np.empty(shape, dtype=object)
-            y[...] = padval
-            idx = [slice(None)] * x.ndim
-            idx[axis] = slice(0, size, interior + 1)
-            y[tuple(idx)] = x
-            x = y
-        for amount, at_start in ((lo, True), (hi, False)):
-            if amount > 0:
-                shape = list(x.shape)
-                shape[axis] = amount
-                block = np.empty(shape, dtype=object)
-                block[...] = padval
-                x = np.concatenate([block, x] if at_start else [x, block], axis=axis)
-            elif amount < 0:
-                idx = [slice(None)] * x.ndim
-                idx[axis] = slice(-amount, None) if at_start else slice(0, x.shape[axis] + amount)
-                x = x[tuple(idx)]
-    return x
-
-
-def _reduce(x, axes, op):
-    axes = tuple(axes)
-    if not axes:
-        return x
-    moved = np.moveaxis(x, axes, tuple(range(x.ndim - len(axes), x.ndim)))
-    keep = moved.shape[: x.ndim - len(axes)]
-    flat = moved.reshape(keep + (-1,))
-    out = np.empty(keep, dtype=object)
-    for idx in np.ndindex(*keep):
-        out[idx] = reduce(op, list(flat[idx]))
-    return out
-
-
-def _structural(name, ins, params, out_avals):
-    x = ins[0] if ins else None
-    if name == "slice":
-        strides = params.get("strides") or (1,) * x.ndim
-        return [x[tuple(slice(s, l, st) for s, l, st in zip(params["start_indices"], params["limit_indices"],
-                                                                 strides, strict=True))]]
-    if name == "squeeze":
-        return [np.squeeze(x, axis=tuple(params["dimensions"]))]
-    if name == "reshape":
-        if params.get("dimensions") not in (None, ()):
-            return None
-        return [np.reshape(x, params["new_sizes"])]
-    if name == "broadcast_in_dim":
-        shape, dims = params["shape"], params["broadcast_dimensions"]
-        tmp = [1] * len(shape)
-        for i, d in enumerate(dims):
-            tmp[d] = x.shape[i]
-        return [np.broadcast_to(np.reshape(x, tmp), shape).copy()]
-    if name == "transpose":
-        return [np.transpose(x, params["permutation"])]
-    if name == "concatenate":
-        return [np.concatenate(ins, axis=params["dimension"])]
-    if name == "pad":
-        return [_pad(x, ins[1][()], params["padding_config"])]
-    if name == "rev":
-        return [np.flip(x, axis=tuple(params["dimensions"]))]
-    if name == "split":
-        cuts = np.cumsum(params["sizes"])[:-1]
-        return list(np.split(x, cuts, axis=params["axis"]))
-    if name == "stack":
-        return [np.stack(ins, axis=params.get("axis", 0))]
-    if name == "unstack":
-        ax = params.get("axis", 0)
-        return [np.take(x, i, axis=ax) for i in range(x.shape[ax])]
-    if name == "iota":
-        aval = out_avals[0]
-        vals = np.broadcast_to(
-            np.reshape(np.arange(aval.shape[params["dimension"]]),
-                       [-1 if i == params["dimension"] else 1 for i in range(len(aval.shape))]), aval.shape)
-        return [_obj(vals.astype(aval.dtype))]
-    if name == "dot_general":
-        return [_dot_general(ins[0], ins[1], params["dimension_numbers"])]
-    if name == "reduce_sum":
-        return [_reduce(x, params["axes"], lambda a, b: a + b)]
-    if name == "reduce_max":
-        return [_reduce(x, params["axes"], jnp.maximum)]
-    if name == "reduce_min":
-        return [_reduce(x, params["axes"], jnp.minimum)]
-    if name == "reduce_prod":
-        return [_reduce(x, params["axes"], lambda a, b: a * b)]
-    return None
-
-
 def _eval(jaxpr, consts, args, rules):
     env: dict = {}
 
@@ -325,11 +200,11 @@ def _eval(jaxpr, consts, args, rules):
                 xs = [_scalar(x, dt) for x, dt in zip(raw, dtypes, strict=True)]
                 res[idx] = fn(*xs, **eqn.params) if fn is not None else eqn.primitive.bind(*xs, **eqn.params)
             outs = [res]
-        elif name in _CALLS and _find_subjaxpr(eqn.params) is not None:
-            sub, sub_consts = _find_subjaxpr(eqn.params)
+        elif name in _CALLS and find_subjaxpr(eqn.params) is not None:
+            sub, sub_consts = find_subjaxpr(eqn.params)
             outs = _eval(sub, sub_consts, ins, rules)
         else:
-            outs = _structural(name, ins, eqn.params, out_avals)
+            outs = structural(name, ins, eqn.params, out_avals, fmax=jnp.maximum, fmin=jnp.minimum)
         if outs is None:
             # fallback: the original primitive on re-assembled arrays
             arrs = [_arr(a, v.aval.dtype) for a, v in zip(ins, eqn.invars, strict=True)]
@@ -372,35 +247,5 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Cal
         leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
         return jax.tree_util.tree_unflatten(
             out_tree, [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)])
-
-    return wrapped
-
-
-def scalarize_objects(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Callable:
-    """Like :func:`scalarize`, but arguments and results are NumPy object arrays of JAX scalars.
-
-    Leaves given as object arrays are used as they are (no slicing); other leaves are split into
-    scalars. Results are returned as object arrays, so a caller that keeps its state as scalars (an
-    integrator carrying a tuple of state components) never stacks or slices.
-    """
-    rules = dict(rules or {})
-
-    def aval(x):
-        if isinstance(x, np.ndarray) and x.dtype == object:
-            el = next((e for e in x.ravel() if not _is_const(e)), None)
-            dt = el.dtype if el is not None else jnp.result_type(float)
-            return jax.ShapeDtypeStruct(x.shape, dt)
-        x = jnp.asarray(x)
-        return jax.ShapeDtypeStruct(x.shape, x.dtype)
-
-    def wrapped(*args):
-        flat, tree = jax.tree_util.tree_flatten(args)
-        avals = [aval(x) for x in flat]
-        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
-                                           return_shape=True)(*avals)
-        ins = [x if isinstance(x, np.ndarray) and x.dtype == object else _obj(jnp.asarray(x)) for x in flat]
-        outs = _eval(closed.jaxpr, closed.consts, ins, rules)
-        _, out_tree = jax.tree_util.tree_flatten(out_shape)
-        return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return wrapped
