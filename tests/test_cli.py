@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 import pytest
@@ -13,9 +14,12 @@ import pytest
 TRUTH = {"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3}
 
 
+CACHE = tempfile.mkdtemp(prefix="jaxlag-cli-cache-")
+
+
 def run(*args, cwd=None, timeout=240):
     env = dict(os.environ)
-    env["JAXLAG_CACHE_DIR"] = str(cwd or os.getcwd()) + "/.xla-cache"
+    env["JAXLAG_CACHE_DIR"] = CACHE      # never inside the repository
     p = subprocess.run([sys.executable, "-m", "identification.cli", *args], capture_output=True, text=True,
                        cwd=cwd, timeout=timeout, env=env)
     return p.returncode, p.stdout, p.stderr
