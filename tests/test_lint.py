@@ -11,6 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_ruff_clean():
     exe = shutil.which("ruff")
     cmd = [exe] if exe else [sys.executable, "-m", "ruff"]
-    dirs = [d for d in ("jaxlag", "identification", "tests", "benchmarks", "notebooks", "examples") if (ROOT / d).is_dir()]
+    names = ("jaxlag", "identification", "tests", "benchmarks", "notebooks", "examples")
+    dirs = [d for d in names if (ROOT / d).is_dir()]
     p = subprocess.run([*cmd, "check", *dirs], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
