@@ -133,7 +133,8 @@ def cmd_demo(args) -> int:
     cart = jaxlag.models.cart_pendulum()
     data = synthetic_experiment(cart, DEMO_TRUTH, duration=10.0, rate=100.0, noise=1e-3, seed=args.seed,
                                 substeps=4)
-    res = fit(cart, data, guess=DEMO_GUESS, fixed={"l": 0.8, "g": 9.81}, method=args.method, progress=True)
+    # no progress callback: the fit takes ~0.1 s, and host callbacks keep JAX from caching the executable
+    res = fit(cart, data, guess=DEMO_GUESS, fixed={"l": 0.8, "g": 9.81}, method=args.method)
     os.makedirs(args.out, exist_ok=True)
     png = os.path.join(args.out, "demo_fit.png")
     js = os.path.join(args.out, "demo_result.json")

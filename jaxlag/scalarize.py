@@ -235,17 +235,37 @@ FAST_TRIG = {"sin": _fast_sin, "cos": _fast_cos}
 
 
 def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Callable:
-    """Return a function equal to ``fun`` whose program is scalar element-wise arithmetic."""
+    """Return a function equal to ``fun`` whose program is scalar element-wise arithmetic.
+
+    The scalarized program is built once per argument signature (tree structure, shapes, dtypes) and
+    cached on the returned function; later calls with the same signature replay the cached jaxpr,
+    inlined into the caller's trace (no call boundary, so XLA still fuses across it).
+    """
     rules = dict(rules or {})
+    cache: dict = {}
+
+    def build(flat, tree):
+        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
+                                           return_shape=True)(*flat)
+        leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
+
+        def scalar_program(*fl):
+            outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], rules)
+            return [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)]
+
+        program = jax.make_jaxpr(scalar_program)(*flat)
+        return program, out_tree
 
     def wrapped(*args):
         flat, tree = jax.tree_util.tree_flatten(args)
         flat = [jnp.asarray(x) for x in flat]
-        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
-                                           return_shape=True)(*flat)
-        outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in flat], rules)
-        leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
-        return jax.tree_util.tree_unflatten(
-            out_tree, [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)])
+        key = (tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in flat))
+        hit = cache.get(key)
+        if hit is None:
+            avals = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in flat]
+            hit = cache[key] = build(avals, tree)
+        program, out_tree = hit
+        outs = jax.core.eval_jaxpr(program.jaxpr, program.consts, *flat)
+        return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return wrapped

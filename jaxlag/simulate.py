@@ -40,7 +40,7 @@ Example
 from __future__ import annotations
 
 import warnings
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any, NamedTuple
 
 import jax
@@ -169,14 +169,29 @@ def _simulate_jit(system, solver, substeps, rtol, atol, max_substeps, loop, iter
                          loop=loop, iterations=iterations, fast_math=fast_math)
 
 
+@lru_cache(maxsize=128)
+def scalar_rhs(system, fast_math: bool = False):
+    """``system.rhs`` scalarized (see :mod:`jaxlag.scalarize`), one cached wrapper per system.
+
+    Sharing the wrapper means the scalarizer runs once per argument signature, not once per
+    integrator stage and per trace.
+    """
+    return scalarize(system.rhs, FAST_TRIG if fast_math else None)
+
+
+@lru_cache(maxsize=128)
+def scalar_canonical_field(system, fast_math: bool = False):
+    """The canonical (q, p) vector field of the midpoint solver, scalarized and jitted."""
+    return scalarize(_int.canonical_field(system), FAST_TRIG if fast_math else None)
+
+
 def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
                   atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
                   fast_math: bool = False) -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code."""
     n = system.n
     u_fn = as_input_fn(inputs, system.n_inputs)
-    rules = FAST_TRIG if fast_math else None
-    rhs = scalarize(system.rhs, rules) if scalar else system.rhs
+    rhs = scalar_rhs(system, fast_math) if scalar else system.rhs
     y0 = jnp.concatenate([q0, qd0])
     intervals = (ts[:-1], ts[1:])
     stats: dict[str, Any] = {}
@@ -215,8 +230,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
         stats = {"n_steps": ac.n_steps, "n_rejected": ac.n_rejected}
         status = jnp.where(ac.exhausted, 2, status)
     elif solver == "midpoint":
-        cf = _int.canonical_field(system)
-        cf = scalarize(cf, rules) if scalar else cf
+        cf = scalar_canonical_field(system, fast_math) if scalar else _int.canonical_field(system)
         rhs_q = lambda t, z, u: cf(t, z, params, u)
         z0 = _int.to_canonical(system, params, y0)
 

@@ -1,0 +1,117 @@
+"""The DFKI RIC Underactuated Lab double pendulum (acrobot/pendubot platform), design C.1.
+
+Source: ``dfki-ric-underactuated-lab/double_pendulum`` (BSD-3-Clause); Wiebe et al., "Open Source
+Dual-Purpose Acrobot and Pendubot Platform", IEEE RAM 31(2), 2024. The rig's own model is
+``M(q) q̈ + C(q, q̇) q̇ − G(q) + F(q̇) = τ``; this module writes the same model as a Lagrangian so that
+autodiff reproduces it term by term.
+
+Coordinates
+    ``q1`` [rad]: link 1 (shoulder, fixed base) from the downward vertical;
+    ``q2`` [rad]: link 2 **relative to link 1** (elbow). ``q = 0`` hangs straight down.
+Inputs
+    ``tau1``, ``tau2`` [N·m]: the joint torques (the rig records them, estimated from motor current).
+    By virtual work on the relative coordinates they enter as ``Q = (τ1, τ2)``.
+Parameters (defaults: the authors' ``model_2.0`` identification)
+    ``m1``, ``m2`` [kg] link masses; ``r1``, ``r2`` [m] pivot-to-centre-of-mass distances;
+    ``I1``, ``I2`` [kg m²] link inertias **about the joint axes** (not about the centres of mass);
+    ``Ir`` [kg m²] motor rotor inertia; ``gr`` = 6 gear ratio (fixed); ``l1`` = 0.2 m,
+    ``l2`` = 0.3 m link lengths (fixed; ``l2`` does not enter the dynamics);
+    ``b1``, ``b2`` [N m s] viscous friction; ``cf1``, ``cf2`` [N m] Coulomb friction; ``g`` [m/s²].
+
+Physics
+    T = ½ I1 q̇1² + ½ m2 l1² q̇1² + m2 l1 r2 cos q2 · q̇1 (q̇1 + q̇2) + ½ I2 (q̇1 + q̇2)²
+        + ½ Ir (gr q̇1)² + ½ Ir (q̇1 − gr q̇2)²                       (the two motor rotors)
+    V = −m1 g r1 cos q1 − m2 g (l1 cos q1 + r2 cos(q1 + q2))
+    D = ½ b1 q̇1² + ½ b2 q̇2²
+    Q = (τ1 − cf1 atan(k q̇1), τ2 − cf2 atan(k q̇2)),  k = 100 s/rad (the rig's smoothing).
+
+    Hence M11 = I1 + I2 + m2 l1² + 2 m2 l1 r2 cos q2 + gr² Ir + Ir, M12 = I2 + m2 l1 r2 cos q2 − gr Ir,
+    M22 = I2 + gr² Ir: exactly the rig's mass matrix (rotor 1 spins at gr·q̇1 on the base; rotor 2
+    sits on link 1 and spins at q̇1 − gr·q̇2, which gives the −gr·Ir coupling).
+
+Identifiability
+    Torque data determine only the *base parameters* ``I1 + m2 l1²``, ``I2``, ``m2 r2``,
+    ``m1 r1 + m2 l1``, ``Ir``, ``b_i``, ``cf_i`` (see :func:`base_parameters`): ``m1``, ``m2`` and
+    ``r1`` cannot be separated. Fix ``m2`` and ``r1`` and every other parameter is identifiable; the
+    torque is then *linear* in the free parameters (``I1, I2, m1, r2, Ir, b1, b2, cf1, cf2``).
+
+Coulomb smoothness
+    ``atan(100 q̇)`` has slope 100 at q̇ = 0: a stiff but smooth term. In an output-error simulation
+    near velocity reversals it needs small steps (a step of 2 ms with cf ≈ 0.1 N·m and an inertia of
+    ≈ 0.05 kg m² gives ``h·cf·100/I ≈ 0.4``, inside RK4's stability region but not accurate); equation
+    error uses it pointwise and is unaffected. ``coulomb_slope=`` changes the 100.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..system import LagrangianSystem
+
+#: the authors' identified sets (data/system_identification/identified_parameters/design_C.1/...)
+PUBLISHED = {
+    "model_1.0": {"I1": 0.031887199591513114, "I2": 0.05086984812807257, "Ir": 6.287203962819607e-05,
+                  "b1": 0.001, "b2": 0.001, "cf1": 0.16, "cf2": 0.12, "g": 9.81, "gr": 6.0, "l1": 0.2,
+                  "l2": 0.3, "m1": 0.5234602302310271, "m2": 0.6255677234174437, "r1": 0.2,
+                  "r2": 0.25569305436052964},
+    "model_2.0": {"I1": 0.042111626356002546, "I2": 0.0510352807011669, "Ir": 6.287203962819607e-05,
+                  "b1": 0.003690870343196907, "b2": 0.0006450852127932183, "cf1": 0.17467189894350432,
+                  "cf2": 0.10999997753612206, "g": 9.81, "gr": 6.0, "l1": 0.2, "l2": 0.3,
+                  "m1": 0.7586436245588385, "m2": 0.33693688400430855, "r1": 0.2, "r2": 0.4684380078598044},
+}
+
+DEFAULTS = dict(PUBLISHED["model_2.0"])
+#: parameters that are geometry/constants, never fitted
+FIXED = ("gr", "l1", "l2", "g")
+UNITS = {"m1": "kg", "m2": "kg", "r1": "m", "r2": "m", "l1": "m", "l2": "m", "I1": "kg m^2", "I2": "kg m^2",
+         "Ir": "kg m^2", "gr": "1", "b1": "N m s", "b2": "N m s", "cf1": "N m", "cf2": "N m", "g": "m/s^2",
+         "q1": "rad", "q2": "rad", "tau1": "N m", "tau2": "N m"}
+
+
+def kinetic(q, qd, p):
+    _, q2 = q
+    w1, w2 = qd
+    gr, Ir = p["gr"], p["Ir"]
+    links = (0.5 * p["I1"] * w1**2 + 0.5 * p["m2"] * p["l1"] ** 2 * w1**2
+             + p["m2"] * p["l1"] * p["r2"] * jnp.cos(q2) * w1 * (w1 + w2) + 0.5 * p["I2"] * (w1 + w2) ** 2)
+    rotors = 0.5 * Ir * (gr * w1) ** 2 + 0.5 * Ir * (w1 - gr * w2) ** 2
+    return links + rotors
+
+
+def potential(q, p):
+    q1, q2 = q
+    return -p["g"] * (p["m1"] * p["r1"] * jnp.cos(q1) + p["m2"] * (p["l1"] * jnp.cos(q1) + p["r2"] * jnp.cos(q1 + q2)))
+
+
+def dissipation(q, qd, p):
+    return 0.5 * p["b1"] * qd[0] ** 2 + 0.5 * p["b2"] * qd[1] ** 2
+
+
+def base_parameters(p) -> dict[str, float]:
+    """The combinations that torque data identify (the rig's model is linear in these)."""
+    return {"I1+m2*l1^2": p["I1"] + p["m2"] * p["l1"] ** 2, "I2": p["I2"], "m2*r2": p["m2"] * p["r2"],
+            "m1*r1+m2*l1": p["m1"] * p["r1"] + p["m2"] * p["l1"], "Ir": p["Ir"], "b1": p["b1"], "b2": p["b2"],
+            "cf1": p["cf1"], "cf2": p["cf2"]}
+
+
+def dfki_double_pendulum(coulomb_slope: float = 100.0, **defaults) -> LagrangianSystem:
+    """The DFKI design C.1 double pendulum with rotor inertia and friction (see the module docstring)."""
+    k = float(coulomb_slope)
+
+    def forces(t, q, qd, p, u):
+        return jnp.stack([u[0] - p["cf1"] * jnp.arctan(k * qd[0]), u[1] - p["cf2"] * jnp.arctan(k * qd[1])])
+
+    return LagrangianSystem(
+        kinetic=kinetic,
+        potential=potential,
+        dissipation=dissipation,
+        generalized_forces=forces,
+        coordinates=("q1", "q2"),
+        inputs=("tau1", "tau2"),
+        parameters={**DEFAULTS, **defaults},
+        units=UNITS,
+        name="dfki_double_pendulum",
+        metadata={"q0": (0.0, 0.0), "qd0": (0.0, 0.0), "fixed": FIXED, "published": PUBLISHED,
+                  "coulomb_slope": k,
+                  "positive": ("m1", "m2", "r1", "r2", "I1", "I2", "Ir", "b1", "b2", "cf1", "cf2")},
+    )

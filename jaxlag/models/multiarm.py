@@ -1,0 +1,143 @@
+"""The Experimental Multi-Arm Pendulum (dynamicslab/MultiArm-Pendulum), cart locked: an arm chain.
+
+Source: ``dynamicslab/MultiArm-Pendulum`` (MIT); Kaheman et al., "The Experimental Multi-Arm
+Pendulum on a Cart", arXiv:2205.06231. Aluminium arms on ball bearings, optical encoders at 1 kHz.
+
+Coordinates
+    ``theta1`` … ``thetaN`` [rad]: **absolute** angle of each arm from the vertical, with
+    **θ = 0 upright and θ = π hanging** (the rig's convention). No inputs (free swings).
+Parameters (defaults: the authors' published values for the single/double pendulum)
+    ``m_i`` [kg] arm mass; ``a_i`` [m] centre of mass from the arm's own pivot; ``L_i`` [m] pivot to
+    the next pivot (arms 1 … N−1 only: the last arm's length does not enter the dynamics);
+    ``I_i`` [kg m²] inertia **about the centre of mass**; ``k_i`` [N m s] joint damping; ``g`` [m/s²].
+
+Physics
+    p_i = Σ_{j<i} L_j e(θ_j) + a_i e(θ_i),  e(θ) = (sin θ, cos θ)   (height is the second component)
+    T = Σ ½ m_i |ṗ_i|² + ½ I_i θ̇_i²,  V = Σ m_i g p_i,y
+    D = ½ k1 θ̇1² + Σ_{i≥2} ½ k_i (θ̇_i − θ̇_{i−1})²   (bearing i sits between arms i−1 and i)
+
+Identifiability
+    Without an input, the data fix the equations only up to a common factor: for one arm only
+    ``ω² = m1 g a1 / (I1 + m1 a1²)`` and ``k1 / (I1 + m1 a1²)``; for two arms six ratios of the
+    seven combinations ``I1 + m1 a1² + m2 L1²``, ``I2 + m2 a2²``, ``m2 L1 a2``, ``(m1 a1 + m2 L1) g``,
+    ``m2 a2 g``, ``k1``, ``k2``. Fix the masses, ``g`` and one length (see :func:`identifiable`).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..system import LagrangianSystem
+
+PUBLISHED = {
+    1: {"a1": 0.14775490106282646, "m1": 0.1475845717930773, "I1": 0.00010911850520768577,
+        "k1": 0.0002239401254935462, "g": 9.81001310127465},
+    2: {"m1": 0.09384397479834065, "m2": 0.13759597049941155, "a1": 0.10856521461039578,
+        "a2": 0.11677901844565573, "L1": 0.17271920381751893, "I1": 0.00043752942975691005,
+        "I2": 0.001268829392577409, "k1": 0.00023714278269358068, "k2": 1.0000001933055762e-05,
+        "g": 9.808580233621502},
+}
+
+
+def _names(n):
+    names = []
+    for i in range(1, n + 1):
+        names += [f"m{i}", f"a{i}", f"I{i}", f"k{i}"]
+        if i < n:
+            names.append(f"L{i}")
+    return names + ["g"]
+
+
+def _units(n):
+    u = {"g": "m/s^2"}
+    for i in range(1, n + 1):
+        u.update({f"m{i}": "kg", f"a{i}": "m", f"L{i}": "m", f"I{i}": "kg m^2", f"k{i}": "N m s",
+                  f"theta{i}": "rad"})
+    return u
+
+
+def multiarm(n_arms: int = 2, **defaults) -> LagrangianSystem:
+    """Chain of ``n_arms`` arms with absolute angles (θ = 0 upright); see the module docstring."""
+    n = int(n_arms)
+    if n < 1:
+        raise ValueError(f"n_arms must be at least 1, got {n_arms!r}")
+    base = PUBLISHED.get(n)
+    if base is None:   # more arms than published: repeat the last published arm
+        base = dict(PUBLISHED[2])
+        for i in range(3, n + 1):
+            base.update({f"m{i}": base["m2"], f"a{i}": base["a2"], f"I{i}": base["I2"], f"k{i}": base["k2"],
+                         f"L{i - 1}": base["L1"]})
+    params = {k: float(base[k]) for k in _names(n)}
+    params.update(defaults)
+
+    def points_and_velocities(q, qd, p):
+        out = []
+        pivot = jnp.zeros(2, dtype=jnp.result_type(q, float))
+        vpivot = jnp.zeros(2, dtype=jnp.result_type(qd, float))
+        for i in range(n):
+            e = jnp.stack([jnp.sin(q[i]), jnp.cos(q[i])])
+            de = qd[i] * jnp.stack([jnp.cos(q[i]), -jnp.sin(q[i])])
+            a = p[f"a{i + 1}"]
+            out.append((pivot + a * e, vpivot + a * de))
+            if i < n - 1:
+                L = p[f"L{i + 1}"]
+                pivot, vpivot = pivot + L * e, vpivot + L * de
+        return out
+
+    def kinetic(q, qd, p):
+        T = 0.0
+        for i, (_, v) in enumerate(points_and_velocities(q, qd, p)):
+            T = T + 0.5 * p[f"m{i + 1}"] * (v @ v) + 0.5 * p[f"I{i + 1}"] * qd[i] ** 2
+        return T
+
+    def potential(q, p):
+        V = 0.0
+        for i, (r, _) in enumerate(points_and_velocities(q, jnp.zeros_like(q), p)):
+            V = V + p[f"m{i + 1}"] * p["g"] * r[1]
+        return V
+
+    def dissipation(q, qd, p):
+        D = 0.5 * p["k1"] * qd[0] ** 2
+        for i in range(1, n):
+            D = D + 0.5 * p[f"k{i + 1}"] * (qd[i] - qd[i - 1]) ** 2
+        return D
+
+    return LagrangianSystem(
+        kinetic=kinetic,
+        potential=potential,
+        dissipation=dissipation,
+        coordinates=tuple(f"theta{i}" for i in range(1, n + 1)),
+        inputs=(),
+        parameters=params,
+        units=_units(n),
+        name=f"multiarm{n}",
+        metadata={"q0": (jnp.pi - 0.5,) + (jnp.pi,) * (n - 1), "qd0": (0.0,) * n,
+                  "published": dict(PUBLISHED.get(n, {})), "n_arms": n},
+    )
+
+
+def single_pendulum(**defaults) -> LagrangianSystem:
+    """One arm (the MultiArm rig's single pendulum)."""
+    return multiarm(1, **defaults)
+
+
+def double_pendulum(**defaults) -> LagrangianSystem:
+    """Two arms (the MultiArm rig's double pendulum)."""
+    return multiarm(2, **defaults)
+
+
+def identifiable(p, n_arms: int) -> dict[str, float]:
+    """The combinations a free swing determines (ratios, so any common scale cancels)."""
+    if n_arms == 1:
+        J = p["I1"] + p["m1"] * p["a1"] ** 2
+        return {"omega0^2 = m1 g a1/(I1+m1 a1^2) [1/s^2]": p["m1"] * p["g"] * p["a1"] / J,
+                "k1/(I1+m1 a1^2) [1/s]": p["k1"] / J}
+    if n_arms == 2:
+        C = p["m2"] * p["L1"] * p["a2"]
+        return {"(I1+m1 a1^2+m2 L1^2)/(m2 L1 a2)": (p["I1"] + p["m1"] * p["a1"] ** 2 + p["m2"] * p["L1"] ** 2) / C,
+                "(I2+m2 a2^2)/(m2 L1 a2)": (p["I2"] + p["m2"] * p["a2"] ** 2) / C,
+                "(m1 a1+m2 L1) g/(m2 L1 a2) [1/s^2]": (p["m1"] * p["a1"] + p["m2"] * p["L1"]) * p["g"] / C,
+                "g/L1 [1/s^2]": p["g"] / p["L1"],
+                "k1/(m2 L1 a2) [1/s]": p["k1"] / C,
+                "k2/(m2 L1 a2) [1/s]": p["k2"] / C}
+    raise ValueError("identifiable() is written out for one or two arms")
