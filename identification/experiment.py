@@ -212,7 +212,7 @@ class Experiment:
     @classmethod
     def from_npz(cls, path) -> Experiment:
         with np.load(path, allow_pickle=False) as z:
-            files = set(z.files)
+            files = list(z.files)          # in the order written: column order is preserved
             if "t" not in files:
                 raise ValueError(f"{path}: no 't' array; expected arrays t, obs:<name>, input:<name>")
             obs = {k[4:]: z[k] for k in files if k.startswith("obs:")}

@@ -115,7 +115,7 @@ class LMState(NamedTuple):
     reason: jax.Array
 
 
-def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-8, ftol: float = 1e-10,
+def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-12,
                         xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
                         residual_shape: tuple[int, ...] | None = None) -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
@@ -185,6 +185,7 @@ class GDState(NamedTuple):
     alpha: jax.Array
     z_prev: jax.Array
     g_prev: jax.Array
+    small_steps: jax.Array  # consecutive steps below xtol (BB steps are non-monotone: one is not enough)
     iteration: jax.Array
     reason: jax.Array
 
@@ -195,8 +196,8 @@ def _value_grad_precond(fun, z):
 
 
 def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", precondition: bool = True,
-                     gtol: float = 1e-12, xtol: float = 1e-12, armijo: float = 1e-4,
-                     max_backtracks: int = 30) -> Optimizer:
+                     gtol: float = 1e-12, xtol: float = 1e-13, armijo: float = 1e-4,
+                     max_backtracks: int = 30, patience: int = 3) -> Optimizer:
     """Preconditioned steepest descent with Barzilai–Borwein steps and Armijo backtracking.
 
     The Jacobi preconditioner ``D = diag(JᵀJ)`` is taken at the starting point and kept fixed, so the
@@ -208,7 +209,8 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
     def init(fun, z0):
         nan = jnp.asarray(jnp.nan, z0.dtype)
         return GDState(z0, nan, jnp.zeros_like(z0), jnp.ones_like(z0), jnp.asarray(step_size, z0.dtype), z0,
-                       jnp.zeros_like(z0), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                       jnp.zeros_like(z0), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                       jnp.zeros((), jnp.int32))
 
     def step(fun, s: GDState):
         first = s.iteration == 0
@@ -225,17 +227,25 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
         reason = jnp.where(first & ~ok, 6, 0)
         reason = jnp.where((reason == 0) & (cost <= 1e-300), 4, reason)
         reason = jnp.where((reason == 0) & (gscaled <= gtol), 1, reason)
-        reason = jnp.where((reason == 0) & ~first & (step_rel <= xtol), 3, reason)
+        small = jnp.where(~first & (step_rel <= xtol), s.small_steps + 1, 0)
+        reason = jnp.where((reason == 0) & (small >= patience), 3, reason)
         if line_search == "armijo":
             sy = sv @ yv
             bb = jnp.where((sy > 0) & ~first, (sv @ (precond * sv)) / jnp.where(sy > 0, sy, 1.0), s.alpha)
             alpha0 = jnp.clip(bb, 1e-12, 1e6)
             slope = g @ d
 
+            # Accept Armijo's sufficient decrease, or -- once the decrease is below the cost's roundoff
+            # (near the optimum of a non-zero-residual problem) -- any step that does not raise the cost
+            # beyond roundoff: the BB step then keeps converging on gradient information alone.
+            roundoff = 8.0 * jnp.finfo(cost.dtype).eps * jnp.abs(cost)
+
+            def acceptable(a, cost_a):
+                return jnp.isfinite(cost_a) & ((cost_a <= cost + armijo * a * slope) | (cost_a <= cost + roundoff))
+
             def cond(c):
                 a, cost_a, k = c
-                bad = ~jnp.isfinite(cost_a) | (cost_a > cost + armijo * a * slope)
-                return bad & (k < max_backtracks)
+                return ~acceptable(a, cost_a) & (k < max_backtracks)
 
             def body(c):
                 a, _, k = c
@@ -243,7 +253,7 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
                 return a, _cost(fun(s.z + a * d)), k + 1
 
             alpha, cost_a, _ = jax.lax.while_loop(cond, body, (alpha0, _cost(fun(s.z + alpha0 * d)), 0))
-            moved = jnp.isfinite(cost_a) & (cost_a <= cost + armijo * alpha * slope)
+            moved = acceptable(alpha, cost_a)
             reason = jnp.where((reason == 0) & ~moved, 7, reason)
         else:
             alpha = s.alpha
@@ -251,7 +261,7 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
         reason = reason.astype(jnp.int32)
         go = moved & (reason == 0)
         z_new = jnp.where(go, s.z + alpha * d, s.z)
-        new = GDState(z_new, cost, g, precond, alpha, s.z, g, s.iteration + 1, reason)
+        new = GDState(z_new, cost, g, precond, alpha, s.z, g, small, s.iteration + 1, reason)
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), alpha, go)
 
     def terminate(s):
