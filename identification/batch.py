@@ -64,6 +64,11 @@ class BatchFitResult:
     def fits_per_second(self) -> float:
         return len(self) / self.timings["run_s"]
 
+    def coverage(self, truth: Mapping[str, float]) -> dict[str, float]:
+        """Fraction of elements whose 95 % interval contains ``truth[name]`` (Monte-Carlo calibration)."""
+        return {k: float(np.mean((self.ci95[k][:, 0] <= truth[k]) & (truth[k] <= self.ci95[k][:, 1])))
+                for k in self.free if k in truth}
+
     def summary(self) -> str:
         lines = [f"{len(self)} fits, {int(self.converged.sum())} converged, "
                  f"{int(self.identifiable.sum())} identifiable, run {self.timings['run_s']:.3f} s "

@@ -60,18 +60,14 @@ def _model(name: str):
 
 
 def _setup_cache(args) -> None:
-    import jax
+    import jaxlag
 
     if getattr(args, "no_cache", False):
         return
-    d = os.environ.get("JAXLAG_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "jaxlag", "xla")
     try:
-        os.makedirs(d, exist_ok=True)
+        jaxlag.enable_compilation_cache()
     except OSError:
         return
-    jax.config.update("jax_compilation_cache_dir", d)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def _write_json(path: str, payload) -> None:

@@ -97,6 +97,7 @@ class FitResult:
     timings: dict[str, float] = field(default_factory=dict)
     n_data: int = 0
     sigma2: float = float("nan")
+    predicted: list[dict[str, np.ndarray]] = field(default_factory=list)   # simulated observations per experiment
 
     @property
     def message(self) -> str:
@@ -241,7 +242,9 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         fun_progress = _with_progress(fun)
     else:
         fun_progress = fun
-    res = minimize(opt, fun_progress, z0, max_iter=max_iter)
+    # zero residual = roundoff relative to the (weighted) data themselves
+    floor = 1e-24 * 0.5 * sum(jnp.sum((d["y"] * d["w"][None, :]) ** 2) for d in data)
+    res = minimize(opt, fun_progress, z0, max_iter=max_iter, cost_floor=floor)
     if multiple:
         out["history_multiple_shooting"] = res.history._asdict()
         out["iterations_multiple_shooting"] = res.iterations
@@ -250,7 +253,7 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         z_ss = _ms_to_ss(problem, res.z)
         if polish:
             res = minimize(levenberg_marquardt(residual_shape=(ss.residual_size(),)), fun, z_ss,
-                           max_iter=DEFAULT_MAX_ITER["lm"])
+                           max_iter=DEFAULT_MAX_ITER["lm"], cost_floor=floor)
         else:
             res = res._replace(z=z_ss)
         problem = ss
@@ -356,7 +359,7 @@ def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> F
         v = an["directions"][i]
         v = v * np.sign(v[np.argmax(np.abs(v))])
         und.append({k: float(v[j]) for j, k in enumerate(spec.free)})
-    quality, x0s = {}, []
+    quality, x0s, predicted = {}, [], []
     names = list(problem.system.coordinates) + [c + "_dot" for c in problem.system.coordinates]
     n = problem.system.n
     for i, (e, lay, sim, x0) in enumerate(zip(experiments, problem.experiments, raw["sims"], raw["x0s"],
@@ -365,24 +368,25 @@ def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> F
         obs_names = [names[k] for k in lay.obs_index]
         y = np.stack([e.observations[k] for k in obs_names], axis=1)
         qual = _quality(y, sim, obs_names)
+        predicted.append({k: sim[:, j] for j, k in enumerate(obs_names)})
         for ch, v in qual.items():
             quality[ch if len(experiments) == 1 else f"{ch}[{i}]"] = v
         x0 = np.asarray(x0)
         x0s.append({"q0": x0[:n], "qd0": x0[n:]})
     hist_raw = {k: np.asarray(v) for k, v in raw["history"].items()}
     it = int(raw["iterations"])
-    history = {k: v[: it + 1] for k, v in hist_raw.items()}
+    history = {k: v[:it] for k, v in hist_raw.items()}
     if "history_multiple_shooting" in raw:
         itm = int(raw["iterations_multiple_shooting"])
         for k, v in raw["history_multiple_shooting"].items():
-            history[f"multiple_shooting_{k}"] = np.asarray(v)[: itm + 1]
+            history[f"multiple_shooting_{k}"] = np.asarray(v)[:itm]
     status = int(raw["reason"])
     return FitResult(params=pv, stderr=stderr, ci95=ci, correlation=corr, covariance=cov_p, free=spec.free,
                      fixed=dict(fixed_v), cost=float(raw["cost"]), iterations=it,
                      converged=bool(raw["converged"]), status=status, reason=REASONS[status],
                      identifiable=bool(an["identifiable"]), singular_values=S, undetermined=und,
                      fit_quality=quality, initial_states=x0s, history=history, settings=settings,
-                     timings=timings, n_data=n_data, sigma2=float(an["sigma2"]))
+                     timings=timings, n_data=n_data, sigma2=float(an["sigma2"]), predicted=predicted)
 
 
 def _check_method(method):

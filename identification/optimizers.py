@@ -59,7 +59,7 @@ REASONS = {
     1: "converged: gradient below gtol",
     2: "converged: relative cost decrease below ftol",
     3: "converged: relative step below xtol",
-    4: "converged: zero residual",
+    4: "converged: residual reduced to roundoff (zero-residual problem)",
     5: "not converged: max_iter reached; raise max_iter or improve the guess",
     6: "not converged: the residual is not finite at the initial guess; check the guess and the data",
     7: "not converged: no step reduces the cost (damping exhausted); the problem may be non-identifiable "
@@ -111,13 +111,15 @@ class LMState(NamedTuple):
     damping: jax.Array
     nu: jax.Array
     scale: jax.Array        # running max of diag(JᵀJ)
+    cost0: jax.Array        # cost at the starting point
+    cost_floor: jax.Array   # absolute "zero residual" level (see minimize's cost_floor)
     iteration: jax.Array    # evaluations so far (the first is the starting point)
     reason: jax.Array
 
 
 def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-12,
                         xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
-                        residual_shape: tuple[int, ...] | None = None) -> Optimizer:
+                        stationary: float = 1e-4, residual_shape: tuple[int, ...] | None = None) -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
 
     Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
@@ -130,7 +132,8 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         return LMState(z0, jnp.full(r.shape, jnp.nan, z0.dtype), jnp.full(r.shape + z0.shape, jnp.nan, z0.dtype),
                        jnp.asarray(jnp.inf, z0.dtype), z0, nan, jnp.asarray(damping, z0.dtype),
                        jnp.asarray(2.0, z0.dtype), jnp.full(z0.shape, 1e-300, z0.dtype),
-                       jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                       jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(-jnp.inf, z0.dtype), jnp.zeros((), jnp.int32),
+                       jnp.zeros((), jnp.int32))
 
     def step(fun, s: LMState):
         first = s.iteration == 0
@@ -139,7 +142,10 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         ok = _finite(r_t) & _finite(J_t) & jnp.isfinite(cost_t)
         actual = s.cost - cost_t
         rho = jnp.where(ok & (s.pred > 0), actual / jnp.where(s.pred > 0, s.pred, 1.0), -1.0)
-        accept = ok & (first | (rho > 1e-4))
+        # When the predicted decrease is below the roundoff of the summed cost, the gain ratio is noise:
+        # accept a trial that does not raise the cost beyond that roundoff (so jit and vmap agree).
+        tiny = 4.0 * (r_t.size ** 0.5) * jnp.finfo(s.cost.dtype).eps * s.cost
+        accept = ok & (first | (rho > 1e-4) | ((s.pred <= tiny) & (cost_t <= s.cost + tiny)))
         lam = jnp.where(first, s.damping,
                         jnp.where(accept, s.damping * jnp.maximum(min_decrease, 1.0 - (2.0 * rho - 1.0) ** 3),
                                   s.damping * s.nu))
@@ -154,20 +160,24 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         rnorm = jnp.sqrt(2.0 * cost)
         colnorm = jnp.sqrt(jnp.diagonal(A))
         gcos = jnp.max(jnp.abs(g) / jnp.maximum(colnorm * rnorm, 1e-300))
+        cost0 = jnp.where(first, cost_t, s.cost0)
         reason = jnp.where(first & ~ok, 6, 0)
-        reason = jnp.where((reason == 0) & (cost <= 1e-300), 4, reason)
+        # zero-residual problems: the residual fell to roundoff relative to the start
+        reason = jnp.where((reason == 0) & ((cost <= 1e-24 * cost0) | (cost <= s.cost_floor)), 4, reason)
         reason = jnp.where((reason == 0) & (gcos <= gtol), 1, reason)
-        # as in MINPACK, the ftol and xtol tests also apply to a rejected trial: near the optimum the
-        # predicted decrease and the trial step shrink to roundoff, and that is convergence
-        reason = jnp.where((reason == 0) & ~first & (f_rel <= ftol) &
+        # As in MINPACK, the ftol and xtol tests also apply to a rejected trial: near the optimum the
+        # predicted decrease and the trial step shrink to roundoff. Growing damping also shrinks them
+        # far from an optimum, so these tests also ask for a near-stationary point (gradient cosine).
+        near = gcos <= stationary
+        reason = jnp.where((reason == 0) & ~first & near & (f_rel <= ftol) &
                            (s.pred / jnp.maximum(s.cost, 1e-300) <= ftol), 2, reason)
-        reason = jnp.where((reason == 0) & ~first & (x_rel <= xtol), 3, reason)
+        reason = jnp.where((reason == 0) & ~first & near & (x_rel <= xtol), 3, reason)
         reason = jnp.where((reason == 0) & (lam > max_damping), 7, reason).astype(jnp.int32)
         # propose the next trial point from the accepted one
         scale = jnp.maximum(s.scale, jnp.diagonal(A))
         delta = -spd_solve(A + lam * jnp.diag(scale), g)
         pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
-        new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, s.iteration + 1, reason)
+        new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1, reason)
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)
 
     def terminate(s):
@@ -335,13 +345,19 @@ class MinimizeResult(NamedTuple):
     history: StepInfo       # arrays of length max_iter + 1 (entry 0: the start); NaN past the end
 
 
-def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200) -> MinimizeResult:
+def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_floor=None) -> MinimizeResult:
     """Run ``opt`` on ``fun`` from ``z0`` in one ``lax.while_loop``; jit- and vmap-able.
+
+    ``cost_floor`` (LM): a cost at or below which the residual counts as zero (roundoff), e.g.
+    ``1e-24`` times the cost of the data themselves; without it, only a 1e-24 reduction from the
+    starting cost counts.
 
     ``iterations`` counts gradient/Jacobian evaluations (the first is at ``z0``); ``history`` has
     ``max_iter`` entries, entry ``i`` after evaluation ``i + 1``, NaN past the end.
     """
     s0 = opt.init(fun, z0)
+    if cost_floor is not None and isinstance(s0, LMState):
+        s0 = s0._replace(cost_floor=jnp.asarray(cost_floor, s0.cost.dtype))
     nan = jnp.full((max_iter,), jnp.nan, dtype=z0.dtype)
     hist0 = StepInfo(nan, nan, nan, jnp.zeros((max_iter,), bool))
 

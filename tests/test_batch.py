@@ -1,0 +1,210 @@
+"""identification.fit_batch: equals a loop of fit, isolates bad elements, calibrated intervals, two devices.
+
+Every batch here has 8 elements of one 5 s / 50 Hz record with the initial state estimated, so all
+fit_batch calls share one compiled program, and the individual fits share the program of test_fit.py
+(same session-wide ``cart`` from tests/conftest.py, same shapes). The Monte-Carlo calibration therefore
+runs as 25 batches of 8 (5 s records rather than 4 s, to reuse that program).
+
+Rank promotion: strict once the library traces under conftest's 'raise' policy, 'allow' until then (see the
+module docstring of test_fit.py, whose test_traces_under_strict_rank_promotion keeps the bug visible).
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import identification as idf
+import jaxlag
+from identification.fit import _solve, prepare
+
+jax.config.update("jax_enable_x64", True)
+
+TRUTH = dict(jaxlag.models.cart_pendulum().defaults)
+FREE = ("m1", "m2", "k", "b")
+GUESS = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}
+FIXED = {"l": 0.8, "g": 9.81}
+DURATION, RATE, SIGMA = 5.0, 50.0, 1e-3
+B = 8
+SEEDS = tuple(range(500, 500 + B))
+MC_BATCHES = 25                     # 25 x 8 = 200 Monte-Carlo data sets
+DEVICE_SEEDS = SEEDS[:5]            # 5 elements on 2 devices: one padding element
+
+
+def library_traces_strictly(cart) -> bool:
+    """Does a (vmapped) single-shooting fit trace under rank_promotion='raise'? (eval_shape, no compile)"""
+    e = idf.Experiment(t=np.arange(5.0), observations={"x": np.zeros(5)})
+    problem, _, fixed_v, data, z0 = prepare(cart, [e], guess=GUESS, fixed=FIXED, positive="auto", bounds=None,
+                                            shooting="single", segments=None, solver="rk4", substeps=1,
+                                            estimate_initial_state=None, continuity_weight=10.0)
+    fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
+    run = jax.vmap(lambda z0, d, f: _solve(problem, "lm", (), 100, True, 1e-7, False, False, z0, d, f),
+                   in_axes=(0, 0, None))
+    z0, data = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (z0, data))
+    try:
+        with jax.numpy_rank_promotion("raise"):
+            jax.eval_shape(run, z0, data, fixed_j)
+    except ValueError as err:
+        if "rank_promotion" in str(err):
+            return False
+        raise
+    return True
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _rank_promotion(cart):
+    """Strict (conftest's policy) once the library supports it; until then 'allow' (see test_fit.py)."""
+    with jax.numpy_rank_promotion("raise" if library_traces_strictly(cart) else "allow"):
+        yield
+
+
+def synth(cart, seed):
+    return idf.synthetic_experiment(cart, TRUTH, duration=DURATION, rate=RATE, noise=SIGMA, seed=seed, substeps=1)
+
+
+_DEVICE_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import jax
+    import identification as idf
+    import jaxlag
+    cart = jaxlag.models.cart_pendulum()
+    truth = dict(cart.defaults)
+    seeds = json.loads(sys.argv[1])
+    data = [idf.synthetic_experiment(cart, truth, duration={duration}, rate={rate}, noise={sigma}, seed=s,
+                                     substeps=1) for s in seeds]
+    res = idf.fit_batch(cart, data, guess={guess!r}, fixed={fixed!r})
+    print("RESULT" + json.dumps({{
+        "device_count": jax.device_count(),
+        "devices": res.settings["devices"],
+        "params": {{k: v.tolist() for k, v in res.params.items()}},
+        "converged": res.converged.tolist(),
+        "n": len(res),
+    }}))
+""").format(duration=DURATION, rate=RATE, sigma=SIGMA, guess=GUESS, fixed=FIXED)
+
+
+@pytest.fixture(scope="module")
+def two_device_run():
+    """Started first and run in the background while the other tests of this module run."""
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
+                                       " --xla_force_host_platform_device_count=2").strip()}
+    proc = subprocess.Popen([sys.executable, "-c", _DEVICE_SCRIPT, json.dumps(list(DEVICE_SEEDS))], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
+@pytest.fixture(scope="module")
+def noisy_batch(cart, two_device_run):
+    return [synth(cart, seed) for seed in SEEDS]
+
+
+@pytest.fixture(scope="module")
+def batch_fit(cart, noisy_batch):
+    return idf.fit_batch(cart, noisy_batch, guess=GUESS, fixed=FIXED)
+
+
+@pytest.fixture(scope="module")
+def loop_fits(cart, noisy_batch):
+    return [idf.fit(cart, e, guess=GUESS, fixed=FIXED) for e in noisy_batch]
+
+
+def test_batch_equals_loop_of_fit(batch_fit, loop_fits):
+    res = batch_fit
+    assert len(res) == B and res.free == FREE
+    assert res.settings["devices"] == 1
+    problems = []
+    for i, single in enumerate(loop_fits):
+        for k in FREE:
+            rel = abs(res.params[k][i] / single.params[k] - 1.0)
+            if not rel <= 1e-10:
+                problems.append(f"element {i} {k}: rel diff {rel:.2e}")
+            np.testing.assert_allclose(res.stderr[k][i], single.stderr[k], rtol=1e-6, err_msg=f"element {i} {k}")
+            np.testing.assert_allclose(res.ci95[k][i], single.ci95[k], rtol=1e-6, err_msg=f"element {i} {k}")
+        if bool(res.converged[i]) != single.converged:
+            problems.append(f"element {i}: converged {bool(res.converged[i])} vs {single.converged}")
+        assert bool(res.identifiable[i]) == single.identifiable
+        np.testing.assert_allclose(res.cost[i], single.cost, rtol=1e-8)
+    assert np.all(res.converged)
+    assert not problems, "fit_batch differs from a loop of fit: " + "; ".join(problems)
+
+
+def test_batch_estimates_are_sensible(batch_fit):
+    for k in FREE:
+        err = np.abs(batch_fit.params[k] - TRUTH[k])
+        assert np.all(err <= 4 * batch_fit.stderr[k]), (k, err, batch_fit.stderr[k])
+
+
+def test_bad_element_is_isolated(cart, noisy_batch, batch_fit):
+    """Element 3 starts from k = 1e9 (RK4 at 50 Hz is unstable for ω·dt ≈ 500): its simulation is not finite,
+    it must fail on its own, and the other seven must give exactly what they give in the all-good batch."""
+    bad = 3
+    guess = {k: np.full(B, v) for k, v in GUESS.items()}
+    guess["k"][bad] = 1e9
+    guess["b"][bad] = 1e-9
+    res = idf.fit_batch(cart, noisy_batch, guess=guess, fixed=FIXED)
+    assert res.timings["compile_s"] < 1.0, "a new guess must not need a new program"
+    assert not res.converged[bad]
+    assert int(res.status[bad]) == 6, res.reasons[bad]
+    assert "not finite" in res.reasons[bad]
+    single_bad = idf.fit(cart, noisy_batch[bad], guess={k: float(v[bad]) for k, v in guess.items()}, fixed=FIXED)
+    assert single_bad.status == 6 and not single_bad.converged
+    for i in range(B):
+        if i == bad:
+            continue
+        assert res.converged[i] and int(res.status[i]) == int(batch_fit.status[i])
+        assert int(res.iterations[i]) == int(batch_fit.iterations[i])
+        for k in FREE:
+            np.testing.assert_allclose(res.params[k][i], batch_fit.params[k][i], rtol=1e-13, err_msg=f"element {i} {k}")
+            np.testing.assert_allclose(res.stderr[k][i], batch_fit.stderr[k][i], rtol=1e-10)
+
+
+def test_ci_coverage_monte_carlo(cart):
+    """Empirical coverage of the 95 % intervals over 200 noisy data sets must be in [0.90, 0.99]."""
+    hits = {k: 0 for k in FREE}
+    n = 0
+    estimates = {k: [] for k in FREE}
+    for j in range(MC_BATCHES):
+        data = [synth(cart, 10_000 + B * j + i) for i in range(B)]
+        res = idf.fit_batch(cart, data, guess=GUESS, fixed=FIXED)
+        assert np.all(res.converged), res.reasons
+        for k in FREE:
+            lo, hi = res.ci95[k][:, 0], res.ci95[k][:, 1]
+            hits[k] += int(np.sum((lo < TRUTH[k]) & (TRUTH[k] < hi)))
+            estimates[k].append(res.params[k])
+        n += len(res)
+    assert n >= 200
+    coverage = {k: hits[k] / n for k in FREE}
+    for k in FREE:
+        assert 0.90 <= coverage[k] <= 0.99, coverage
+    # the estimator is unbiased to within its Monte-Carlo error
+    for k in FREE:
+        e = np.concatenate(estimates[k])
+        assert abs(e.mean() - TRUTH[k]) < 4 * e.std(ddof=1) / np.sqrt(n), (k, e.mean(), e.std())
+
+
+def test_two_devices_equal_single_device(batch_fit, two_device_run):
+    """fit_batch sharded over 2 (forced host) devices, 5 elements padded to 6, equals the single-device
+    fit_batch of this process (whose first 5 elements are the same data sets)."""
+    out, err = two_device_run.communicate(timeout=600)
+    assert two_device_run.returncode == 0, err[-3000:]
+    line = [ln for ln in out.splitlines() if ln.startswith("RESULT")]
+    assert line, out[-2000:] + err[-2000:]
+    got = json.loads(line[-1][len("RESULT"):])
+    assert got["device_count"] == 2
+    assert got["devices"] == 2
+    assert jax.device_count() == 1 and batch_fit.settings["devices"] == 1
+    assert got["n"] == len(DEVICE_SEEDS)
+    for i in range(len(DEVICE_SEEDS)):
+        assert got["converged"][i] == bool(batch_fit.converged[i])
+        for k in FREE:
+            np.testing.assert_allclose(got["params"][k][i], batch_fit.params[k][i], rtol=1e-10,
+                                       err_msg=f"element {i} {k}")
