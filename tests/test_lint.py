@@ -13,5 +13,5 @@ def test_ruff_clean():
     cmd = [exe] if exe else [sys.executable, "-m", "ruff"]
     names = ("jaxlag", "identification", "tests", "benchmarks", "notebooks", "examples")
     dirs = [d for d in names if (ROOT / d).is_dir()]
-    p = subprocess.run([*cmd, "check", *dirs], cwd=ROOT, capture_output=True, text=True)
+    p = subprocess.run([*cmd, "check", "--force-exclude", *dirs], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
