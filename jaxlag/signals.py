@@ -48,13 +48,12 @@ class Signal:
         if kind not in _KINDS:
             raise ValueError(f"Signal kind must be one of {_KINDS}, got {kind!r}")
         self.kind = kind
-        self.ts = ts
-        self.values = values
-        if _is_concrete(ts) and _is_concrete(values):
-            self.ts = ts = jnp.asarray(ts, dtype=jnp.float64)
-            self.values = values = jnp.asarray(values, dtype=jnp.float64)
-            if values.ndim == 1:
-                self.values = values = values[:, None]
+        ts = jnp.asarray(ts, dtype=jnp.float64)
+        values = jnp.asarray(values, dtype=jnp.float64)
+        if values.ndim == 1:
+            values = values[:, None]
+        self.ts, self.values = ts, values
+        if _is_concrete(ts) and _is_concrete(values):      # eager: validate; under a trace: trust the caller
             _validate(np.asarray(ts), np.asarray(values))
 
     @property
