@@ -100,12 +100,14 @@ class EquationErrorData:
 
     def trim(self, k: int) -> EquationErrorData:
         """Drop ``k`` samples at each end (where the derivative filter evaluates off centre)."""
-        s = slice(k, self.n_samples - k if k else None)
-        return EquationErrorData(self.t[s], self.q[s], self.qd[s], self.qdd[s], self.u[s], dict(self.info))
+        return self.window(k, self.n_samples - k)
 
     def window(self, start: int, stop: int) -> EquationErrorData:
+        """Samples ``start:stop`` (per-sample arrays in ``info``, such as ``u_raw``, are cut too)."""
         s = slice(start, stop)
-        return EquationErrorData(self.t[s], self.q[s], self.qd[s], self.qdd[s], self.u[s], dict(self.info))
+        info = {k: (v[s] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_samples,) else v)
+                for k, v in self.info.items()}
+        return EquationErrorData(self.t[s], self.q[s], self.qd[s], self.qdd[s], self.u[s], info)
 
 
 def equation_error_data(system, data=None, *, t=None, q=None, u=None, qd=None, window: int = 21,
@@ -150,9 +152,7 @@ def equation_error_data(system, data=None, *, t=None, q=None, u=None, qd=None, w
     d = EquationErrorData(t, qs, qds, qdds, us, {"window": window, "order": order, "velocity": velocity,
                                                   "u_raw": u})
     if trim:
-        k = window // 2
-        d = d.trim(k)
-        d.info["u_raw"] = u[k:t.shape[0] - k]
+        d = d.trim(window // 2)
     return d
 
 

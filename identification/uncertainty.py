@@ -58,7 +58,7 @@ def analyse(spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float) ->
     # covariance of the relative (scaled) coordinates, then back to z: z-scale = rel_scale * s-scale
     inv = jnp.where(good, 1.0 / jnp.where(good, S, 1.0) ** 2, 0.0)
     cov_s = sigma2 * (Vt.T * inv[None, :]) @ Vt
-    cov_z = cov_s / (rel_scale[:, None] * rel_scale[None, :])
+    cov_z = cov_s * (rel_scale[:, None] * rel_scale[None, :])
     involved = jnp.any((~good)[None, :] & (jnp.abs(Vt.T) > 1e-6), axis=1)
     se_z = jnp.where(involved, jnp.inf, jnp.sqrt(jnp.maximum(jnp.diagonal(cov_z), 0.0)))
     return Analysis(se_z, cov_z, S, Vt, identifiable, sigma2)

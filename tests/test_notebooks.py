@@ -21,7 +21,8 @@ pytest.importorskip("ipykernel")
 
 NB_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NB_DIR.glob("[0-9][0-9]_*.ipynb"))
-EXPECTED = ("01_cart_pendulum_lagrange", "02_identifying_m1_m2_k_b", "03_batch_identification_and_speed")
+EXPECTED = ("01_cart_pendulum_lagrange", "02_identifying_m1_m2_k_b", "03_batch_identification_and_speed",
+            "04_real_rigs")
 TIMEOUT_S = 300          # per notebook
 
 

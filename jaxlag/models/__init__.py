@@ -12,9 +12,16 @@ factory                   coordinates            inputs                parameter
 ``cart_pole()``           x [m], theta [rad]     F [N]                 mc=1, mp=0.1, l=0.5, g=9.81
 ========================  =====================  ====================  ==============================
 
+Real rigs (``data/`` holds the measured records; see ``examples/`` and notebook 04):
+``dfki_double_pendulum.dfki_double_pendulum()`` (DFKI acrobot/pendubot, relative elbow angle, rotor inertia, friction,
+measured torques as inputs), ``multiarm.multiarm(n_arms)`` (MultiArm free-swinging arm chain, θ = 0 upright),
+``silverbox.silverbox()`` (Duffing oscillator of the Silverbox benchmark, mass fixed at 1).
+
 Keyword arguments override defaults, e.g. ``cart_pendulum(l=1.0)``.
 """
 
+# the real-rig modules keep their module names (they also hold data loaders and published values)
+from . import dfki_double_pendulum, multiarm, silverbox  # noqa: E402
 from .cart_pendulum import cart_pendulum
 from .cart_pole import cart_pole
 from .double_pendulum import double_pendulum
@@ -27,6 +34,10 @@ REGISTRY = {
     "double_pendulum": double_pendulum,
     "duffing": duffing,
     "cart_pole": cart_pole,
+    "dfki_double_pendulum": dfki_double_pendulum.dfki_double_pendulum,
+    "multiarm": multiarm.multiarm,
+    "silverbox": silverbox.silverbox,
 }
 
-__all__ = ["cart_pendulum", "damped_pendulum", "double_pendulum", "duffing", "cart_pole", "REGISTRY"]
+__all__ = ["cart_pendulum", "damped_pendulum", "double_pendulum", "duffing", "cart_pole", "dfki_double_pendulum",
+           "multiarm", "silverbox", "REGISTRY"]

@@ -44,9 +44,44 @@ Coulomb smoothness
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
+
+from ..signals import multisine
 from ..system import LagrangianSystem
+
+
+def _data_dir(name: str) -> Path:
+    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
+    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
+    import os
+
+    candidates = []
+    if os.environ.get("JAXLAG_DATA"):
+        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
+    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    return candidates[0]
+
+
+#: the project's shipped copy (``data/dfki_double_pendulum/``, BSD-3-Clause, see its LICENSE)
+DATA_DIR = _data_dir("dfki_double_pendulum")
+#: the recorded runs of 2023-06-29 (design C.1, sys_id) and what they excite
+RUNS = {
+    "20230629-143339": "10 s excitation, both joints driven",
+    "20230629-143524": "10 s excitation, both joints driven",
+    "20230629-143601": "10 s excitation, both joints driven (largest amplitudes)",
+    "20230629-143704": "10 s excitation, shoulder passive (tau1 = 0), elbow driven",
+    "20230629-144115": "10 s excitation, elbow passive (tau2 = 0), shoulder driven",
+    "20230629-154220": "6 s swing-up, link 1 reaches upright",
+    "20230629-154548": "6 s swing-up, link 1 reaches upright",
+}
+COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "tau_con1", "tau_con2", "tau_meas1",
+           "tau_meas2")
 
 #: the authors' identified sets (data/system_identification/identified_parameters/design_C.1/...)
 PUBLISHED = {
@@ -87,6 +122,13 @@ def dissipation(q, qd, p):
     return 0.5 * p["b1"] * qd[0] ** 2 + 0.5 * p["b2"] * qd[1] ** 2
 
 
+def excitation(ts):
+    """Default excitation for synthetic experiments: multisine joint torques of ≈ 0.5 and 0.3 N·m."""
+    tau1 = multisine(ts, 0.5, freqs=(0.3, 0.7, 1.1, 1.6, 2.3))
+    tau2 = multisine(ts, 0.3, freqs=(0.4, 0.9, 1.3, 1.9, 2.6))
+    return jnp.stack([tau1, tau2], axis=1)
+
+
 def base_parameters(p) -> dict[str, float]:
     """The combinations that torque data identify (the rig's model is linear in these)."""
     return {"I1+m2*l1^2": p["I1"] + p["m2"] * p["l1"] ** 2, "I2": p["I2"], "m2*r2": p["m2"] * p["r2"],
@@ -112,6 +154,29 @@ def dfki_double_pendulum(coulomb_slope: float = 100.0, **defaults) -> Lagrangian
         units=UNITS,
         name="dfki_double_pendulum",
         metadata={"q0": (0.0, 0.0), "qd0": (0.0, 0.0), "fixed": FIXED, "published": PUBLISHED,
+                  "excitation": excitation,
                   "coulomb_slope": k,
                   "positive": ("m1", "m2", "r1", "r2", "I1", "I2", "Ir", "b1", "b2", "cf1", "cf2")},
     )
+
+
+def load_run(run: str, root=None) -> dict[str, np.ndarray]:
+    """One recorded run as ``{column: (N,) array}`` with the rig's column names (see ``COLUMNS``).
+
+    ``run`` is a key of :data:`RUNS` (the last 6 digits are enough, e.g. ``"143601"``). By default the
+    project's shipped copy ``data/dfki_double_pendulum/<run>.npz`` is read; ``root=`` names a folder
+    holding the original ``design_C.1__sys_id__20230629__<run>__trajectory.csv`` files instead.
+    """
+    matches = [k for k in RUNS if k == run or k.endswith(run)]
+    if len(matches) != 1:
+        raise KeyError(f"unknown run {run!r}; runs: {list(RUNS)}")
+    run = matches[0]
+    if root is None:
+        path = DATA_DIR / f"{run}.npz"
+        if not path.exists():
+            raise FileNotFoundError(f"{path} not found; the DFKI runs ship in the repository's data/ folder")
+        with np.load(path) as z:
+            return {k: np.asarray(z[k], dtype=float) for k in COLUMNS}
+    path = Path(root) / f"design_C.1__sys_id__{run.split('-')[0]}__{run}__trajectory.csv"
+    d = np.genfromtxt(path, delimiter=",", names=True)
+    return {k: np.asarray(d[k], dtype=float) for k in COLUMNS}

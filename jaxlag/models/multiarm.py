@@ -25,9 +25,33 @@ Identifiability
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax.numpy as jnp
+import numpy as np
 
 from ..system import LagrangianSystem
+
+
+def _data_dir(name: str) -> Path:
+    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
+    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
+    import os
+
+    candidates = []
+    if os.environ.get("JAXLAG_DATA"):
+        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
+    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    return candidates[0]
+
+
+#: the project's shipped copy (``data/multiarm_pendulum/``, MIT, see its LICENSE)
+DATA_DIR = _data_dir("multiarm_pendulum")
+_FILES = {1: ("single_pendulum_train.npz",),
+          2: ("double_pendulum_train_segments_00-15.npz", "double_pendulum_train.npz")}
 
 PUBLISHED = {
     1: {"a1": 0.14775490106282646, "m1": 0.1475845717930773, "I1": 0.00010911850520768577,
@@ -141,3 +165,23 @@ def identifiable(p, n_arms: int) -> dict[str, float]:
                 "k1/(m2 L1 a2) [1/s]": p["k1"] / C,
                 "k2/(m2 L1 a2) [1/s]": p["k2"] / C}
     raise ValueError("identifiable() is written out for one or two arms")
+
+
+def load_segments(n_arms: int, root=None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rig's training segments as ``[(t (N,), y (N, 2n)), ...]``; ``y`` columns θ1..θn, θ̇1..θ̇n.
+
+    The segments are consecutive pieces of one record (each starts one sample after the previous
+    ends), so neighbouring segments may be joined into one experiment. By default the shipped copy in
+    ``data/multiarm_pendulum/`` is read (all 4 single-pendulum segments; double-pendulum segments
+    0–15 of 26); ``root=`` names a folder with the original ``*_pendulum_train.npz``.
+    """
+    if n_arms not in _FILES:
+        raise ValueError(f"the rig has data for 1 or 2 arms, not {n_arms!r}")
+    if root is None:
+        path = DATA_DIR / _FILES[n_arms][0]
+    else:
+        path = Path(root) / ("single_pendulum_train.npz" if n_arms == 1 else "double_pendulum_train.npz")
+    with np.load(path) as z:
+        ids = sorted(k[len("segment_"):-2] for k in z.files if k.startswith("segment_") and k.endswith("_t"))
+        return [(np.asarray(z[f"segment_{i}_t"], dtype=float), np.asarray(z[f"segment_{i}_y"], dtype=float))
+                for i in ids]

@@ -20,10 +20,32 @@ fixed-step RK4 needs a few substeps per sample for a sub-mV free run (see ``exam
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
+
+from ..signals import multisine
 from ..system import LagrangianSystem
 
+
+def _data_dir(name: str) -> Path:
+    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
+    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
+    import os
+
+    candidates = []
+    if os.environ.get("JAXLAG_DATA"):
+        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
+    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    return candidates[0]
+
+
+#: the project's shipped copy (``data/silverbox/SNLS80mV.npz``; see data/README.md for terms)
+DATA_DIR = _data_dir("silverbox")
 FS = 1e7 / 2**14
 #: 0-based official split of SNLS80mV (see data/README.md)
 SPLIT = {"train": (40650, 40650 + int(0.75 * (127400 - 40650))), "test": (40650 + int(0.75 * (127400 - 40650)), 127400),
@@ -45,5 +67,25 @@ def silverbox(**defaults) -> LagrangianSystem:
         units=UNITS,
         name="silverbox",
         metadata={"q0": (0.0,), "qd0": (0.0,), "fs": FS, "split": SPLIT,
+                  "excitation": lambda ts: multisine(ts, 0.05, freqs=(20.0, 45.0, 61.0, 70.0, 95.0, 130.0))[:, None],
                   "positive": ("a", "b", "gain")},
     )
+
+
+def load(root=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, u, y)`` of the whole SNLS80mV record (131 072 samples; ``u`` = V1, ``y`` = V2, in V).
+
+    The shipped copy stores V1, V2 as float32 and is rounded back to the CSV's 5 significant digits,
+    so the values equal the original CSV exactly. ``root=`` names a folder with ``SNLS80mV.csv``.
+    """
+    if root is None:
+        with np.load(DATA_DIR / "SNLS80mV.npz") as z:
+            v1, v2 = z["V1"], z["V2"]
+        # float32 holds 7 significant digits; the CSV has 5: round-trip through text restores them exactly
+        u = np.array([float(f"{x:.5g}") for x in v1.tolist()])
+        y = np.array([float(f"{x:.5g}") for x in v2.tolist()])
+    else:
+        d = np.genfromtxt(Path(root) / "SNLS80mV.csv", delimiter=",", skip_header=1, usecols=(0, 1))
+        u, y = d[:, 0], d[:, 1]
+    t = np.arange(u.shape[0]) / FS
+    return t, u, y
