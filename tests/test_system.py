@@ -149,7 +149,8 @@ def test_every_parameter_and_input_changes_accelerations(model):
     assert np.all(np.isfinite(a0)) and np.linalg.norm(a0) > 0
     dead = {}
     for name in system.parameter_names:
-        a1 = np.asarray(acc(0.0, q, qd, {**p0, name: 1.1 * p0[name]}, u))
+        bumped = 1.1 * p0[name] if p0[name] != 0 else 0.1 * max(abs(v) for v in p0.values())   # zero default
+        a1 = np.asarray(acc(0.0, q, qd, {**p0, name: bumped}, u))
         rel = np.linalg.norm(a1 - a0) / np.linalg.norm(a0)
         if not rel > 1e-6:
             dead[name] = rel

@@ -83,21 +83,25 @@ RUNS = {
 COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "tau_con1", "tau_con2", "tau_meas1",
            "tau_meas2")
 
-#: the authors' identified sets (data/system_identification/identified_parameters/design_C.1/...)
+#: the authors' identified sets (data/system_identification/identified_parameters/design_C.1/...); their
+#: l2 = 0.3 is the module constant L2, not a parameter
 PUBLISHED = {
     "model_1.0": {"I1": 0.031887199591513114, "I2": 0.05086984812807257, "Ir": 6.287203962819607e-05,
                   "b1": 0.001, "b2": 0.001, "cf1": 0.16, "cf2": 0.12, "g": 9.81, "gr": 6.0, "l1": 0.2,
-                  "l2": 0.3, "m1": 0.5234602302310271, "m2": 0.6255677234174437, "r1": 0.2,
+                  "m1": 0.5234602302310271, "m2": 0.6255677234174437, "r1": 0.2,
                   "r2": 0.25569305436052964},
     "model_2.0": {"I1": 0.042111626356002546, "I2": 0.0510352807011669, "Ir": 6.287203962819607e-05,
                   "b1": 0.003690870343196907, "b2": 0.0006450852127932183, "cf1": 0.17467189894350432,
-                  "cf2": 0.10999997753612206, "g": 9.81, "gr": 6.0, "l1": 0.2, "l2": 0.3,
+                  "cf2": 0.10999997753612206, "g": 9.81, "gr": 6.0, "l1": 0.2,
                   "m1": 0.7586436245588385, "m2": 0.33693688400430855, "r1": 0.2, "r2": 0.4684380078598044},
 }
 
+#: the distal link length l2 = 0.3 m does not enter the dynamics (no load at the tip), so it is not a
+#: parameter of the system (a declared parameter that changes nothing would be silently ignored)
+L2 = 0.3
 DEFAULTS = dict(PUBLISHED["model_2.0"])
 #: parameters that are geometry/constants, never fitted
-FIXED = ("gr", "l1", "l2", "g")
+FIXED = ("gr", "l1", "g")
 UNITS = {"m1": "kg", "m2": "kg", "r1": "m", "r2": "m", "l1": "m", "l2": "m", "I1": "kg m^2", "I2": "kg m^2",
          "Ir": "kg m^2", "gr": "1", "b1": "N m s", "b2": "N m s", "cf1": "N m", "cf2": "N m", "g": "m/s^2",
          "q1": "rad", "q2": "rad", "tau1": "N m", "tau2": "N m"}
@@ -150,7 +154,7 @@ def dfki_double_pendulum(coulomb_slope: float = 100.0, **defaults) -> Lagrangian
         generalized_forces=forces,
         coordinates=("q1", "q2"),
         inputs=("tau1", "tau2"),
-        parameters={**DEFAULTS, **defaults},
+        parameters={**DEFAULTS, **{k: v for k, v in defaults.items() if k != "l2"}},
         units=UNITS,
         name="dfki_double_pendulum",
         metadata={"q0": (0.0, 0.0), "qd0": (0.0, 0.0), "fixed": FIXED, "published": PUBLISHED,
