@@ -51,25 +51,10 @@ import numpy as np
 
 from ..signals import multisine
 from ..system import LagrangianSystem
-
-
-def _data_dir(name: str) -> Path:
-    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
-    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
-    import os
-
-    candidates = []
-    if os.environ.get("JAXLAG_DATA"):
-        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
-    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
-    for c in candidates:
-        if c.is_dir():
-            return c
-    return candidates[0]
-
+from ._data import data_dir
 
 #: the project's shipped copy (``data/dfki_double_pendulum/``, BSD-3-Clause, see its LICENSE)
-DATA_DIR = _data_dir("dfki_double_pendulum")
+DATA_DIR = data_dir("dfki_double_pendulum")
 #: the recorded runs of 2023-06-29 (design C.1, sys_id) and what they excite
 RUNS = {
     "20230629-143339": "10 s excitation, both joints driven",

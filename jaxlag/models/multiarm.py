@@ -31,25 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..system import LagrangianSystem
-
-
-def _data_dir(name: str) -> Path:
-    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
-    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
-    import os
-
-    candidates = []
-    if os.environ.get("JAXLAG_DATA"):
-        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
-    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
-    for c in candidates:
-        if c.is_dir():
-            return c
-    return candidates[0]
-
+from ._data import data_dir
 
 #: the project's shipped copy (``data/multiarm_pendulum/``, MIT, see its LICENSE)
-DATA_DIR = _data_dir("multiarm_pendulum")
+DATA_DIR = data_dir("multiarm_pendulum")
 _FILES = {1: ("single_pendulum_train.npz",),
           2: ("double_pendulum_train_segments_00-15.npz", "double_pendulum_train.npz")}
 

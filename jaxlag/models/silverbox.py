@@ -27,25 +27,10 @@ import numpy as np
 
 from ..signals import multisine
 from ..system import LagrangianSystem
-
-
-def _data_dir(name: str) -> Path:
-    """The shipped data folder: ``$JAXLAG_DATA/<name>``, else ``<repository>/data/<name>`` (this file's
-    checkout), else ``./data/<name>`` (a non-editable install run from the repository root)."""
-    import os
-
-    candidates = []
-    if os.environ.get("JAXLAG_DATA"):
-        candidates.append(Path(os.environ["JAXLAG_DATA"]) / name)
-    candidates += [Path(__file__).resolve().parents[2] / "data" / name, Path.cwd() / "data" / name]
-    for c in candidates:
-        if c.is_dir():
-            return c
-    return candidates[0]
-
+from ._data import data_dir
 
 #: the project's shipped copy (``data/silverbox/SNLS80mV.npz``; see data/README.md for terms)
-DATA_DIR = _data_dir("silverbox")
+DATA_DIR = data_dir("silverbox")
 FS = 1e7 / 2**14
 #: 0-based official split of SNLS80mV (see data/README.md)
 SPLIT = {"train": (40650, 40650 + int(0.75 * (127400 - 40650))), "test": (40650 + int(0.75 * (127400 - 40650)), 127400),
