@@ -3,7 +3,8 @@
 Contract
 --------
 ``fit_ipopt(system, data, *, guess, fixed, positive="auto", bounds=None, solver="rk4", substeps=1,
-shooting="multiple", segments=None, estimate_initial_state=None, ipopt_options=None, max_iter=500)``
+shooting="multiple", segments=None, estimate_initial_state=None, ipopt_options=None, max_iter=500,
+tol=1e-10, nlpsol_options=None, model=None, cache=True, jit=False)``
 returns an :class:`~identification.fit.FitResult`, like ``fit``:
 
 * the model is :class:`jaxlag.casadi.CasadiModel` (the user's JAX functions translated to CasADi SX,
@@ -21,8 +22,9 @@ returns an :class:`~identification.fit.FitResult`, like ``fit``:
   (through :func:`identification.fit.prepare`); positive parameters are estimated on a log scale as in
   ``fit``; a parameter with ``bounds=`` is an IPOPT variable in physical units with those bounds
   (IPOPT handles bounds natively; the logistic transform of ``fit`` is only used to report it);
-  fixed parameters are constants; the initial state of an experiment is estimated when the data do not
-  give it (or ``estimate_initial_state=True``), otherwise node 0 is fixed to it;
+  fixed parameters enter the NLP as parameters (constants of the solve); the initial state of an
+  experiment is estimated when the data do not give it (or ``estimate_initial_state=True``),
+  otherwise node 0 is fixed to it;
 * uncertainty: :func:`identification.uncertainty.analyse` on the residual and Jacobian (both by CasADi)
   of the *single-shooting* residual at the IPOPT solution, in ``fit``'s decision variables;
 * ``converged`` is IPOPT's ``return_status`` in ``('Solve_Succeeded', 'Solved_To_Acceptable_Level')``,
@@ -32,6 +34,33 @@ returns an :class:`~identification.fit.FitResult`, like ``fit``:
 
 ``ipopt_options`` are IPOPT options (``{"tol": 1e-12, "print_level": 5, "linear_solver": "mumps"}``;
 prefixed with ``ipopt.`` for CasADi); ``nlpsol_options`` are CasADi ``nlpsol`` options.
+
+Built once, solved many times
+-----------------------------
+The NLP is built once per *problem structure* and cached (``cache=True``, least recently used of 16):
+the system (by identity), the free/fixed names, transforms and bounds, per experiment the number of
+samples, the observed coordinates, whether the initial state is known and the shooting segments, the
+substeps and input kind, and the options. Everything that changes from one data set to the next
+enters as CasADi NLP *parameters* (``nlpsol(..., {"x": w, "p": data, ...})``): the observations, the
+channel weights, the sample times, the stage inputs, a known initial state and the values of the
+fixed parameters. A second fit of new data with the same structure only fills the parameter vector
+and calls the built solver, so its results are the same as a fresh build's (to rounding). The
+translated :class:`~jaxlag.casadi.CasadiModel` is cached per system as well. :func:`clear_cache`
+forgets both, :func:`cache_info` counts them.
+
+``jit=True`` adds :data:`JIT_OPTIONS` to the ``nlpsol`` options: CasADi generates C for the NLP's
+functions and compiles it with the system C compiler (``-O1``). That costs seconds once per
+structure (about 9 s for the 10 s cart-pendulum record on 2 cores) and makes each solve about 5x
+faster (function evaluations, mostly the Lagrangian Hessian, dominate IPOPT's time); the generated
+code evaluates the same expressions, so the results are the same.
+
+``timings``: ``model_s`` (translation to CasADi in this call; ~0 when cached), ``build_s`` (building
+the NLP in this call; ~0 when cached), ``compile_s`` (their sum: the one-time work of this call),
+``prepare_s`` (this call's parameter vector, start point and bounds), ``run_s`` (the IPOPT solve),
+``analysis_s`` (single-shooting residual, Jacobian and uncertainty), ``translate_s`` and
+``nlp_build_s`` (what the cached model and solver took when they were built), ``model_cached``,
+``solver_cached``, and ``ipopt_wall_s`` (time in the NLP's function evaluations, from CasADi's stats;
+per function in ``settings["ipopt_evaluations"]``; the rest of ``run_s`` is IPOPT itself).
 
 Example
 -------
@@ -49,6 +78,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from functools import partial
 from typing import Any
@@ -65,12 +95,14 @@ from jaxlag.signals import as_input_fn
 
 from .experiment import Experiment
 from .fit import FitResult, package, prepare
-from .residuals import initial_state_guess
 from .uncertainty import analyse
 
-__all__ = ["fit_ipopt", "CONVERGED_STATUSES", "build_interval_map"]
+__all__ = ["fit_ipopt", "CONVERGED_STATUSES", "build_interval_map", "clear_cache", "cache_info", "JIT_OPTIONS"]
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False},
+               "jit_temp_suffix": True}
+"""``nlpsol`` options of ``fit_ipopt(..., jit=True)``: the NLP functions compiled to C by the system compiler."""
 _LIMIT_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 
@@ -169,12 +201,200 @@ def _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol):
     return opts
 
 
+def _node_guesses(a, n: int, nodes: np.ndarray, window: int = 7) -> np.ndarray:
+    """:func:`identification.residuals.initial_state_guess` at every index of ``nodes``, vectorised.
+
+    The same local quadratic fit (window ``min(window, N)`` samples, the same placement at the ends,
+    columns scaled as ``numpy.polyfit`` does) solved for all nodes at once; ``(len(nodes), 2n)``.
+    """
+    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
+    N = t.shape[0]
+    nodes = np.asarray(nodes, dtype=int)
+    x = np.zeros((nodes.size, 2 * n))
+    if nodes.size == 0:
+        return x
+    w = min(window, N)
+    deg = min(2, w - 1)
+    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
+    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
+    tt = t[rows] - t[nodes][:, None]
+    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
+    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
+    scale[scale == 0] = 1.0
+    Vs = V / scale[:, None, :]
+    pinv = np.linalg.pinv(Vs)                                          # (nodes, deg+1, w)
+    for j, k in enumerate(idx):
+        coef = np.einsum("nkw,nw->nk", pinv, y[rows, j]) / scale      # (nodes, deg+1)
+        x[:, k] = coef[:, -1]                                          # value at the node
+        if k < n and (k + n) not in idx:
+            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
+    return x
+
+
+@dataclasses.dataclass
+class _Built:
+    """The NLP of one problem structure, built once: data and fixed values are NLP parameters."""
+
+    solver: ca.Function           # nlpsol(x=w, p=data) with IPOPT
+    rj: ca.Function               # (z, data) -> (r, dr/dz, X_1, ..., X_E): single-shooting residual at the solution
+    n_w: int
+    n_g: int
+    n_p: int
+    build_s: float
+    solves: int = 0
+
+
+_BUILT: OrderedDict = OrderedDict()           # structure key -> _Built (least recently used last out)
+_MODELS: OrderedDict = OrderedDict()          # system -> CasadiModel
+_CACHE_SIZE = 16
+
+
+def clear_cache() -> None:
+    """Forget every cached CasADi model and built IPOPT solver (they are rebuilt on the next call)."""
+    _BUILT.clear()
+    _MODELS.clear()
+
+
+def cache_info() -> dict[str, int]:
+    """Number of cached CasADi models and built IPOPT solvers."""
+    return {"models": len(_MODELS), "solvers": len(_BUILT)}
+
+
+def _lru_put(cache: OrderedDict, key, value) -> None:
+    cache[key] = value
+    cache.move_to_end(key)
+    while len(cache) > _CACHE_SIZE:
+        cache.popitem(last=False)
+
+
+def _model_for(system) -> tuple[CasadiModel, bool]:
+    """The cached :class:`CasadiModel` of ``system`` (systems hash by identity), and whether it was cached."""
+    m = _MODELS.get(system)
+    if m is not None:
+        _MODELS.move_to_end(system)
+        return m, True
+    m = CasadiModel(system)
+    _lru_put(_MODELS, system, m)
+    return m, False
+
+
+def _data_layout(problem, model: CasadiModel, n_inputs: int, substeps: int):
+    """Offsets of each experiment's data in the NLP parameter vector: ``(per-experiment dicts, fixed slice, n_p)``.
+
+    Per experiment: ``Y`` (n_obs x N, column-major), ``W`` (n_obs), ``U`` (3 m substeps x N-1, the stage
+    inputs), ``T`` (N, the sample times), ``X0`` (2n, the known initial state or zeros); then the fixed
+    parameter values in ``model.params_names`` order.
+    """
+    ns = 2 * model.n
+    nU = 3 * n_inputs * substeps
+    out, off = [], 0
+    for lay in problem.experiments:
+        N, no = lay.n_samples, len(lay.obs_index)
+        d = {}
+        for key, size in (("Y", no * N), ("W", no), ("U", nU * (N - 1)), ("T", N), ("X0", ns)):
+            d[key] = (off, off + size)
+            off += size
+        out.append(d)
+    fixed_names = [k for k in model.params_names if k not in problem.spec.free]
+    return out, (off, off + len(fixed_names)), fixed_names, off + len(fixed_names)
+
+
+def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str, Any]) -> _Built:
+    """Build the multiple-shooting NLP and the single-shooting residual/Jacobian of one problem structure."""
+    t0 = time.perf_counter()
+    spec = problem.spec
+    substeps, m = problem.substeps, model.n_inputs
+    ns = 2 * model.n
+    nU = 3 * m * substeps
+    F = build_interval_map(model, substeps)
+    maps: dict[int, ca.Function] = {}
+
+    def fmap(count):
+        if count not in maps:
+            maps[count] = F.map(count)
+        return maps[count]
+
+    layout, (f0, f1), fixed_names, n_p = _data_layout(problem, model, m, substeps)
+    pv = ca.MX.sym("data", n_p)
+    PF = pv[f0:f1]
+    fixed_sym = {k: PF[i] for i, k in enumerate(fixed_names)}
+
+    def data(i):
+        d, lay = layout[i], problem.experiments[i]
+        N, no = lay.n_samples, len(lay.obs_index)
+        sl = {k: pv[a:b] for k, (a, b) in d.items()}
+        return (ca.reshape(sl["Y"], no, N), sl["W"], ca.reshape(sl["U"], nU, N - 1), ca.reshape(sl["T"], 1, N),
+                sl["X0"])
+
+    def param_vector(free_vals):
+        return ca.vertcat(*[free_vals[k] if k in free_vals else fixed_sym[k] for k in model.params_names])
+
+    # ------------------------------------------------------------------ multiple shooting NLP
+    nf = spec.n_free
+    nw = nf + sum((S + 1) * ns for S in n_segs)
+    w = ca.MX.sym("w", nw)
+    P = param_vector(_transform_sx(spec, w[:nf], "ipopt"))
+    obj_terms, g_terms = [], []
+    off_w = nf
+    for i, (lay, S) in enumerate(zip(problem.experiments, n_segs, strict=True)):
+        Y, W, U, T, _ = data(i)
+        obs = list(lay.obs_index)
+        b = _segment_bounds(lay.n_samples, S)
+        Xn = ca.reshape(w[off_w:off_w + (S + 1) * ns], ns, S + 1)
+        off_w += (S + 1) * ns
+
+        def weighted(states, cols, Y=Y, W=W, obs=obs):
+            diff = Y[:, [int(c) for c in cols]] - states[obs, :]
+            return ca.mtimes(ca.diag(W), diff)
+
+        obj_terms.append(ca.sumsqr(weighted(Xn, b)))
+        lengths = np.diff(b)
+        cur = Xn[:, :S]
+        for j in range(int(lengths.max())):
+            A = int(np.sum(lengths > j))                      # active segments: a prefix
+            k = [int(v) for v in b[:A] + j]
+            k1 = [v + 1 for v in k]
+            nxt = fmap(A)(cur[:, :A], ca.repmat(P, 1, A), U[:, k], T[:, k], T[:, k1])
+            interior = [s for s in range(A) if j + 1 < lengths[s]]
+            ends = [s for s in range(A) if j + 1 == lengths[s]]
+            if interior:
+                obj_terms.append(ca.sumsqr(weighted(nxt[:, interior], [k1[s] for s in interior])))
+            if ends:
+                g_terms.append(ca.vec(nxt[:, ends] - Xn[:, [s + 1 for s in ends]]))
+            cur = nxt
+    obj = 0.5 * ca.sum1(ca.vertcat(*obj_terms))
+    g = ca.vertcat(*g_terms) if g_terms else ca.MX(0, 1)
+    solver = ca.nlpsol("fit_ipopt", "ipopt", {"x": w, "p": pv, "f": obj, "g": g}, dict(opts))
+
+    # ------------------------------------------------------------------ single-shooting residual and Jacobian
+    zs = ca.MX.sym("z", problem.n_z)
+    Ps = param_vector(_transform_sx(spec, zs[:nf], "spec"))
+    r_parts, state_parts = [], []
+    off = nf
+    for i, lay in enumerate(problem.experiments):
+        Y, W, U, T, X0 = data(i)
+        if lay.x0_known:
+            x0 = X0
+        else:
+            x0 = zs[off:off + ns]
+            off += ns
+        K = lay.n_samples - 1
+        X = F.mapaccum(K)(x0, ca.repmat(Ps, 1, K), U, T[:, :K], T[:, 1:])
+        Xall = ca.horzcat(x0, X)
+        R = ca.mtimes(ca.diag(W), Y - Xall[list(lay.obs_index), :])
+        r_parts.append(ca.vec(R))                              # sample-major, as make_residual
+        state_parts.append(Xall)
+    r_sym = ca.vertcat(*r_parts)
+    rj = ca.Function("rj", [zs, pv], [r_sym, ca.jacobian(r_sym, zs)] + state_parts)
+    return _Built(solver, rj, int(nw), int(g.numel()), int(n_p), time.perf_counter() - t0)
+
+
 def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
               positive="auto", bounds=None, solver: str = "rk4", substeps: int = 1, shooting: str = "multiple",
               segments: int | None = None, estimate_initial_state: bool | None = None,
               ipopt_options: Mapping[str, Any] | None = None, max_iter: int = 500, tol: float = 1e-10,
               nlpsol_options: Mapping[str, Any] | None = None, identifiability_rtol: float = 1e-7,
-              model: CasadiModel | None = None) -> FitResult:
+              model: CasadiModel | None = None, cache: bool = True, jit: bool = False) -> FitResult:
     """Fit the free parameters of ``system`` to ``data`` with CasADi + IPOPT; see the module docstring."""
     t_start = time.perf_counter()
     if solver != "rk4":
@@ -193,34 +413,16 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     spec = problem.spec
     z0 = np.asarray(z0)
     n, ns = system.n, 2 * system.n
+    model_cached = True
     if model is None:
-        model = CasadiModel(system)
+        if cache:
+            model, model_cached = _model_for(system)
+        else:
+            model, model_cached = CasadiModel(system), False
     elif tuple(model.params_names) != tuple(system.parameter_names) or model.system is not system:
         raise ValueError("model= must be CasadiModel(system) for this system with its parameter order")
     t_model = time.perf_counter()
 
-    F = build_interval_map(model, substeps)
-    maps: dict[int, ca.Function] = {}
-
-    def fmap(count):
-        if count not in maps:
-            maps[count] = F.map(count)
-        return maps[count]
-
-    # ------------------------------------------------------------------ decision variables
-    nf = spec.n_free
-    theta0, lb_theta, ub_theta = [], [], []
-    for k, tr, bd in zip(spec.free, spec.transforms, spec.bounds, strict=True):
-        v = guess_v[k]
-        if tr == "log":
-            theta0.append(np.log(v))
-            lb_theta.append(-np.inf)
-            ub_theta.append(np.inf)
-        else:
-            theta0.append(v)
-            lb_theta.append(bd[0] if tr == "bounded" else -np.inf)
-            ub_theta.append(bd[1] if tr == "bounded" else np.inf)
-    arrays = [e.arrays(system) for e in exps]
     n_segs = []
     for i, e in enumerate(exps):
         K = e.n_samples - 1
@@ -234,70 +436,68 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
                 raise ValueError(f"segments={segments} does not fit experiment {i} with {e.n_samples} samples; "
                                  f"use 1..{K} (None: one shooting node per sample interval)")
         n_segs.append(S)
-    nw = nf + sum((S + 1) * ns for S in n_segs)
-    w = ca.MX.sym("w", nw)
-    theta = w[:nf]
-    P = _param_vector(model, _transform_sx(spec, theta, "ipopt"), fixed_v)
+    opts = _ipopt_options(ipopt_options, dict(JIT_OPTIONS if jit else {}, **(nlpsol_options or {})), max_iter, tol)
+    key = (model, problem, tuple(n_segs), repr(sorted(opts.items())))
+    built = _BUILT.get(key) if cache else None
+    solver_cached = built is not None
+    if built is None:
+        built = _build(model, problem, n_segs, opts)
+        if cache:
+            _lru_put(_BUILT, key, built)
+    else:
+        _BUILT.move_to_end(key)
+    t_built = time.perf_counter()
+
+    # ------------------------------------------------------------------ this call's data, start and bounds
+    nf = spec.n_free
+    theta0, lb_theta, ub_theta = [], [], []
+    for k, tr, bd in zip(spec.free, spec.transforms, spec.bounds, strict=True):
+        v = guess_v[k]
+        if tr == "log":
+            theta0.append(np.log(v))
+            lb_theta.append(-np.inf)
+            ub_theta.append(np.inf)
+        else:
+            theta0.append(v)
+            lb_theta.append(bd[0] if tr == "bounded" else -np.inf)
+            ub_theta.append(bd[1] if tr == "bounded" else np.inf)
+    arrays = [e.arrays(system) for e in exps]
+    layout, (f0, f1), fixed_names, n_p = _data_layout(problem, model, system.n_inputs, substeps)
+    p = np.zeros(n_p)
+    p[f0:f1] = [float(fixed_v[k]) for k in fixed_names]
     w0 = [np.asarray(theta0, dtype=float)]
     lbw = [np.asarray(lb_theta, dtype=float)]
     ubw = [np.asarray(ub_theta, dtype=float)]
-
-    obj_terms, g_terms, layouts = [], [], []
-    off_w, off_z = nf, nf
-    for e, a, lay, S in zip(exps, arrays, problem.experiments, n_segs, strict=True):
-        N = e.n_samples
-        obs = list(lay.obs_index)
-        Y = ca.DM(np.asarray(a["y"]).T)                       # (n_obs, N)
-        Wt = ca.DM(np.asarray(a["w"], dtype=float))           # (n_obs, 1)
-        tt = np.asarray(a["t"], dtype=float)
-        Ustage = _stage_inputs(a, system.n_inputs, substeps, problem.input_kind)
+    off_z = nf
+    for a, lay, S, d in zip(arrays, problem.experiments, n_segs, layout, strict=True):
+        N = lay.n_samples
+        Ustage = _stage_inputs(a, system.n_inputs, substeps, problem.input_kind)   # (N-1, 3 m substeps)
+        x0_known = np.asarray(a["x0"], dtype=float) if lay.x0_known else np.zeros(ns)
+        for name, val in (("Y", np.asarray(a["y"], dtype=float)),           # (N, n_obs): column-major (n_obs, N)
+                          ("W", np.asarray(a["w"], dtype=float)), ("U", Ustage),
+                          ("T", np.asarray(a["t"], dtype=float)), ("X0", x0_known)):
+            lo_, hi_ = d[name]
+            p[lo_:hi_] = np.ravel(val)
         b = _segment_bounds(N, S)
-        Xn = ca.reshape(w[off_w:off_w + (S + 1) * ns], ns, S + 1)
         # node guesses: the fit's x0 guess (or the known x0) at node 0, local data fits elsewhere
         if lay.x0_known:
-            x0_guess = np.asarray(a["x0"], dtype=float)
+            x0_guess = x0_known
         else:
             x0_guess = z0[off_z:off_z + ns]
             off_z += ns
-        guesses = [x0_guess] + [initial_state_guess(a, n, int(k)) for k in b[1:]]
-        w0.append(np.concatenate(guesses))
+        w0.append(np.concatenate([x0_guess, _node_guesses(a, n, b[1:]).ravel()]))
         lo = np.full((S + 1) * ns, -np.inf)
         hi = np.full((S + 1) * ns, np.inf)
         if lay.x0_known:
             lo[:ns] = hi[:ns] = x0_guess
         lbw.append(lo)
         ubw.append(hi)
-        off_w += (S + 1) * ns
-
-        def weighted(states, cols, Y=Y, Wt=Wt, obs=obs):
-            diff = Y[:, list(cols)] - states[obs, :]
-            return ca.mtimes(ca.diag(Wt), diff)
-
-        obj_terms.append(ca.sumsqr(weighted(Xn, b)))
-        lengths = np.diff(b)
-        cur = Xn[:, :S]
-        for j in range(int(lengths.max())):
-            A = int(np.sum(lengths > j))                      # active segments: a prefix
-            k = b[:A] + j
-            nxt = fmap(A)(cur[:, :A], ca.repmat(P, 1, A), ca.DM(Ustage[k].T), ca.DM(tt[k]).T,
-                          ca.DM(tt[k + 1]).T)
-            interior = [s for s in range(A) if j + 1 < lengths[s]]
-            ends = [s for s in range(A) if j + 1 == lengths[s]]
-            if interior:
-                obj_terms.append(ca.sumsqr(weighted(nxt[:, interior], k[interior] + 1)))
-            if ends:
-                g_terms.append(ca.vec(nxt[:, ends] - Xn[:, [s + 1 for s in ends]]))
-            cur = nxt
-        layouts.append((b, Ustage, tt, Y, Wt, obs))
-
-    obj = 0.5 * ca.sum1(ca.vertcat(*obj_terms))
-    g = ca.vertcat(*g_terms) if g_terms else ca.MX(0, 1)
-    opts = _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol)
-    nlp_solver = ca.nlpsol("fit_ipopt", "ipopt", {"x": w, "f": obj, "g": g}, opts)
-    t_built = time.perf_counter()
-    sol = nlp_solver(x0=np.concatenate(w0), lbx=np.concatenate(lbw), ubx=np.concatenate(ubw), lbg=0.0, ubg=0.0)
+    t_prepared = time.perf_counter()
+    sol = built.solver(x0=np.concatenate(w0), p=p, lbx=np.concatenate(lbw), ubx=np.concatenate(ubw), lbg=0.0,
+                       ubg=0.0)
     t_solved = time.perf_counter()
-    stats = nlp_solver.stats()
+    built.solves += 1
+    stats = built.solver.stats()
     status_text = str(stats["return_status"])
     converged = status_text in CONVERGED_STATUSES
     code = 1 if converged else (5 if status_text in _LIMIT_STATUSES else 7)
@@ -322,32 +522,14 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     z = np.concatenate(z_parts)
 
     # ------------------------------------------------------------------ single-shooting residual and Jacobian
-    zs = ca.MX.sym("z", z.shape[0])
-    Ps = _param_vector(model, _transform_sx(spec, zs[:nf], "spec"), fixed_v)
-    r_parts, state_parts = [], []
-    off = nf
-    for lay, (_, Ustage, tt, Y, Wt, obs), a in zip(problem.experiments, layouts, arrays, strict=True):
-        if lay.x0_known:
-            x0 = ca.DM(np.asarray(a["x0"], dtype=float))
-        else:
-            x0 = zs[off:off + ns]
-            off += ns
-        K = tt.shape[0] - 1
-        X = F.mapaccum(K)(x0, ca.repmat(Ps, 1, K), ca.DM(Ustage.T), ca.DM(tt[:-1]).T, ca.DM(tt[1:]).T)
-        Xall = ca.horzcat(x0, X)
-        R = ca.mtimes(ca.diag(Wt), Y - Xall[obs, :])
-        r_parts.append(ca.vec(R))                              # sample-major, as make_residual
-        state_parts.append(Xall)
-    r_sym = ca.vertcat(*r_parts)
-    rj = ca.Function("rj", [zs], [r_sym, ca.jacobian(r_sym, zs)] + state_parts)
-    outs = rj(z)
+    outs = built.rj(z, p)
     r = np.asarray(outs[0]).ravel()
     J = np.asarray(ca.densify(outs[1]))
     cost = 0.5 * float(r @ r)
     n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
     an = _analyse_jit(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(cost), n_data, known_noise,
-                 float(identifiability_rtol))
+                      float(identifiability_rtol))
     sims, x0s = [], []
     for lay, Xall in zip(problem.experiments, outs[2:], strict=True):
         Xall = np.asarray(Xall)
@@ -356,9 +538,9 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     it = int(stats["iter_count"])
     hist = stats.get("iterations", {})
     history = {}
-    for key, name in (("obj", "cost"), ("inf_pr", "inf_pr"), ("inf_du", "inf_du"), ("mu", "mu")):
-        if key in hist:
-            history[name] = np.asarray(hist[key], dtype=float)
+    for key_, name in (("obj", "cost"), ("inf_pr", "inf_pr"), ("inf_du", "inf_du"), ("mu", "mu")):
+        if key_ in hist:
+            history[name] = np.asarray(hist[key_], dtype=float)
     t_end = time.perf_counter()
     raw = {"z": z, "cost": cost, "iterations": it, "reason": code, "converged": converged,
            "history": history, "analysis": {k: np.asarray(v) for k, v in an._asdict().items()},
@@ -369,9 +551,13 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
                 "estimate_initial_state": [not e.x0_known for e in problem.experiments],
                 "transforms": dict(zip(spec.free, spec.transforms, strict=True)),
                 "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise,
-                "ipopt_return_status": status_text, "n_variables": int(nw), "n_constraints": int(g.numel())}
-    timings = {"model_s": t_model - t_start, "build_s": t_built - t_model, "run_s": t_solved - t_built,
+                "ipopt_return_status": status_text, "n_variables": built.n_w, "n_constraints": built.n_g,
+                "ipopt_evaluations": {k[7:]: {"calls": int(stats.get("n_call_" + k[7:], 0)), "wall_s": float(v)}
+                                      for k, v in stats.items() if k.startswith("t_wall_nlp")}}
+    timings = {"model_s": t_model - t_start, "build_s": t_built - t_model,
+               "compile_s": t_built - t_start, "prepare_s": t_prepared - t_built, "run_s": t_solved - t_prepared,
                "analysis_s": t_end - t_solved, "translate_s": model.timings["total_s"],
+               "nlp_build_s": built.build_s, "model_cached": model_cached, "solver_cached": solver_cached,
                "ipopt_wall_s": float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp")))}
     res = package(problem, raw, fixed_v, exps, settings, timings)
     return dataclasses.replace(res, reason=status_text, status=code)

@@ -19,7 +19,7 @@ import pytest
 
 import identification as idf
 import jaxlag
-from identification.ipopt import fit_ipopt
+from identification.ipopt import cache_info, clear_cache, fit_ipopt
 from jaxlag.casadi import CasadiModel, UnsupportedPrimitiveError, export_c, sx_elements, to_sx, translate
 
 RTOL = 1e-12
@@ -319,3 +319,24 @@ def test_ipopt_segments_bounds_known_initial_state_and_two_experiments(cart, car
         fit_ipopt(cart, cart_data, guess=GUESS, fixed=FIXED, solver="dopri5")
     with pytest.raises(ValueError, match="unknown parameter"):
         fit_ipopt(cart, cart_data, guess={"m": 1.0}, fixed=FIXED)
+
+
+def test_ipopt_solver_is_built_once_and_new_data_enter_as_parameters(cart, cart_data):
+    # same structure, other data: a different truth, and a different value of a fixed parameter
+    truth = dict(cart.defaults, m1=1.2, k=25.0, g=9.0)
+    other = idf.synthetic_experiment(cart, truth, duration=5.0, rate=50.0, noise=0.0, substeps=1)
+    fixed = dict(FIXED, g=9.0)
+    clear_cache()
+    first = fit_ipopt(cart, cart_data, guess=GUESS, fixed=FIXED)
+    second = fit_ipopt(cart, other, guess=GUESS, fixed=fixed)
+    assert not first.timings["solver_cached"] and second.timings["solver_cached"]
+    assert second.timings["build_s"] < 0.2 * first.timings["build_s"]
+    assert cache_info() == {"models": 1, "solvers": 1}
+    fresh = fit_ipopt(cart, other, guess=GUESS, fixed=fixed, cache=False)
+    assert not fresh.timings["solver_cached"] and cache_info()["solvers"] == 1
+    assert first.converged and second.converged and fresh.converged
+    for k in GUESS:
+        assert abs(first.params[k] - cart.defaults[k]) <= 1e-6 * cart.defaults[k], (k, first.params[k])
+        assert abs(second.params[k] - truth[k]) <= 1e-6 * truth[k], (k, second.params[k])
+        assert abs(second.params[k] - fresh.params[k]) <= 1e-10 * abs(fresh.params[k])
+    assert second.iterations == fresh.iterations
