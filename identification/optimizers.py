@@ -48,6 +48,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 
 from jaxlag.linalg import spd_solve
 
@@ -101,6 +102,15 @@ def _finite(x):
 
 
 # ---------------------------------------------------------------------- Levenberg–Marquardt
+def _normal_solve(M, b):
+    """Solve the damped normal equations (SPD): closed form up to 4 unknowns, else LAPACK Cholesky.
+    The unrolled scalar Cholesky of :func:`jaxlag.linalg.spd_solve` pays off inside an integrator, not
+    here: for 8 unknowns it doubled the compile time of the whole LM loop (measured 1.3 against 0.6 s)."""
+    if M.shape[-1] <= 4:
+        return spd_solve(M, b)
+    return jsl.cho_solve(jsl.cho_factor(M, lower=True), b)
+
+
 class LMState(NamedTuple):
     z: jax.Array            # accepted point
     r: jax.Array            # residual at z
@@ -175,7 +185,7 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         reason = jnp.where((reason == 0) & (lam > max_damping), 7, reason).astype(jnp.int32)
         # propose the next trial point from the accepted one
         scale = jnp.maximum(s.scale, jnp.diagonal(A))
-        delta = -spd_solve(A + lam * jnp.diag(scale), g)
+        delta = -_normal_solve(A + lam * jnp.diag(scale), g)
         pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
         new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1, reason)
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)

@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import integrators as _int
+from . import sensitivity as _sens
 from .scalarize import FAST_TRIG, scalarize
 from .signals import Signal, as_input_fn
 
@@ -185,6 +186,13 @@ def scalar_canonical_field(system, fast_math: bool = False):
     return scalarize(_int.canonical_field(system), FAST_TRIG if fast_math else None)
 
 
+@lru_cache(maxsize=128)
+def rk4_path(rhs, substeps: int):
+    """:func:`jaxlag.sensitivity.rk4_path` for one vector field and substep count (cached, so every
+    trace shares one custom-derivative function)."""
+    return _sens.rk4_path(rhs, substeps)
+
+
 def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
                   atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
                   fast_math: bool = False) -> Trajectory:
@@ -204,14 +212,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
         U = jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(ts.shape[0] - 1, -1)
 
     if solver == "rk4":
-        field = lambda t, y, u: rhs(t, y, params, u)
-
-        def body(y, xs):
-            t0, t1, Ui = xs
-            y = _int.rk4_advance(field, t0, t1, y, substeps, Ui)
-            return y, y
-
-        _, ys = jax.lax.scan(body, y0, (*intervals, U))
+        ys = rk4_path(rhs, substeps)(params, y0, *intervals, U)
     elif solver == "dopri5":
         def field(t, y, t_ref):
             return rhs(t, y, params, u_fn(t, t_ref))
