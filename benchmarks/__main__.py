@@ -60,8 +60,9 @@ def results_markdown(env, sim, ft, targets, quick: bool, wall_s: float, waited: 
             lines += [sim["tables"][key], ""]
     lines += [f"* {n}" for n in sim["notes"]] + ([""] if sim["notes"] else [])
     lines += ["### Fit", ""]
-    for key in ("single", "batch", "batch_ratios"):
-        lines += [ft["tables"][key], ""]
+    for key in fit.TABLE_ORDER:
+        if ft["tables"].get(key):
+            lines += [ft["tables"][key], ""]
     lines += [f"* {n}" for n in ft["notes"]] + ([""] if ft["notes"] else [])
     return "\n".join(lines).rstrip() + "\n"
 

@@ -20,12 +20,22 @@ Figures
   (4 log-parameters and the initial state); and a naive plain-JAX Levenberg–Marquardt (what a user
   would write: ``jax.jacfwd`` of a residual on the closed-form ``lax.scan`` RK4, ``jnp.linalg.solve``,
   ``(JᵀJ + λI) δ = -Jᵀr``, ``λ₀ = 1e-3``, ×10 / ÷10), jitted;
+* **CasADi + IPOPT**, same data and guess: ``identification.fit(..., method="ipopt")`` (direct multiple
+  shooting, one node per sample, exact Hessian; :mod:`identification.ipopt`) and the same with the NLP
+  compiled to C (``fit_ipopt(..., jit=True)``, full run only). The first call translates the model and
+  builds the NLP (once per problem structure; reported as the build), the next fits reuse the built
+  solver with the data as NLP parameters; fit time is the wall time of the whole call (median over
+  seeds), split into prepare / IPOPT solve (function evaluations by kind, IPOPT itself) / uncertainty;
 * **batch throughput**: ``identification.fit_batch`` at B = 256 and 1024 (quick: 64 and 256) in fits
   per second (``B / res.timings["run_s"]``) with the fraction converged and its compile time; the naive
-  JAX LM vmapped at the same B; a Python loop of scipy+numba fits (a few timed, extrapolated).
+  JAX LM vmapped at the same B; Python loops of scipy+numba fits and of CasADi + IPOPT fits over the
+  batch's first experiments (a documented number timed, extrapolated: each fit is independent);
+* **translation**: ``jaxlag.casadi.CasadiModel(system)`` for every model of ``jaxlag.models.REGISTRY``;
+* **persistent compilation cache** (full run only): ``jaxlag demo`` in two new processes sharing a new,
+  empty ``JAXLAG_CACHE_DIR``; the first is the cold demo, the second reads the cache.
 
-The quick run skips GD and Adam (a single Adam fit runs for tens of seconds on 2 cores) and the naive
-JAX LM.
+The quick run skips GD and Adam (a single Adam fit runs for tens of seconds on 2 cores), the naive
+JAX LM, the C-code IPOPT variant and the compile-cache processes.
 """
 
 from __future__ import annotations
@@ -66,10 +76,18 @@ FREE = ("m1", "m2", "k", "b")
 DURATION, RATE, NOISE = 10.0, 100.0, 1e-3
 
 # seeds: fits per method (the first, compiling call is the warm-up); batch_calls: fit_batch calls per B
+# ipopt_loop_fits / ipopt_jit_loop_fits: fits of the IPOPT loops (of the largest batch's experiments) that are
+# timed; translation_repeats: CasadiModel builds per model; demo_cache: the two `jaxlag demo` processes
 FULL = {"seeds": {"lm": 7, "gd": 2, "adam": 2}, "peer_seeds": 7, "batch_sizes": (256, 1024),
-        "batch_calls": {256: 3, 1024: 2}, "loop_fits": 24, "naive": True, "naive_batch_sizes": ()}
+        "batch_calls": {256: 3, 1024: 2}, "loop_fits": 24, "naive": True, "naive_batch_sizes": (),
+        "ipopt": True, "ipopt_seeds": 7, "ipopt_jit": True, "ipopt_loop_fits": 24, "ipopt_jit_loop_fits": 64,
+        "translation_repeats": 7, "demo_cache": True}
 QUICK = {"seeds": {"lm": 3}, "peer_seeds": 3, "batch_sizes": (64, 256), "batch_calls": {}, "loop_fits": 8,
-         "naive": False, "naive_batch_sizes": ()}
+         "naive": False, "naive_batch_sizes": (), "ipopt": True, "ipopt_seeds": 2, "ipopt_jit": False,
+         "ipopt_loop_fits": 3, "ipopt_jit_loop_fits": 0, "translation_repeats": 3, "demo_cache": False}
+IPOPT = "identification.fit ipopt (CasADi + IPOPT)"
+IPOPT_JIT = "fit_ipopt jit=True (CasADi C code + IPOPT)"
+IPOPT_VARIANTS = {IPOPT: False, IPOPT_JIT: True}
 
 
 def experiment(cart, seed: int):
@@ -161,6 +179,120 @@ def _params_from_z(z) -> dict[str, float]:
         {k: float(np.exp(z[i])) for i, k in enumerate(FREE)}
 
 
+# ---------------------------------------------------------------------- peer 3: CasADi + IPOPT
+def _ipopt_fit(cart, e, jit: bool) -> dict[str, Any]:
+    """One CasADi + IPOPT fit: ``identification.fit(method="ipopt")``, or ``fit_ipopt(..., jit=True)``."""
+    from identification.ipopt import fit_ipopt
+
+    t0 = time.perf_counter()
+    if jit:
+        res = fit_ipopt(cart, e, guess=GUESS, fixed=FIXED, jit=True)
+    else:
+        res = idf.fit(cart, e, guess=GUESS, fixed=FIXED, method="ipopt")
+    wall = time.perf_counter() - t0
+    ev = res.settings.get("ipopt_evaluations", {})
+    return {"seconds": wall, "params": dict(res.params), "converged": bool(res.converged),
+            "iterations": int(res.iterations), "reason": res.reason, "cost": float(res.cost),
+            "timings": dict(res.timings), "evaluations_s": {k: v["wall_s"] for k, v in ev.items()},
+            "evaluation_calls": {k: v["calls"] for k, v in ev.items()}}
+
+
+def ipopt_single(cart, exps, n_seeds: int, jit: bool, lm_opt, truth) -> dict[str, Any]:
+    """First call (translation + NLP build [+ C compile]: the warm-up), then ``n_seeds`` timed fits of new data
+    (the cached solver with the data as NLP parameters); medians, and where a solve's time goes."""
+    recs = []
+    for s in range(n_seeds + 1):                 # seed 0 twice: the first call builds
+        r = _ipopt_fit(cart, exps[s % n_seeds], jit)
+        r["seed"] = s % n_seeds
+        recs.append(r)
+    first, timed = recs[0], recs[1:]
+    ft = first["timings"]
+    med = statistics.median
+    evals = sorted({k for r in timed for k in r["evaluations_s"]})
+    ev_med = {k: med(r["evaluations_s"].get(k, 0.0) for r in timed) for k in evals}
+    out = _peer_summary(timed, lm_opt, truth, compile_s=ft["compile_s"])
+    out.update(jit=jit, first_call_s=first["seconds"], translate_s=ft["translate_s"], nlp_build_s=ft["nlp_build_s"],
+               first_prepare_s=ft["prepare_s"], first_run_s=ft["run_s"],
+               rebuild_s_max=max(r["timings"]["build_s"] for r in timed),
+               all_cached=all(r["timings"]["solver_cached"] for r in timed),
+               prepare_s=med(r["timings"]["prepare_s"] for r in timed),
+               solve_s=med(r["timings"]["run_s"] for r in timed),
+               analysis_s=med(r["timings"]["analysis_s"] for r in timed),
+               evaluations_s=ev_med, evaluation_calls=timed[-1]["evaluation_calls"],
+               ipopt_internal_s=med(r["timings"]["run_s"] - sum(r["evaluations_s"].values()) for r in timed),
+               iterations=med(r["iterations"] for r in timed), first=first)
+    return out
+
+
+def ipopt_loop(cart, bexps, n: int, jit: bool, fb_params) -> dict[str, Any]:
+    """A Python loop of ``n`` CasADi + IPOPT fits (the solver is already built), timed as a whole."""
+    t0 = time.perf_counter()
+    recs = [_ipopt_fit(cart, bexps[i], jit) for i in range(n)]
+    dt = time.perf_counter() - t0
+    agree = [max(abs(r["params"][k] - float(fb_params[k][i])) / abs(float(fb_params[k][i])) for k in FREE)
+             for i, r in enumerate(recs)] if fb_params is not None else []
+    return {"fits_timed": n, "of": len(bexps), "seconds": dt, "fits_per_s": n / dt,
+            "converged": float(np.mean([r["converged"] for r in recs])),
+            "iterations_median": float(np.median([r["iterations"] for r in recs])),
+            "iterations_max": int(max(r["iterations"] for r in recs)),
+            "rel_diff_vs_fit_batch_max": max(agree) if agree else None, "jit": jit,
+            "note": "serial loop over the first experiments of the batch; fits/s extrapolated to any B "
+                    "(every fit is independent: the cost is linear in B)"}
+
+
+def translation_times(repeats: int) -> dict[str, dict[str, Any]]:
+    """``jaxlag.casadi.CasadiModel(system)`` (jaxpr -> SX translation, then CasADi's AD of the EOM) for every
+    model in ``jaxlag.models.REGISTRY``: the first build, and the median of ``repeats`` builds after it."""
+    from jaxlag.casadi import CasadiModel
+    from jaxlag.models import REGISTRY
+
+    out = {}
+    for name, ctor in REGISTRY.items():
+        system = ctor()
+        samples = []
+        for _ in range(repeats + 1):
+            t0 = time.perf_counter()
+            m = CasadiModel(system)
+            samples.append((time.perf_counter() - t0, m.timings["translate_s"], m.timings["derive_s"]))
+        rest = samples[1:]
+        out[name] = {"n": system.n, "n_params": len(system.parameter_names), "n_inputs": system.n_inputs,
+                     "first_s": samples[0][0], "total_s": statistics.median(x[0] for x in rest),
+                     "translate_s": statistics.median(x[1] for x in rest),
+                     "derive_s": statistics.median(x[2] for x in rest), "repeats": repeats,
+                     "samples_s": [x[0] for x in rest], "rhs_instructions": int(m.rhs.n_instructions())}
+    return out
+
+
+def demo_cache_effect(timeout: float = 240.0) -> dict[str, Any]:
+    """``jaxlag demo`` run twice, in two fresh processes sharing a new, empty JAX persistent compilation cache
+    (``JAXLAG_CACHE_DIR``): the first is cold (it fills the cache), the second reads it."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="jaxlag-bench-cache-") as d:
+        env = dict(os.environ, JAXLAG_CACHE_DIR=os.path.join(d, "xla"))
+        for i in range(2):
+            cmd = [sys.executable, "-m", "identification.cli", "demo", "--json", "--out", os.path.join(d, f"out{i}")]
+            t0 = time.perf_counter()
+            p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+            wall = time.perf_counter() - t0
+            if p.returncode != 0:
+                return {"error": f"jaxlag demo exited with {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
+                        "runs": runs}
+            res = json.loads(p.stdout)
+            runs.append({"wall_s": wall, "compile_s": res["timings"]["compile_s"], "run_s": res["timings"]["run_s"],
+                         "converged": bool(res["converged"]), "params": res["params"]})
+        files = [f for _, _, fs in os.walk(os.path.join(d, "xla")) for f in fs]
+    return {"runs": runs, "cache_entries": len(files), "command": "python -m identification.cli demo --json "
+            "(= jaxlag demo), JAXLAG_CACHE_DIR = a new temporary directory, two processes one after the other",
+            "compile_ratio": runs[1]["compile_s"] / runs[0]["compile_s"],
+            "wall_ratio": runs[1]["wall_s"] / runs[0]["wall_s"]}
+
+
 # ---------------------------------------------------------------------- the run
 def run(quick: bool = False, write: bool = True, settings: dict | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
@@ -247,6 +379,26 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
     if cfg["naive"]:
         peers["naive JAX LM (jit, closed-form RK4)"] = _peer_summary(recs[1:], lm_opt, truth, compile_s=c1.total_s)
 
+    casadi = optional_import("casadi") if cfg["ipopt"] else None
+    if cfg["ipopt"] and casadi is None:
+        notes.append("casadi is not importable: the CasADi + IPOPT peer and the translation times are skipped")
+    if casadi is not None:
+        from identification.ipopt import clear_cache
+
+        clear_cache()                         # the first call translates and builds from scratch
+        for name, jit in IPOPT_VARIANTS.items():
+            if jit and not cfg["ipopt_jit"]:
+                notes.append(f"quick run: {name} is skipped (its one-time C compile takes ~10 s)")
+                continue
+            k = min(cfg["ipopt_seeds"], n_seeds)
+            log(f"{name}: first call (build), then {k} timed fits ...")
+            try:
+                peers[name] = ipopt_single(cart, exps, k, jit, lm_opt, truth)
+            except Exception as err:  # noqa: BLE001 - jit needs a working C compiler; skip with a note
+                if not jit:
+                    raise
+                notes.append(f"{name} skipped: {type(err).__name__}: {str(err).strip().splitlines()[0][:160]}")
+
     # ---------------- batch throughput
     batch: dict[int, dict[str, Any]] = {}
     sizes = tuple(cfg["batch_sizes"])
@@ -254,6 +406,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
     log(f"generating {Bmax} experiments for the batch ...")
     bexps = [experiment(cart, 1000 + i) for i in range(Bmax)]
     barr = [arrays(cart, e) for e in bexps]
+    est_by_B: dict[int, dict[str, np.ndarray]] = {}
     for B in sizes:
         log(f"fit_batch B={B} ...")
         calls = []
@@ -268,6 +421,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
         if len(calls) == 1:
             notes.append(f"fit_batch B={B}: one call only; its run_s (right after compiling) is reported")
         est = {k: np.asarray(v) for k, v in res.params.items()}
+        est_by_B[B] = est
         entry = {"fit_batch": {"B": B, "run_s": run_s, "fits_per_s": B / run_s,
                                "compile_s": calls[0]["compile_s"],
                                "recompile_s_max": max((c["compile_s"] for c in calls[1:]), default=None),
@@ -286,6 +440,23 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
         doc["scipy_numba_loop"] = {"fits_timed": n, "seconds": dt, "fits_per_s": n / dt,
                                    "converged": float(np.mean(conv)),
                                    "note": "serial loop; fits/s extrapolated to any B (cost is linear in B)"}
+    loops: dict[str, dict[str, Any]] = {}
+    for name, jit in IPOPT_VARIANTS.items():
+        n = min(cfg["ipopt_jit_loop_fits" if jit else "ipopt_loop_fits"], Bmax)
+        if name in peers and n > 0:
+            log(f"{name}: a Python loop of {n} fits ...")
+            loops[name] = ipopt_loop(cart, bexps, n, jit, est_by_B[Bmax])
+    doc["ipopt_loop"] = loops
+    if casadi is not None:
+        log("CasADi translation of every model in jaxlag.models.REGISTRY ...")
+        doc["translation"] = translation_times(cfg["translation_repeats"])
+    if cfg["demo_cache"]:
+        log("jaxlag demo in two fresh processes sharing a new persistent compilation cache ...")
+        doc["demo_cache"] = demo_cache_effect()
+        if "error" in doc["demo_cache"]:
+            notes.append(f"compile-cache measurement failed: {doc['demo_cache']['error']}")
+    else:
+        notes.append("quick run: the compile-cache measurement (two `jaxlag demo` processes, ~20 s) is skipped")
     doc.update(single=single, peers=peers, batch=batch, notes=notes)
     doc["targets"] = targets(doc)
     doc["tables"] = tables(doc)
@@ -344,9 +515,49 @@ def targets(doc) -> list[Target]:
     B = 1024 if 1024 in doc["batch"] else Bs[-1]
     fb = doc["batch"][B]["fit_batch"]
     ok = fb["fits_per_s"] >= 300.0 and fb["converged"] == 1.0
+    qnote = "" if B == 1024 else f"{'quick run: ' if doc.get('quick') else ''}measured at B={B}"
     t.append(Target("fit_batch at B=1024", "≥ 300 fits/s, 100 % converged",
                     f"{fb['fits_per_s']:.0f} fits/s, {100 * fb['converged']:.1f} % converged", fb["fits_per_s"] / 300.0,
-                    ok, "" if B == 1024 else f"quick run: measured at B={B}"))
+                    ok, qnote))
+    if sp is not None:
+        e = sp["rel_err_vs_lm_max"]
+        ip = doc["peers"].get(IPOPT)
+        t.append(Target("LM reaches the least-squares optimum", "rel. error ≤ 1e-8", f"{e:.2e}", e / 1e-8, e <= 1e-8,
+                        "vs scipy least_squares (tolerances 1e-12) on the same data, every seed"
+                        + (f"; IPOPT vs LM: {ip['rel_err_vs_lm_max']:.1e}" if ip else "")))
+    lp = doc.get("scipy_numba_loop")
+    if lp:
+        r = fb["fits_per_s"] / lp["fits_per_s"]
+        t.append(Target("fit_batch vs scipy+numba loop, B=1024", "≥ 3× throughput", f"{r:.2f}×", r, r >= 3.0,
+                        "; ".join(x for x in (f"{fb['fits_per_s']:.0f} vs {lp['fits_per_s']:.0f} fits/s", qnote) if x)))
+    loops = doc.get("ipopt_loop", {})
+    if loops:
+        # the reference is the faster IPOPT loop measured (the C-code variant when it ran)
+        ref_name = max(loops, key=lambda n: loops[n]["fits_per_s"])
+        ref = loops[ref_name]
+        others = "; ".join(f"vs {n.split(' (')[0]} loop: {fb['fits_per_s'] / v['fits_per_s']:.1f}×"
+                           for n, v in loops.items() if n != ref_name)
+        lbl = "CasADi C code + IPOPT" if ref["jit"] else "CasADi + IPOPT"
+        r = fb["fits_per_s"] / ref["fits_per_s"]
+        t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", f"{r:.1f}×", r, r >= 50.0,
+                        "; ".join(x for x in (f"vs the {lbl} loop ({ref['fits_timed']} fits timed, extrapolated)",
+                                              others, qnote) if x)))
+        per_B = [(doc["batch"][b]["fit_batch"]["fits_per_s"] / ref["fits_per_s"], b) for b in Bs]
+        worst = min(per_B)
+        t.append(Target("JAX vs IPOPT at batch scale", "≥ 10× throughput", f"{worst[0]:.1f}× (worst, B={worst[1]})",
+                        worst[0], worst[0] >= 10.0,
+                        "; ".join([f"B={b}: {x:.1f}×" for x, b in sorted(per_B, key=lambda v: v[1])]
+                                  + [f"vs the {lbl} loop"] + ([qnote.replace("B=", "B ≤ ")] if qnote else []))))
+    dc = doc.get("demo_cache")
+    if dc and "runs" in dc and len(dc["runs"]) == 2:
+        w = dc["runs"][0]["wall_s"]
+        t.append(Target("jaxlag demo, cold", "≤ 30 s", f"{w:.1f} s", w / 30.0, w <= 30.0,
+                        f"new process, empty compilation cache (compile {dc['runs'][0]['compile_s']:.1f} s); "
+                        f"second process with the cache: {dc['runs'][1]['wall_s']:.1f} s "
+                        f"(compile {dc['runs'][1]['compile_s']:.1f} s)"))
+    else:
+        t.append(Target("jaxlag demo, cold", "≤ 30 s", "not run", None, None,
+                        "skipped in the quick run" if doc.get("quick") else (dc or {}).get("error", "")))
     for m in ("gd", "adam"):
         s = doc["single"].get(m)
         if s is None:
@@ -383,29 +594,102 @@ def tables(doc) -> dict[str, str]:
     if lp:
         brows.append([f"scipy+numba Python loop ({lp['fits_timed']} fits, extrapolated)", "any", lp["fits_per_s"],
                       f"{100 * lp['converged']:.1f} %", fmt_time(lp["seconds"]), "—", "—"])
-    batch = md_table(["batch", "B", "fits/s", "converged", "run time", "compile", "iterations median / max"], brows)
+    for name, lq in doc.get("ipopt_loop", {}).items():
+        pr = doc["peers"][name]
+        brows.append([f"{name.split(' (')[0]} {'(C code) ' if lq['jit'] else ''}Python loop "
+                      f"({lq['fits_timed']} of {lq['of']} fits timed, extrapolated)", "any", lq["fits_per_s"],
+                      f"{100 * lq['converged']:.1f} %", fmt_time(lq["seconds"]), fmt_time(pr["compile_s"]),
+                      f"{lq['iterations_median']:.0f} / {lq['iterations_max']}"])
+    batch = md_table(["batch", "B", "fits/s", "converged", "run time", "compile / build", "iterations median / max"],
+                     brows)
     ratio_rows = []
     naive = any("naive_jax_lm" in e for e in doc["batch"].values())
+    loops = doc.get("ipopt_loop", {})
     single_lm = doc["single"]["lm"]["run_s"]
     for B, e in sorted(doc["batch"].items()):
         fb, nv = e["fit_batch"], e.get("naive_jax_lm")
         row = [B, fb["fits_per_s"] / lp["fits_per_s"] if lp else None, fb["fits_per_s"] * single_lm]
+        row += [fb["fits_per_s"] / lq["fits_per_s"] for lq in loops.values()]
         if naive:
             row += [fb["fits_per_s"] / nv["fits_per_s"] if nv else None,
                     f"{100 * nv['frac_within_1e-6_of_fit_batch']:.1f} %" if nv else "—"]
         ratio_rows.append(row)
     hdr = ["B", "fit_batch / scipy+numba loop", "fit_batch / loop of identification.fit"]
+    hdr += [f"fit_batch / {'IPOPT (C code)' if lq['jit'] else 'IPOPT'} loop" for lq in loops.values()]
     if naive:
         hdr += ["fit_batch / naive JAX LM (vmap)", "naive LM within 1e-6 of fit_batch"]
     ratios = md_table(hdr, ratio_rows)
-    return {"single": "Single fit (median over seeds; the compiling call is excluded)\n\n" + single,
-            "batch": "Batch throughput\n\n" + batch, "batch_ratios": "Batch ratios (same run)\n\n" + ratios}
+    out = {"single": "Single fit (median over seeds; the compiling call is excluded)\n\n" + single,
+           "batch": "Batch throughput\n\n" + batch, "batch_ratios": "Batch ratios (same run)\n\n" + ratios}
+    out.update(_ipopt_tables(doc))
+    return out
+
+
+def _ipopt_tables(doc) -> dict[str, str]:
+    out = {}
+    ips = {n: doc["peers"][n] for n in IPOPT_VARIANTS if n in doc["peers"]}
+    if ips:
+        rows = []
+        for name, p in ips.items():
+            ev = p["evaluations_s"]
+            calls = p["evaluation_calls"]
+            other = sum(v for k, v in ev.items() if k not in ("nlp_hess_l", "nlp_jac_g"))
+            rows.append([name, fmt_time(p["translate_s"]), fmt_time(p["nlp_build_s"]), fmt_time(p["first_prepare_s"]),
+                         fmt_time(p["prepare_s"]), fmt_time(p["solve_s"]),
+                         f"{fmt_time(ev.get('nlp_hess_l'))} ({calls.get('nlp_hess_l', 0)}×)",
+                         f"{fmt_time(ev.get('nlp_jac_g'))} ({calls.get('nlp_jac_g', 0)}×)", fmt_time(other),
+                         fmt_time(p["ipopt_internal_s"]), fmt_time(p["analysis_s"]), fmt_time(p["seconds"]),
+                         f"{p['iterations']:.0f}"])
+        out["ipopt_profile"] = (
+            "CasADi + IPOPT: where the time of one fit goes (one-time: translation, NLP build [+ C compile], first "
+            "prepare [+ the stage-input JIT]; per fit: medians over the timed fits, which reuse the built solver with "
+            "the data as NLP parameters)\n\n" + md_table(
+                ["fit", "translation (once)", "NLP build (once)", "first prepare (once)", "prepare", "IPOPT solve",
+                 "of which Lagrangian Hessian", "constraint Jacobian", "other evaluations", "IPOPT itself",
+                 "uncertainty", "whole fit call", "iterations"], rows))
+        lm = doc["single"]["lm"]["run_s"]
+        loops = doc.get("ipopt_loop", {})
+        head, r1 = ["", *ips], ["one fit: IPOPT time / LM time", *[p["seconds"] / lm for p in ips.values()]]
+        rows = [r1]
+        for B, e in sorted(doc["batch"].items()):
+            fb = e["fit_batch"]["fits_per_s"]
+            rows.append([f"B={B}: fit_batch fits/s / IPOPT loop fits/s",
+                         *[fb / loops[n]["fits_per_s"] if n in loops else None for n in ips]])
+        rows.append(["IPOPT loop fits/s", *[loops[n]["fits_per_s"] if n in loops else None for n in ips]])
+        rows.append(["max rel. diff IPOPT vs fit_batch (loop fits)",
+                     *[loops[n]["rel_diff_vs_fit_batch_max"] if n in loops else None for n in ips]])
+        out["jax_vs_ipopt"] = ("JAX against CasADi + IPOPT (same run; > 1: JAX faster; IPOPT time = the whole "
+                               "fit call with the solver built)\n\n" + md_table(head, rows))
+    tr = doc.get("translation")
+    if tr:
+        rows = [[name, v["n"], v["n_params"], fmt_time(v["first_s"]), fmt_time(v["total_s"]),
+                 fmt_time(v["translate_s"]), fmt_time(v["derive_s"]), v["rhs_instructions"]] for name, v in tr.items()]
+        out["translation"] = (f"JAX -> CasADi translation per model (`jaxlag.casadi.CasadiModel(system)`: jaxpr -> SX, "
+                              f"then the EOM by CasADi's AD; median of {next(iter(tr.values()))['repeats']} after the "
+                              "first)\n\n" + md_table(["model", "n", "params", "first build", "median build",
+                                                        "translation", "CasADi AD of the EOM",
+                                                        "rhs instructions"], rows))
+    dc = doc.get("demo_cache")
+    if dc and len(dc.get("runs", [])) == 2:
+        a, b = dc["runs"]
+        out["demo_cache"] = (
+            "Persistent compilation cache: `jaxlag demo` in two new processes, one after the other, sharing a new "
+            f"empty cache directory (`JAXLAG_CACHE_DIR`; {dc['cache_entries']} entries written)\n\n" + md_table(
+                ["process", "wall time", "fit compile", "fit run"],
+                [["first (cold, fills the cache)", *(fmt_time(a[k]) for k in ("wall_s", "compile_s", "run_s"))],
+                 ["second (reads the cache)", *(fmt_time(b[k]) for k in ("wall_s", "compile_s", "run_s"))],
+                 ["second / first", dc["wall_ratio"], dc["compile_ratio"], "—"]]))
+    return out
+
+
+TABLE_ORDER = ("single", "batch", "batch_ratios", "jax_vs_ipopt", "ipopt_profile", "translation", "demo_cache")
 
 
 def print_report(doc) -> None:
     section(f"fit ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, {doc['machine']['cores']} cores")
-    for key in ("single", "batch", "batch_ratios"):
-        print(doc["tables"][key], end="\n\n")
+    for key in TABLE_ORDER:
+        if doc["tables"].get(key):
+            print(doc["tables"][key], end="\n\n")
     print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
     for n in doc["notes"]:
         print(f"* note: {n}")

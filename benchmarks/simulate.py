@@ -21,7 +21,13 @@ Candidates
   autodiff EOM (``cart.rhs``, what a diffrax user would plug in) and on the closed form; ``Dopri5``
   with ``rtol = 1e-8, atol = 1e-10`` (B = 1, 64); jaxlag's own ``solver="dopri5"`` for reference;
 * ``scipy``: ``solve_ivp`` RK45 and DOP853 (``rtol = 1e-8, atol = 1e-10``) at B = 1 with a plain
-  Python right-hand side; a batch costs B times as much (serial), so its throughput is the same.
+  Python right-hand side; a batch costs B times as much (serial), so its throughput is the same;
+* ``CasADi``: the EOM derived by CasADi from the translated Lagrangian (``jaxlag.casadi``), one RK4
+  step as a ``casadi.Function`` (the JAX path's arithmetic and stage inputs), ``mapaccum`` over the
+  1000 steps, ``map`` over the batch, called numerically (SX virtual machine), and the same mapped
+  function generated as C and compiled (``jit``, ``-O2``), up to B = 1024 (quick: the C code at
+  B = 1, 64 and the VM at B = 1); ``casadi.integrator`` with the ``rk`` (RK4, one step per sample)
+  and ``cvodes`` (rtol 1e-8) plugins at B = 1 (full run only).
 
 The biggest batch (B = 16384) skips ``scalar=False`` and diffrax-on-the-closed-form (tens of seconds
 per call) and takes 2 repeats after the warm-up (others: 3 to 7); the quick run keeps only the
@@ -93,6 +99,14 @@ DFX_DP5 = "diffrax Dopri5 rtol 1e-8, autodiff EOM"
 JL_DP5 = "jaxlag dopri5 rtol 1e-8 (vmap)"
 SP_RK45 = "scipy RK45 rtol 1e-8"
 SP_DOP853 = "scipy DOP853 rtol 1e-8"
+CA_VM = "CasADi RK4: SX step, mapaccum + map"
+CA_C = "CasADi RK4: the same, C code (jit)"
+CA_RK = "CasADi integrator 'rk' (RK4)"
+CA_CVODES = "CasADi integrator 'cvodes' rtol 1e-8"
+CASADI = (CA_VM, CA_C, CA_RK, CA_CVODES)
+CA_JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False},
+          "jit_temp_suffix": True}
+CA_MAX_B = 1024        # CasADi's map(B) takes ~20 s to build and its VM ~30 s per call at B = 16384
 
 
 class Setup:
@@ -223,6 +237,89 @@ class NumbaPeer:
         return lambda: self.k["batch_soa"](Y, self.F, self.hs, self.P, out) or out
 
 
+class CasadiPeer:
+    """The cart-pendulum in CasADi: the EOM derived by CasADi from the translated Lagrangian
+    (:class:`jaxlag.casadi.CasadiModel`), one RK4 step with the JAX path's arithmetic and stage inputs
+    (:func:`identification.ipopt.build_interval_map`, parameters folded in as constants), ``mapaccum``
+    over the 1000 steps and ``map`` over the batch, called numerically; optionally the whole mapped
+    function generated as C and compiled (CasADi ``jit``, ``-O2``); and ``casadi.integrator`` with the
+    fixed-step ``rk`` plugin (RK4, one step per sample) and ``cvodes`` (rtol 1e-8, atol 1e-10), the input
+    a linear ``casadi.interpolant`` of the samples (what ``jaxlag.Signal`` does)."""
+
+    def __init__(self, ca, s: Setup):
+        from identification.ipopt import build_interval_map
+        from jaxlag.casadi import CasadiModel
+        from jaxlag.integrators import stage_times
+
+        self.ca = ca
+        # the stage inputs (start, midpoint, end of every step), as simulate_core computes them: data, not build
+        t_st, _ = jax.jit(stage_times, static_argnums=1)(s.ts, 1)
+        Ust = np.asarray(jax.jit(jax.vmap(s.sig.evaluate))(t_st.ravel())).reshape(N_STEPS, -1)
+        t0 = time.perf_counter()
+        self.model = cm = CasadiModel(s.cart)
+        self.translate_s = cm.timings["total_s"]
+        F = build_interval_map(cm, 1)
+        x, Us, a, b = ca.SX.sym("x", 4), ca.SX.sym("U", 3 * s.cart.n_inputs), ca.SX.sym("t0"), ca.SX.sym("t1")
+        self.p = ca.DM(cm.param_vector(s.params))
+        step = ca.Function("rk4_step", [x, Us, a, b], [F(x, self.p, Us, a, b)])
+        self.traj = step.mapaccum("rk4_traj", N_STEPS)
+        self.step_instructions = int(step.n_instructions())
+        ts = np.asarray(s.ts)
+        self.args = (ca.DM(Ust.T), ca.DM(ts[:-1]).T, ca.DM(ts[1:]).T)
+        self.ts = ts
+        self.U = np.asarray(s.U)
+        self.build_s = time.perf_counter() - t0
+
+    def x0(self, q0s):
+        return self.ca.DM(np.concatenate([q0s, np.zeros_like(q0s)], axis=1).T)        # (4, B)
+
+    def mapped(self, q0s, jit: bool):
+        """``(call, build seconds)``: ``traj.map(B)`` (VM) or the same as one C-compiled Function."""
+        ca, B = self.ca, q0s.shape[0]
+        t0 = time.perf_counter()
+        fn = self.traj.map(B) if B > 1 else self.traj
+        if jit:
+            xs = ca.MX.sym("x", 4, B)
+            ins = [ca.MX.sym(n, *a.shape) for n, a in zip(("U", "t0", "t1"), self.args, strict=True)]
+            fn = ca.Function("rk4_batch", [xs, *ins], [fn(xs, *ins)], CA_JIT)
+        X0 = self.x0(q0s)
+        build = time.perf_counter() - t0
+        return (lambda: fn(X0, *self.args)), build
+
+    def integrator(self, plugin: str, q0):
+        """``(call, build seconds, info)`` for ``casadi.integrator`` at B = 1."""
+        ca = self.ca
+        t0 = time.perf_counter()
+        x, t = ca.MX.sym("x", 4), ca.MX.sym("t")
+        F1 = ca.interpolant("F1", "linear", [self.ts], self.U[:, 0])
+        u = ca.vertcat(F1(t), *[ca.interpolant(f"u{j}", "linear", [self.ts], self.U[:, j])(t)
+                                 for j in range(1, self.U.shape[1])])
+        ode = self.model.rhs(t, x, self.p, u)
+        opts = ({"number_of_finite_elements": 1} if plugin == "rk" else
+                {"reltol": 1e-8, "abstol": 1e-10, "max_num_steps": 200_000})
+        integ = ca.integrator(f"{plugin}_int", plugin, {"x": x, "t": t, "ode": ode}, float(self.ts[0]),
+                              self.ts[1:], opts)
+        x0 = self.x0(q0[None, :])
+        build = time.perf_counter() - t0
+        info: dict[str, Any] = {}
+
+        def run():
+            out = integ(x0=x0)["xf"]
+            if plugin == "cvodes":
+                info["mean_steps"] = float(integ.stats()["nsteps"])
+            return out
+
+        return run, build, info
+
+    @staticmethod
+    def positions(out, q0s) -> np.ndarray:
+        """``(B, N+1, 2)`` positions from a ``(4, N*B)`` CasADi output (the initial positions prepended)."""
+        B = q0s.shape[0]
+        X = np.asarray(out).reshape(4, B, N_STEPS)
+        q = np.transpose(X[:2], (1, 2, 0))
+        return np.concatenate([np.asarray(q0s)[:, None, :], q], axis=1)
+
+
 def scipy_fn(s: Setup, method: str):
     from scipy.integrate import solve_ivp
 
@@ -264,6 +361,15 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     nb = NumbaPeer(numba, s) if numba is not None else None
     if nb is not None:
         log(f"numba kernels built in {nb.build_s:.2f} s")
+    casadi = optional_import("casadi")
+    cap = CasadiPeer(casadi, s) if casadi is not None else None
+    if cap is None:
+        notes.append("casadi is not importable: CasADi peers skipped")
+    else:
+        log(f"CasADi model and RK4 step built in {cap.build_s:.2f} s (translation {cap.translate_s:.3f} s)")
+        if max(sizes) > CA_MAX_B:
+            notes.append(f"CasADi RK4 peers run up to B = {CA_MAX_B}: at B = 16384 building CasADi's map(B) alone "
+                         "takes ~20 s and the VM ~30 s per call")
 
     results: dict[str, dict[int, dict[str, Any]]] = {}
     checks: dict[int, dict[str, float]] = {}
@@ -317,6 +423,20 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
                 cands[NB_SCALAR] = nb.scalar(q0np_b[0])
             cands[NB_AOS] = nb.aos(q0np_b)
             cands[NB_SOA] = nb.soa(q0np_b)
+        ca_build: dict[str, float] = {}
+        ca_info: dict[str, dict] = {}
+        if cap is not None and B <= CA_MAX_B and (not quick or B <= 64):
+            want = [(CA_C, True)] + ([(CA_VM, False)] if not quick or B == 1 else [])
+            for name, jit in want:
+                try:
+                    cands[name], ca_build[name] = cap.mapped(q0np_b, jit)
+                except Exception as err:  # noqa: BLE001 - jit needs a working C compiler
+                    if not jit:
+                        raise
+                    notes.append(f"{name} skipped at B={B}: {type(err).__name__}: {str(err).strip()[:160]}")
+            if B == 1 and not quick:
+                for name, plugin in ((CA_RK, "rk"), (CA_CVODES, "cvodes")):
+                    cands[name], ca_build[name], ca_info[name] = cap.integrator(plugin, q0np_b[0])
         sp_info = {}
         if B == 1 and not quick:
             for name, method in ((SP_RK45, "RK45"), (SP_DOP853, "DOP853")):
@@ -336,6 +456,10 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
                 extra.update(first_call_s=first_call, compile_s=first_call - per_call)
             elif name in (NB_SCALAR, NB_AOS, NB_SOA) and nb is not None:
                 extra.update(compile_s=nb.build_s, compile_note="numba build of all kernels (first calls)")
+            elif name in ca_build:
+                extra.update(compile_s=cap.build_s + ca_build[name], build_s=ca_build[name],
+                             model_and_step_build_s=cap.build_s,
+                             compile_note="CasadiModel + RK4 step (once) + map(B) [+ C compile] for this B")
             if name in sp_info:
                 extra.update(sp_info[name], extrapolated="B trajectories cost B times as much (serial loop)")
             put(name, B, seconds=per_call, steps_per_s=B * N_STEPS / per_call, timing=tm, **extra)
@@ -347,6 +471,10 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
             if isinstance(out, tuple):                    # diffrax: (ys, num_steps)
                 out, nsteps = out
                 results[name][B]["mean_steps"] = float(np.mean(np.asarray(nsteps)))
+            if name in CASADI:
+                out = CasadiPeer.positions(out, q0np_b)
+                if "mean_steps" in ca_info.get(name, {}):
+                    results[name][B]["mean_steps"] = ca_info[name]["mean_steps"]
             out = np.asarray(out)
             if name == NB_SOA:
                 out = np.transpose(out, (2, 0, 1))
@@ -356,6 +484,9 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     doc["results"] = results
     doc["max_abs_diff_vs_jaxlag"] = checks
     doc["numba_build_s"] = nb.build_s if nb is not None else None
+    if cap is not None:
+        doc["casadi"] = {"model_and_step_build_s": cap.build_s, "translate_s": cap.translate_s,
+                         "step_instructions": cap.step_instructions, "max_batch": CA_MAX_B}
     doc["notes"] = notes
     doc["ratios"] = ratios(results, sizes)
     doc["targets"] = targets(doc, quick)
@@ -405,6 +536,10 @@ def ratios(results, sizes) -> dict[int, dict[str, Any]]:
                                                                           DFX_RK4_CF)):
             if _get(results, name, B):
                 r[key] = _get(results, name, B) / jl      # throughput ratio = inverse time ratio
+        for key, name in (("jaxlag_over_casadi_vm", CA_VM), ("jaxlag_over_casadi_c", CA_C),
+                          ("jaxlag_over_casadi_rk", CA_RK)):
+            if _get(results, name, B):
+                r[key] = _get(results, name, B) / jl
         if _get(results, NOSCALAR, B):
             r["scalarize_speedup"] = _get(results, NOSCALAR, B) / jl
         if _get(results, JAXLAG_TP, B) and _get(results, CF_VEC_TP, B):
@@ -469,7 +604,7 @@ def fmt_pct(p):
 
 
 ORDER = (JAXLAG, JAXLAG_B1, PUBLIC, CF, CF_VEC, CF_B1, CF_VEC_B1, JAXLAG_TP, CF_VEC_TP, NB_SCALAR, NB_AOS, NB_SOA,
-         NOSCALAR, DFX_RK4, DFX_RK4_CF, DFX_DP5, JL_DP5, SP_RK45, SP_DOP853)
+         NOSCALAR, DFX_RK4, DFX_RK4_CF, DFX_DP5, JL_DP5, SP_RK45, SP_DOP853, CA_VM, CA_C, CA_RK, CA_CVODES)
 
 
 def tables(doc) -> dict[str, str]:
@@ -490,11 +625,11 @@ def tables(doc) -> dict[str, str]:
                            r.get("jaxlag_novmap_over_closed_form_time"),
                            fmt_pct(r.get("jaxlag_pct_of_numba")), fmt_pct(r.get("jaxlag_novmap_pct_of_numba")),
                            r.get("jaxlag_over_diffrax_rk4_autodiff"),
-                           r.get("jaxlag_over_diffrax_rk4_closed_form"), r.get("scalarize_speedup"),
-                           cfdiff, nbdiff])
+                           r.get("jaxlag_over_diffrax_rk4_closed_form"), r.get("jaxlag_over_casadi_vm"),
+                           r.get("jaxlag_over_casadi_c"), r.get("scalarize_speedup"), cfdiff, nbdiff])
     ratio_hdr = ["B", "jaxlag / best closed-form time", "(no vmap)", "jaxlag % of numba", "(no vmap)",
-                 "× diffrax RK4 (autodiff EOM)", "× diffrax RK4 (closed form)", "scalarize speed-up",
-                 "max abs Δq vs closed form", "max abs Δq vs numba"]
+                 "× diffrax RK4 (autodiff EOM)", "× diffrax RK4 (closed form)", "× CasADi RK4", "× CasADi RK4 (C)",
+                 "scalarize speed-up", "max abs Δq vs closed form", "max abs Δq vs numba"]
     other = []
     for B in sizes:
         for n, v in chk.get(B, {}).items():
@@ -519,11 +654,11 @@ def tables(doc) -> dict[str, str]:
         "throughput": "Throughput, trajectory-steps/s (median; higher is better)\n\n" + md_table(hdr, thr),
         "per_call": "Time per call (median after warm-up)\n\n" + md_table(hdr, per),
         "compile": "Compile time (jit lower+compile; numba: build of all kernels; public simulate: first call "
-                   "minus a steady call)\n\n" + md_table(hdr, comp),
+                   "minus a steady call; CasADi: model, step, map(B) and C compile)\n\n" + md_table(hdr, comp),
         "ratios": "Ratios (same run) and correctness (max abs difference of q, all trajectories)\n\n"
                   + md_table(ratio_hdr, ratio_rows),
         "other_diffs": "Other candidates vs jaxlag RK4 (max abs Δq; adaptive solvers differ by RK4's own error; "
-                       "last column: mean steps (diffrax/jaxlag dopri5) or nfev (scipy))\n\n"
+                       "last column: mean steps (diffrax/jaxlag dopri5, cvodes) or nfev (scipy))\n\n"
                        + md_table(["B", "candidate", "max abs Δq", "steps / nfev"], other, align="llrr"),
     }
 
