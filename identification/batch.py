@@ -6,7 +6,10 @@ Contract
 
 * ``batch`` — a list of equal-shape :class:`~identification.Experiment` objects;
 * ``guess`` — a dict of scalars (shared start) or of arrays of shape ``(B,)`` (one start per element);
-* the same options as :func:`identification.fit` (single experiment per element).
+* the same options as :func:`identification.fit` (single experiment per element), except that
+  ``sensitivity`` defaults to ``"autodiff"``: under ``vmap`` the differentiated ``lax.scan`` is
+  already amortised over the batch, and it measured faster than the variational form that
+  :func:`fit` uses for one experiment (see :func:`jaxlag.simulate_core`).
 
 Each element runs the same program as :func:`fit` (``jax.vmap`` of it), so ``fit_batch`` equals a
 loop of ``fit``. Elements are independent: a non-finite simulation in one element is rejected by its
@@ -92,7 +95,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
               estimate_initial_state: bool | None = None, max_iter: int | None = None,
               options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
               identifiability_rtol: float = 1e-7, shard: bool | None = None,
-              fast_math: bool = False) -> BatchFitResult:
+              fast_math: bool = False, sensitivity: str = "autodiff") -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring."""
     _check_method(method)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
@@ -108,7 +111,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
                 system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
                 segments=segments, solver=solver, substeps=substeps,
                 estimate_initial_state=estimate_initial_state, continuity_weight=continuity_weight,
-                fast_math=fast_math)
+                fast_math=fast_math, sensitivity=sensitivity)
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None
         if probs and problem != probs[0]:
@@ -146,7 +149,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     stderr = {k: dpdz[:, i] * se_z[:, i] for i, k in enumerate(spec.free)}
     ci = {k: np.stack([lo, hi], axis=1) for k, (lo, hi) in _intervals(spec, z, se_z, q).items()}
     settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
-                "max_iter": max_iter, "options": dict(opts), "devices": n_dev if use_shard else 1}
+                "max_iter": max_iter, "options": dict(opts), "devices": n_dev if use_shard else 1,
+                "sensitivity": sensitivity}
     return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
                           converged=raw["converged"].astype(bool), status=raw["reason"],
                           identifiable=raw["analysis"]["identifiable"].astype(bool), free=spec.free,

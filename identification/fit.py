@@ -16,7 +16,10 @@ Contract
   log scale; ``bounds={name: (lo, hi)}`` uses a logistic transform;
 * the unknown initial state is estimated as a nuisance (the default when the data do not give it);
 * ``shooting="multiple"`` with ``segments=S`` cuts each record into ``S`` segments with their own
-  initial states (continuity as heavily weighted residuals), then polishes with single shooting.
+  initial states (continuity as heavily weighted residuals), then polishes with single shooting;
+* ``sensitivity`` — how the RK4 trajectory is differentiated: ``"variational"`` (default; the discrete
+  variational equation of :mod:`jaxlag.sensitivity`, measured 3–4× faster per Jacobian for one
+  experiment) or ``"autodiff"`` (``jacfwd`` through the ``lax.scan``). Same derivatives to round-off.
 
 The whole optimisation (and the uncertainty analysis) is one jit-compiled program per problem
 structure and data shapes: a second fit with new data of the same shapes does not recompile.
@@ -165,7 +168,8 @@ def _as_experiments(data) -> list[Experiment]:
 
 
 def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bounds, shooting, segments,
-            solver, substeps, estimate_initial_state, continuity_weight, fast_math=False):
+            solver, substeps, estimate_initial_state, continuity_weight, fast_math=False,
+            sensitivity="variational"):
     """Validate and build ``(problem, spec values, per-experiment arrays, z0)``."""
     if solver not in ("rk4", "dopri5", "midpoint"):
         raise ValueError(f"unknown solver {solver!r}; choose rk4, dopri5 or midpoint")
@@ -211,13 +215,19 @@ def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bo
                 starts.append(initial_state_guess(a, system.n, at))
         z_nuis.extend(starts)
     problem = Problem(system, spec, tuple(layouts), solver, int(substeps), kinds.pop(),
-                      float(continuity_weight), bool(fast_math))
+                      float(continuity_weight), bool(fast_math), _sensitivity(sensitivity))
     z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])
     data = tuple({k: jnp.asarray(v) for k, v in d.items()} for d in arrays)
     return problem, guess_v, fixed_v, data, jnp.asarray(z0)
 
 
 # ---------------------------------------------------------------------- the compiled program
+def _sensitivity(name: str) -> str:
+    if name not in ("variational", "autodiff"):
+        raise ValueError(f"sensitivity must be 'variational' or 'autodiff', got {name!r}")
+    return name
+
+
 def _ms_to_ss(problem: Problem, z):
     """Map a multiple-shooting decision vector to the single-shooting one (segment 0 states)."""
     p = problem.spec.n_free
@@ -399,7 +409,7 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
         solver: str = "rk4", substeps: int = 1, estimate_initial_state: bool | None = None,
         max_iter: int | None = None, options: Mapping[str, Any] | None = None, polish: bool = True,
         continuity_weight: float = 10.0, identifiability_rtol: float = 1e-7,
-        progress: bool = False, fast_math: bool = False) -> FitResult:
+        progress: bool = False, fast_math: bool = False, sensitivity: str = "variational") -> FitResult:
     """Fit the free parameters of ``system`` to ``data``; see the module docstring."""
     if method == "ipopt":
         from .ipopt import fit_ipopt  # lazy: CasADi is imported only when asked for
@@ -414,7 +424,7 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
     problem, guess_v, fixed_v, arrays, z0 = prepare(
         system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
         segments=segments, solver=solver, substeps=substeps, estimate_initial_state=estimate_initial_state,
-        continuity_weight=continuity_weight, fast_math=fast_math)
+        continuity_weight=continuity_weight, fast_math=fast_math, sensitivity=sensitivity)
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
     opts = tuple(sorted((options or {}).items()))
@@ -427,7 +437,7 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
                 "options": dict(opts), "estimate_initial_state": [not e.x0_known for e in problem.experiments],
                 "transforms": dict(zip(problem.spec.free, problem.spec.transforms, strict=True)),
                 "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise,
-                "fast_math": bool(fast_math)}
+                "fast_math": bool(fast_math), "sensitivity": sensitivity}
     return package(problem, raw, fixed_v, exps, settings, timings)
 
 

@@ -56,6 +56,7 @@ class Problem:
     input_kind: str = "linear"
     continuity_weight: float = 10.0
     fast_math: bool = False
+    sensitivity: str = "variational"     # how the RK4 path is differentiated (see jaxlag.simulate_core)
 
     @property
     def n_state(self) -> int:
@@ -86,7 +87,7 @@ class Problem:
     def single_shooting(self) -> Problem:
         exps = tuple(ExperimentLayout(e.obs_index, e.x0_known, e.n_samples) for e in self.experiments)
         return Problem(self.system, self.spec, exps, self.solver, self.substeps, self.input_kind,
-                       self.continuity_weight, self.fast_math)
+                       self.continuity_weight, self.fast_math, self.sensitivity)
 
 
 def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
@@ -100,7 +101,8 @@ def state_trajectory(problem: Problem, params, x0, d):
     n = problem.system.n
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
     tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
-                       substeps=problem.substeps, fast_math=problem.fast_math)
+                       substeps=problem.substeps, fast_math=problem.fast_math,
+                       sensitivity=problem.sensitivity)
     return jnp.concatenate([tr.q, tr.qd], axis=1)
 
 
@@ -126,7 +128,8 @@ def _segments(problem: Problem, e: ExperimentLayout, d, params, starts):
     def one(x0, ts, us):
         sig = jaxlag.Signal(ts, us, kind=problem.input_kind)
         tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts, sig, solver=problem.solver,
-                           substeps=problem.substeps, fast_math=problem.fast_math)
+                           substeps=problem.substeps, fast_math=problem.fast_math,
+                       sensitivity=problem.sensitivity)
         return jnp.concatenate([tr.q, tr.qd], axis=1)
 
     X = jax.vmap(one)(starts, t_pad[idx], u_pad[idx])

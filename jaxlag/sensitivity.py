@@ -58,6 +58,18 @@ _C = (0.0, 0.5, 0.5, 1.0)       # RK4 stage nodes; the stage-input slot of each 
 _SLOT = (0, 1, 1, 2)
 
 
+def _matvec(A, x):
+    """``A @ x`` as a broadcast product and a sum over the short axis. XLA on CPU fuses this into
+    one loop; a ``dot_general`` of tiny matrices under ``vmap`` becomes a batched matmul call per
+    element, measured several times slower for 2n = 4."""
+    return jnp.sum(A * jnp.broadcast_to(x[..., None, :], A.shape), axis=-1)
+
+
+def _matmul(A, B):
+    """``A @ B`` for small trailing matrices, by broadcasting (see :func:`_matvec`)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
 def linear_recurrence(A, c, x0):
     """States ``x_1 … x_N`` of ``x_{i+1} = A_i x_i + c_i`` from ``x_0``: ``A`` ``(N, n, n)``,
     ``c`` ``(N, n)``, ``x0`` ``(n,)``.
@@ -67,7 +79,7 @@ def linear_recurrence(A, c, x0):
     tangents) and much cheaper to compile."""
     def body(x, Ac):
         Ai, ci = Ac
-        x = Ai @ x + ci
+        x = _matvec(Ai, x) + ci
         return x, x
 
     _, xs = jax.lax.scan(body, x0, (A, c))
@@ -88,10 +100,18 @@ def _stages(rhs, params, t, y, h, u):
     return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), jnp.stack([y, y2, y3, y4])
 
 
-def rk4_path(rhs, substeps: int):
+def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
     """``path(params, y0, t0s, t1s, U) -> ys`` for ``y' = rhs(t, y, params, u)`` with ``substeps`` RK4
-    steps per interval and a custom forward-mode derivative (see the module docstring)."""
+    steps per interval and a custom forward-mode derivative (see the module docstring).
+
+    ``jac_rhs``: the same vector field, evaluated where its Jacobians are formed (default ``rhs``);
+    jaxlag passes its fast-trig variant, which vectorises over the stage points. ``second_order=n``
+    declares the first-order form of a second-order system, ``f = (y[n:], a(t, y))``: only ``∂a`` is
+    then formed, by reverse mode (``n`` adjoints; measured 1.5–2× cheaper than ``2n`` tangents).
+    """
     substeps = int(substeps)
+    jac_rhs = rhs if jac_rhs is None else jac_rhs
+    n2 = int(second_order)
 
     def advance(params, y, t0, t1, Ui):
         return _int.rk4_advance(lambda t, y_, u: rhs(t, y_, params, u), t0, t1, y, substeps, Ui)
@@ -154,7 +174,12 @@ def rk4_path(rhs, substeps: int):
         u_st = U3[:, :, jnp.asarray(_SLOT), :]
 
         def field_jac(t, y, u):
-            return jax.jacfwd(lambda y_, th: rhs(t, y_, with_theta(th), u), argnums=(0, 1))(y, theta)
+            if not n2:
+                return jax.jacfwd(lambda y_, th: jac_rhs(t, y_, with_theta(th), u), argnums=(0, 1))(y, theta)
+            Fa, Ga = jax.jacrev(lambda y_, th: jac_rhs(t, y_, with_theta(th), u)[n2:], argnums=(0, 1))(y, theta)
+            top = jnp.concatenate([jnp.zeros((n2, ns - n2), dtype), jnp.eye(n2, dtype=dtype)], axis=1)
+            return (jnp.concatenate([top, Fa], axis=0),
+                    jnp.concatenate([jnp.zeros((n2, P), dtype), Ga.reshape(ns - n2, P)], axis=0))
 
         flat = lambda a: a.reshape((n_int * substeps * 4,) + a.shape[3:])
         F, G = jax.vmap(field_jac)(flat(t_st), flat(stages), flat(u_st))
@@ -169,7 +194,7 @@ def rk4_path(rhs, substeps: int):
         K = jnp.concatenate([F[:, :, 0], G[:, :, 0]], axis=-1)
         total = K
         for j, (a, w) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
-            K = F[:, :, j] @ (E + (a * hh) * K)
+            K = _matmul(F[:, :, j], E + (a * hh) * K)
             K = K.at[..., ns:].add(G[:, :, j])
             total = total + w * K
         Phi = E + (hh / 6.0) * total                      # (N-1, substeps, ns, ns + P)
@@ -177,7 +202,7 @@ def rk4_path(rhs, substeps: int):
         B = Phi[..., ns:]
         if P:
             dtheta, _ = ravel_pytree([dleaves[i] for i in live])
-            cvec = jnp.einsum("nkip,p->nki", B, dtheta.astype(dtype))
+            cvec = _matvec(B, dtheta.astype(dtype))
         else:
             cvec = jnp.zeros((n_int, substeps, ns), dtype)
 
