@@ -3,7 +3,8 @@
 float64: importing jaxlag switches on ``jax_enable_x64`` (``jax.config.update("jax_enable_x64",
 True)``), because identification needs double precision; set it yourself before creating arrays
 if you import jax first. Public names: :class:`LagrangianSystem`, :class:`PointForce`,
-:class:`Signal`, :func:`simulate`, :class:`Trajectory`, :mod:`jaxlag.models`.
+:class:`Signal`, :func:`simulate`, :class:`Trajectory`, :func:`energy_balance`,
+:class:`EnergyBalance`, :mod:`jaxlag.models`.
 """
 
 import jax as _jax
@@ -11,6 +12,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import models  # noqa: E402
+from .energy import EnergyBalance, energy_balance  # noqa: E402
 from .linalg import spd_solve  # noqa: E402
 from .signals import Signal, multisine  # noqa: E402
 from .simulate import RESULTS, SOLVERS, Trajectory, simulate, simulate_core  # noqa: E402
@@ -33,4 +35,5 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
     return d
 
 __all__ = ["LagrangianSystem", "PointForce", "Signal", "multisine", "simulate", "simulate_core", "Trajectory",
-           "RESULTS", "SOLVERS", "models", "spd_solve", "enable_compilation_cache", "__version__"]
+           "RESULTS", "SOLVERS", "energy_balance", "EnergyBalance", "models", "spd_solve", "enable_compilation_cache",
+           "__version__"]

@@ -66,7 +66,6 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
 import jaxlag          # importing jaxlag switches on float64 in JAX
 
@@ -397,57 +396,81 @@ plt.show()
     md(r"""
 ## 5. Energy balance
 
-The mechanical energy is $E = \dot q\cdot\partial L/\partial\dot q - L = T + V$ (`system.energy`). From
-Lagrange's equations,
+The mechanical energy is $E = \dot q\cdot\partial L/\partial\dot q - L = T + V$. From Lagrange's equations
+its rate of change is the power of the non-conservative generalized forces,
 
-$$ \frac{dE}{dt} = Q\cdot\dot q = \underbrace{F_1\dot x + F_2\,\dot x_{tip}}_{\text{input power}}
-   - \underbrace{b\,\dot x^2}_{\text{dissipated power}} . $$
+$$ \frac{dE}{dt} = Q\cdot\dot q = \underbrace{F_1\dot x + F_2\,\dot x_{tip}}_{P_{in}\ \text{(input power)}}
+   - \underbrace{b\,\dot x^2}_{P_{diss}\ \text{(dissipated power)}}, \qquad
+   E(t) - E(0) = W_{in}(t) - W_{diss}(t), \quad W = \int_0^t P\,dt' , $$
 
-**Without damping and forces** ($b = 0$, $F = 0$) $E$ is constant: any change is integration error.
+where $\dot x_{tip} = \dot x + l\cos\theta\,\dot\theta$ is the horizontal velocity of the rod's tip.
 
-**With damping** ($b > 0$, $F = 0$) the energy lost must equal the work dissipated,
-$E(0) - E(t) = \int_0^t b\,\dot x^2\,dt'$
-(`system.dissipated_power` is $\dot q\cdot\partial D/\partial\dot q = b\dot x^2$).
+`jaxlag.energy_balance(system, params, traj, inputs)` evaluates all of it at the samples of a trajectory:
+$E$ (`system.energy`), the powers ($P_{diss} = \dot q\cdot\partial D/\partial\dot q$ from
+`system.dissipated_power`; $P_{in}$ from the generalized forces of the point forces), the two works
+accumulated from the samples, and the **balance residual** $E(t) - E(0) + W_{diss}(t) - W_{in}(t)$, which is
+zero for the exact motion. The works use the corrected trapezoid rule
+$\Delta W = \tfrac h2 (P_i + P_{i+1}) + \tfrac{h^2}{12}(\dot P_i - \dot P_{i+1})$, with $\dot P$ by autodiff
+along the motion: fourth order, like RK4, so what the residual shows is the simulation's own error.
+
+Three motions, each 10 s with 10 ms RK4 steps: (1) $b = 0$ and no force, where $E$ must be constant;
+(2) $b = 1$ N s/m and no force, where the energy lost must equal the dissipated work; (3) the forced motion
+of section 4 ($b = 0.3$ N s/m, multisine $F_1$), where the change of $E$ must equal input minus dissipated work.
 """),
     code(r"""
-ts_e = np.linspace(0.0, 10.0, 5001)               # 2 ms samples, one RK4 step each
-q0, qd0 = np.array([0.1, 1.0]), np.array([0.0, 0.0])
-energy = jax.vmap(system.energy, in_axes=(0, 0, None))
-power = jax.vmap(system.dissipated_power, in_axes=(0, 0, None))
+q0_e, qd0_e = np.array([0.1, 1.0]), np.zeros(2)
+p_cons, p_damp = dict(params, b=0.0), dict(params, b=1.0)
+tr_cons = jaxlag.simulate(system=system, params=p_cons, q0=q0_e, qd0=qd0_e, ts=ts)
+tr_damp = jaxlag.simulate(system=system, params=p_damp, q0=q0_e, qd0=qd0_e, ts=ts)
+balances = {"b = 0, no force": jaxlag.energy_balance(system, p_cons, tr_cons),
+            "b = 1 N s/m, no force": jaxlag.energy_balance(system, p_damp, tr_damp)}
+balances["b = 0.3 N s/m, forced by F1"] = jaxlag.energy_balance(system, params, traj, inputs=inputs)  # section 4
 
-p_cons = dict(params, b=0.0)
-tr = jaxlag.simulate(system=system, params=p_cons, q0=q0, qd0=qd0, ts=ts_e)
-E = np.asarray(energy(tr.q, tr.qd, p_cons))
-print(f"b = 0: E(0) = {E[0]:.6f} J, max |E(t) - E(0)| = {np.max(np.abs(E - E[0])):.2e} J")
+print(f"{'motion':30s} {'E(0) [J]':>9s} {'E(T)-E(0) [J]':>14s} {'W_in(T) [J]':>12s} {'W_diss(T) [J]':>14s} "
+      f"{'max |residual| [J]':>19s}")
+for label, bal in balances.items():
+    print(f"{label:30s} {bal.energy[0]:9.6f} {bal.energy[-1] - bal.energy[0]:14.6g} {bal.input_work[-1]:12.6g} "
+          f"{bal.dissipated_work[-1]:14.6g} {np.max(np.abs(bal.residual)):19.2e}")
 
-p_damp = dict(params, b=1.0)
-tr = jaxlag.simulate(system=system, params=p_damp, q0=q0, qd0=qd0, ts=ts_e)
-E_d = np.asarray(energy(tr.q, tr.qd, p_damp))
-W_d = cumulative_trapezoid(np.asarray(power(tr.q, tr.qd, p_damp)), ts_e, initial=0.0)
-gap = (E_d[0] - E_d) - W_d
-print(f"damped: energy lost {E_d[0] - E_d[-1]:.6f} J, dissipated work {W_d[-1]:.6f} J, "
-      f"max |gap| = {np.max(np.abs(gap)):.1e} J")
-
-fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-axes[0].plot(ts_e, E - E[0], label="$E(t) - E(0)$, RK4, 2 ms steps")
-axes[0].set(xlabel="time $t$ [s]", ylabel="$E(t) - E(0)$ [J]", title="$b = 0$, no forces: energy conserved")
-axes[0].ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
-axes[1].plot(ts_e, E_d[0] - E_d, lw=3, alpha=0.5, label="energy lost $E(0) - E(t)$")
-axes[1].plot(ts_e, W_d, "k--", label=r"dissipated work $\int_0^t b\,\dot x^2\,dt'$")
-axes[1].set(xlabel="time $t$ [s]", ylabel="energy [J]", title="$b = 1$ N s/m: energy balance")
-axes[2].plot(ts_e, gap, "C3", label=r"$E(0) - E(t) - \int b\,\dot x^2\,dt'$")
-axes[2].set(xlabel="time $t$ [s]", ylabel="balance error [J]", title="the difference")
-axes[2].ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
-for a in axes:
-    a.legend(loc="best", fontsize=9)
+damped = balances["b = 1 N s/m, no force"]
+trapezoid = jaxlag.energy_balance(system, p_damp, tr_damp, quadrature="trapezoid")
+print(f"\nb = 1, the same samples with the plain trapezoid rule (second order): max |residual| = "
+      f"{np.max(np.abs(trapezoid.residual)):.2e} J")
+"""),
+    code(r"""
+fig, axes = plt.subplots(2, 2, figsize=(13, 7.5))
+cons, forced = balances["b = 0, no force"], balances["b = 0.3 N s/m, forced by F1"]
+ax = axes[0, 0]
+ax.plot(ts, cons.energy - cons.energy[0], label="$E(t) - E(0)$, RK4, 10 ms steps")
+ax.set(xlabel="time $t$ [s]", ylabel="$E(t) - E(0)$ [J]", title=f"$b = 0$, no force: $E(0)$ = {cons.energy[0]:.4f} J conserved")
+ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
+ax = axes[0, 1]
+ax.plot(ts, damped.energy[0] - damped.energy, lw=4, alpha=0.45, label="energy lost $E(0) - E(t)$")
+ax.plot(ts, damped.dissipated_work, "k--", label=r"dissipated work $W_{diss} = \int_0^t b\,\dot x^2\,dt'$")
+ax.set(xlabel="time $t$ [s]", ylabel="energy [J]", title="$b = 1$ N s/m, no force: decay = dissipated work")
+ax = axes[1, 0]
+ax.plot(ts, forced.input_work, "C2", label="input work $W_{in}$ (F1 on the cart)")
+ax.plot(ts, forced.dissipated_work, "C3", label="dissipated work $W_{diss}$")
+ax.plot(ts, forced.energy - forced.energy[0], lw=4, alpha=0.45, color="C0", label="$E(t) - E(0)$")
+ax.plot(ts, forced.input_work - forced.dissipated_work, "k--", label="$W_{in} - W_{diss}$")
+ax.set(xlabel="time $t$ [s]", ylabel="energy [J]", title="$b = 0.3$ N s/m, forced by $F_1$ (section 4)")
+ax = axes[1, 1]
+for (label, bal), color in zip(balances.items(), ("C0", "C1", "C2"), strict=True):
+    ax.semilogy(ts[1:], np.abs(bal.residual[1:]) + 1e-300, color=color, lw=1, label=label)
+ax.semilogy(ts[1:], np.abs(trapezoid.residual[1:]), "C1:", lw=1, label="b = 1 N s/m, trapezoid rule")
+ax.set(xlabel="time $t$ [s]", ylabel=r"$|E(t) - E(0) + W_{diss} - W_{in}|$ [J]", title="balance residual",
+       ylim=(1e-13, None))
+for a in axes.flat:
+    a.legend(loc="best", fontsize=8)
 plt.tight_layout()
 plt.show()
 """),
     md(r"""
-Without damping the energy is constant to $\sim 10^{-10}$ J out of 1 J (RK4's error; it shrinks as
-$h^4$ with the step $h$). With damping the two
-curves lie on top of each other: the energy the mechanism loses is exactly the work done in the dashpot,
-up to the integration error and the trapezoid rule used for $\int b\dot x^2\,dt$.
+Without damping or force the energy is constant to about $10^{-7}$ of its value (RK4's error, which
+falls as $h^4$ with the step $h$; `tests/test_energy.py` measures the order). With damping the energy lost
+lies on the dissipated work, and under the push the energy follows input minus dissipated work, to
+$\sim 10^{-7}$ J out of 1 J in every case. The plain trapezoid rule on the same samples leaves a residual
+a few hundred times larger: its own quadrature error, not the simulation's.
 
 **What to take away.** Three short energy functions and two point forces are the entire model. Automatic
 differentiation gives the mass matrix, the Coriolis-like and coupling terms and the generalized forces that
@@ -560,17 +583,15 @@ minimum, so the estimate is fine and the verdict merely pessimistic.
 
 ## 2. Fitted versus measured
 
-Simulate the model at the estimates (parameters and estimated initial state) and lay it over the data.
-The residuals should be white noise of standard deviation $\sigma = 10^{-3}$:
+The fit returns the model simulated at the estimates (parameters and estimated initial state) for every
+observed channel, `FitResult.predicted` (one dict per experiment). Lay it over the data: the residuals
+should be white noise of standard deviation $\sigma = 10^{-3}$.
 """),
     code(r"""
 best = fits["lm"]
-x0 = best.initial_states[0]
-fit_traj = jaxlag.simulate(system=cart, params={**best.params, **best.fixed}, q0=x0["q0"], qd0=x0["qd0"],
-                           ts=data.t, inputs=data.arrays(cart)["u"])
 fig, axes = plt.subplots(2, 2, figsize=(12, 5.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
 for j, (name, unit, small) in enumerate((("x", "m", "mm"), ("theta", "rad", "mrad"))):
-    y, yhat = data.observations[name], np.asarray(fit_traj.q[:, j])
+    y, yhat = data.observations[name], best.predicted[0][name]
     label = "$x$" if name == "x" else r"$\theta$"
     axes[0, j].plot(data.t, y, ".", ms=3, color="0.5", label=f"measured {label}")
     axes[0, j].plot(data.t, yhat, f"C{3 * j}", label=f"fitted model {label}")
@@ -655,9 +676,9 @@ for res, label, color in ((res_forced, "forced response", "C0"), (res_free, "fre
     axes[1].semilogy(cs, [cost_along_scale(res, data if res is res_forced else free, c) for c in cs],
                      "o-", ms=3, color=color, label=label)
 axes[0].axhline(res_free.settings["identifiability_rtol"], color="k", ls=":", label="identifiability threshold")
-axes[0].set(xticks=range(1, 5), xlabel="singular value index", ylabel=r"$\sigma_i / \sigma_1$ (scaled sensitivity)",
+axes[0].set(xticks=range(1, 5), xlabel="singular value index", ylabel=r"$\sigma_i / \sigma_1$ (scaled sensitivity) [–]",
             title="singular values of ∂r/∂ln p")
-axes[1].set(xlabel=r"common scale factor $c$ on $(m_1, m_2, k, b)$",
+axes[1].set(xlabel=r"common scale factor $c$ on $(m_1, m_2, k, b)$ [–]",
             ylabel="cost ½‖r‖² [m², rad²]", title="cost along $p \\to c\\,p$")
 for a in axes:
     a.legend()
@@ -674,7 +695,7 @@ direction costs a lot, and all four parameters are determined.
 ## 5. Long records: single versus multiple shooting
 
 On a long record of a large swing the single-shooting cost is treacherous. Release the rod at
-$\theta_0 = 2.5$ rad, near the top, and excite the cart for 30 s: the simulated trajectory depends so
+$\theta_0 = 2.5$ rad, near the top, and excite the cart for 20 s: the simulated trajectory depends so
 sensitively on the parameters that, after a few seconds, a wrong guess predicts a motion unrelated to the
 data and the cost surface is full of local minima.
 
@@ -690,8 +711,10 @@ polishes the result with single shooting, so the final estimate and its uncertai
 continuous trajectory.
 """),
     code(r"""
-long = idf.synthetic_experiment(cart, truth, duration=30.0, rate=50.0, noise=1e-3, seed=3,
+# 20 s at 25 Hz: 501 samples like the first experiment, so single shooting reuses its compiled program
+long = idf.synthetic_experiment(cart, truth, duration=20.0, rate=25.0, noise=1e-3, seed=3,
                                 q0=(0.05, 2.5), qd0=(0.0, 0.0))
+SEGMENTS = 20                                           # of 1 s each
 far = {"m1": 0.7, "m2": 0.6, "k": 14.0, "b": 0.6}       # factors 0.7, 1.2, 0.7, 2.0
 
 
@@ -700,33 +723,26 @@ def rel_err(res):
 
 
 single = idf.fit(cart, long, guess=far, fixed=FIXED, shooting="single")
-multi = idf.fit(cart, long, guess=far, fixed=FIXED, shooting="multiple", segments=30)
-for label, res in (("single shooting", single), ("multiple shooting, 30 segments", multi)):
+multi = idf.fit(cart, long, guess=far, fixed=FIXED, shooting="multiple", segments=SEGMENTS)
+for label, res in (("single shooting", single), (f"multiple shooting, {SEGMENTS} segments", multi)):
     print(f"--- {label}: compile {res.timings['compile_s']:.1f} s, run {res.timings['run_s']:.2f} s, "
           f"largest relative error {rel_err(res):.1e}")
     print(res.summary(truth))
 """),
     code(r"""
-def fitted_theta(res, exp):
-    x0 = res.initial_states[0]
-    tr = jaxlag.simulate(system=cart, params={**res.params, **res.fixed}, q0=x0["q0"], qd0=x0["qd0"], ts=exp.t,
-                         inputs=exp.arrays(cart)["u"])
-    return np.asarray(tr.q[:, 1])
-
-
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.3), gridspec_kw={"width_ratios": [2, 1]})
 axes[0].plot(long.t, long.observations["theta"], ".", ms=2, color="0.5", label=r"measured $\theta$")
-axes[0].plot(long.t, fitted_theta(single, long), "C1", lw=1.2,
+axes[0].plot(long.t, single.predicted[0]["theta"], "C1", lw=1.2,
              label=f"single shooting (error {rel_err(single):.0%})")
-axes[0].plot(long.t, fitted_theta(multi, long), "C0--", lw=1.2,
+axes[0].plot(long.t, multi.predicted[0]["theta"], "C0--", lw=1.2,
              label=f"multiple shooting (error {rel_err(multi):.0e})")
 axes[0].set(xlabel="time $t$ [s]", ylabel=r"$\theta$ [rad] (the rod goes over the top)",
-            title="30 s record, rod released at 2.5 rad")
+            title="20 s record at 25 Hz, rod released at 2.5 rad")
 axes[0].legend(loc="lower left", fontsize=9)
 c = single.history["cost"]
 axes[1].plot(np.arange(c.size), c, "C1", label="single shooting")
 cm = multi.history["multiple_shooting_cost"]
-axes[1].plot(np.arange(cm.size), cm, "C0", label="multiple shooting (30 segments)")
+axes[1].plot(np.arange(cm.size), cm, "C0", label=f"multiple shooting ({SEGMENTS} segments)")
 cp = multi.history["cost"]
 axes[1].plot(cm.size - 1 + np.arange(cp.size), cp, "C0:", lw=2, label="… then single-shooting polish")
 axes[1].axhline(0.5 * long.n_samples * 2 * 1e-6, color="k", ls=":", lw=1,
@@ -748,7 +764,7 @@ runs = {"single": [single], "multiple": [multi]}          # guess 0 is `far`, fi
 t0 = time.perf_counter()
 for g in guesses[1:]:
     runs["single"].append(idf.fit(cart, long, guess=g, fixed=FIXED, shooting="single"))
-    runs["multiple"].append(idf.fit(cart, long, guess=g, fixed=FIXED, shooting="multiple", segments=30))
+    runs["multiple"].append(idf.fit(cart, long, guess=g, fixed=FIXED, shooting="multiple", segments=SEGMENTS))
 errors = {k: [rel_err(r) for r in v] for k, v in runs.items()}
 print(f"{len(guesses) - 1} more guesses x 2 fits in {time.perf_counter() - t0:.1f} s")
 tol = 1e-2
@@ -760,10 +776,10 @@ idx = np.arange(len(guesses))
 bars = ax.bar(idx - 0.2, errors["single"], 0.4, color="C1", label="single shooting")
 ax.bar_label(bars, labels=["conv.*" if r.converged else "max_iter" if r.status == 5 else "stuck"
                            for r in runs["single"]], fontsize=7)
-ax.bar(idx + 0.2, errors["multiple"], 0.4, color="C0", label="multiple shooting (30 segments)")
+ax.bar(idx + 0.2, errors["multiple"], 0.4, color="C0", label=f"multiple shooting ({SEGMENTS} segments)")
 ax.axhline(tol, color="k", ls=":", label="1 % (success threshold)")
 ax.set(yscale="log", ylim=(1e-5, 1e2), xticks=idx, xticklabels=[f"guess {i}" for i in idx], xlabel="starting guess",
-       ylabel="largest relative parameter error [–]", title="basin of attraction on the 30 s record")
+       ylabel="largest relative parameter error [–]", title="basin of attraction on the 20 s record")
 ax.legend(loc="upper center", ncol=3, fontsize=8)
 plt.show()
 """),
@@ -773,8 +789,9 @@ through the rugged cost, or "converged" (marked *) at a wrong local minimum whos
 above the noise floor: a local optimizer's "converged" means only that it cannot improve, so always compare
 the final cost, or the fit quality, with the noise level. Multiple shooting
 reaches the truth from all of them: short segments keep the residual nearly quadratic in $p$, widening the
-basin of attraction far beyond that of single shooting. It costs more per iteration (30 segments, 8 states
-each, to estimate), which is why single shooting remains the default for short, well-behaved records.
+basin of attraction far beyond that of single shooting. It costs more per iteration (20 segments with 4
+initial-state components each: 80 more unknowns), which is why single shooting remains the default for
+short, well-behaved records.
 """),
 ]
 
@@ -1024,16 +1041,16 @@ NB04 = [
     md("## 1. DFKI double pendulum: predicting measured motor torques\n\nCoordinates: $q_1$ (shoulder) from the downward vertical, $q_2$ (elbow) **relative** to link 1. The rig's\nmodel $M(q)\\ddot q + C(q,\\dot q)\\dot q - G(q) + F(\\dot q) = \\tau$ is written as a Lagrangian: the motor\nrotors are two kinetic-energy terms, $\\tfrac12 I_r (g_r\\dot q_1)^2 + \\tfrac12 I_r(\\dot q_1 - g_r \\dot q_2)^2$,\nwhich give exactly the rig's $M_{11} \\mathrel{+}= g_r^2 I_r + I_r$, $M_{12} \\mathrel{-}= g_r I_r$,\n$M_{22} \\mathrel{+}= g_r^2 I_r$; friction $b_i\\dot q_i + c_{f,i}\\arctan(100\\,\\dot q_i)$ is a dissipation\nfunction plus a generalized force. Torque data identify only *base parameters*\n($I_1 + m_2 l_1^2$, $I_2$, $m_2 r_2$, $m_1 r_1 + m_2 l_1$, $I_r$, $b_i$, $c_{f,i}$), so $m_2$ and $r_1$ are\nfixed; the torque is then **linear** in $I_1, I_2, m_1, r_2, I_r, b_1, b_2, c_{f1}, c_{f2}$.\n\nWe fit on the five 10 s excitation runs and predict the two swing-up runs (link 1 goes to upright: a\nvery different motion). The Savitzky–Golay window is 121 samples (0.24 s, degree 4): shorter windows\nleave so much noise in $\\ddot q$ that least squares shrinks the inertias (errors in variables) — the\nexample script's `--sweep` shows R² rising from 0.63 (41 samples) to 0.87–0.95 (121)."),
     code('system = dfki.dfki_double_pendulum()\nref = dfki.PUBLISHED["model_2.0"]\nFREE = ("I1", "I2", "m1", "r2", "Ir", "b1", "b2", "cf1", "cf2")\nfixed = {k: v for k, v in ref.items() if k not in FREE}\n\ndef dfki_data(run, window=121):\n    d = dfki.load_run(run)\n    return equation_error_data(system, t=d["time"], q=np.stack([d["pos_meas1"], d["pos_meas2"]], 1),\n                               u=np.stack([d["tau_meas1"], d["tau_meas2"]], 1), window=window, order=4)\n\ndata = {run[-6:]: dfki_data(run) for run in dfki.RUNS}\nexcitation, swing_up = ["143339", "143524", "143601", "143704", "144115"], ["154220", "154548"]\nt0 = time.perf_counter()\nee = fit_equation_error(system, [data[r] for r in excitation], guess={k: ref[k] for k in FREE}, fixed=fixed,\n                        positive=())\nprint(f"{ee.method} least squares on {ee.n_samples} samples in {time.perf_counter() - t0:.1f} s")\nprint(ee.summary(ref, "model_2.0"))'),
     code('sets = {"fitted here": ee.params, "published model_1.0": dfki.PUBLISHED["model_1.0"],\n        "published model_2.0": dfki.PUBLISHED["model_2.0"]}\nprint("R² of the measured torque on the swing-ups (not used for fitting), joint 1 / joint 2")\nfor name, p in sets.items():\n    cells = []\n    for r in swing_up:\n        r2 = r2_score(data[r].info["u_raw"], predict_inputs(system, p, data[r]))\n        cells.append(f"{r}: {r2[0]:.3f} / {r2[1]:.3f}")\n    print(f"  {name:>20}:  " + "    ".join(cells))\nprint("\\nidentifiable base parameters")\nbase = {name: dfki.base_parameters(p) for name, p in sets.items()}\nprint(f"{\'\':>22}" + "".join(f"{k:>13}" for k in base["fitted here"]))\nfor name, b in base.items():\n    print(f"{name:>22}" + "".join(f"{v:13.4g}" for v in b.values()))'),
-    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6.5))\nfor i, r in enumerate(["154548", "144115"]):\n    e = data[r]\n    for j in range(2):\n        ax = axes[i, j]\n        ax.plot(e.t, e.info["u_raw"][:, j], color="0.6", lw=0.6, label="measured (motor current)")\n        ax.plot(e.t, predict_inputs(system, ee.params, e)[:, j], "C0", lw=1.0, label="predicted, fitted here")\n        ax.plot(e.t, predict_inputs(system, ref, e)[:, j], "C2:", lw=1.0, label="predicted, model_2.0")\n        ax.set_xlabel("time [s]"); ax.set_ylabel(f"joint {j + 1} torque [N m]")\n        ax.set_title(f"run {r}: {dfki.RUNS[\'20230629-\' + r]}", fontsize=9)\naxes[0, 0].legend(fontsize=8)\nfig.suptitle("DFKI double pendulum: measured torque vs the torque the model needs for the measured motion")\nfig.tight_layout()'),
+    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6.5))\nfor i, r in enumerate(["154548", "144115"]):\n    e = data[r]\n    for j in range(2):\n        ax = axes[i, j]\n        ax.plot(e.t, e.info["u_raw"][:, j], color="0.6", lw=0.6, label="measured (motor current)")\n        ax.plot(e.t, predict_inputs(system, ee.params, e)[:, j], "C0", lw=1.0, label="predicted, fitted here")\n        ax.plot(e.t, predict_inputs(system, ref, e)[:, j], "C2:", lw=1.0, label="predicted, model_2.0")\n        ax.set_xlabel("time [s]"); ax.set_ylabel(f"joint {j + 1} torque [N m]")\n        ax.set_title(f"run {r}: {dfki.RUNS[\'20230629-\' + r]}", fontsize=9)\n        ax.legend(fontsize=7)\nfig.suptitle("DFKI double pendulum: measured torque vs the torque the model needs for the measured motion")\nfig.tight_layout()'),
     md("On the swing-ups the fitted set predicts the measured torques at least as well as the authors' sets\n(both joints R² ≈ 0.87–0.95). The bottom row is the run with a *passive* elbow: the measured elbow\ntorque is zero, and the model's predicted elbow torque (spikes at velocity reversals, up to ≈ 0.4 N m)\nshows what the rigid model with smoothed Coulomb friction cannot explain — stiction of the passive\njoint. Leave-one-run-out over all seven runs (in the example script) gives R² ≥ 0.85 on 11 of the 12\ndriven joints; the exception is joint 1 of run 143339 (R² 0.53; published sets 0.29–0.33), where the\nshoulder torque is small and mostly friction."),
     md('## 2. Silverbox: an electronic Duffing oscillator\n\n$\\ddot y + a\\dot y + b y + c y^3 = g\\,u + f_0$ with unit mass (only ratios are identifiable):\n$T = \\tfrac12\\dot y^2$, $V = \\tfrac12 b y^2 + \\tfrac14 c y^4$, $D = \\tfrac12 a \\dot y^2$, $Q = g u + f_0$.\nOfficial split (0-based): train = first 75 % of `[40650:127400]`, test = the last 25 %, arrow =\n`[100:40575]` (growing amplitude: an extrapolation). Equation error gives a first estimate in one\nsolve; output error on the first 5000 training samples (single shooting, RK4 with 2 substeps per\nsample) refines it; the free run over the test parts is a jitted `lax.scan`.'),
     code('sbox = sb.silverbox()\nt, u, y = sb.load()\na0 = sb.SPLIT["train"][0]\ntr = slice(a0, a0 + 5000)\ne_sb = equation_error_data(sbox, t=t[tr], q=y[tr, None], u=u[tr, None], window=11, order=6)\nee_sb = fit_equation_error(sbox, e_sb, guess={"a": 40.0, "b": 1.8e5, "c": 5e5, "gain": 1.5e5, "offset": 1.0},\n                           positive=())\nt0 = time.perf_counter()\noe_sb = idf.fit(sbox, idf.Experiment(t=t[tr], observations={"y": y[tr]}, inputs={"u": u[tr]}),\n                guess=ee_sb.guess(), positive=("a", "b", "c", "gain"), substeps=2)\nprint(f"output error: {oe_sb.reason} after {oe_sb.iterations} iterations ({time.perf_counter() - t0:.1f} s)")\nprint(f"{\'\':>8}{\'equation error\':>16}{\'output error\':>14}")\nfor k in ("a", "b", "c", "gain", "offset"):\n    print(f"{k:>8}{ee_sb.params[k]:16.5g}{oe_sb.params[k]:14.5g}")\n\ndef free_run(p, lo, hi):\n    yd0 = (y[lo + 2] - y[lo]) * sb.FS / 2           # central difference at the second sample\n    tr_ = jaxlag.simulate(system=sbox, params=p, q0=[y[lo + 1]], qd0=[yd0], ts=t[lo + 1:hi],\n                          inputs=u[lo + 1:hi, None], substeps=2)\n    return t[lo + 1:hi], y[lo + 1:hi], np.asarray(tr_.q[:, 0])\n\nruns_sb = {}\nfor name in ("test", "arrow"):\n    tt, ym, ys = free_run(oe_sb.params, *sb.SPLIT[name])\n    runs_sb[name] = (tt, ym, ys)\n    print(f"free run on {name:>5} ({len(tt)} samples): RMS error {1e3 * np.sqrt(np.mean((ys - ym) ** 2)):.3f} mV "\n          f"(signal {1e3 * np.sqrt(np.mean(ym ** 2)):.1f} mV; target ≤ 1.5 mV, README reference fit ≈ 1 mV)")'),
-    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6), gridspec_kw={"width_ratios": [1, 2]})\ntt, ym, ys = runs_sb["test"]\nz = slice(2000, 2200)\naxes[0, 0].plot(tt[z], 1e3 * ym[z], color="0.5", lw=2, alpha=0.6, label="measured")\naxes[0, 0].plot(tt[z], 1e3 * ys[z], "C0--", lw=1, label="free-run simulation")\naxes[0, 0].set_ylabel("output y [mV]"); axes[0, 0].set_xlabel("time [s]"); axes[0, 0].legend(fontsize=8)\naxes[0, 0].set_title("test part, zoom", fontsize=9)\naxes[1, 0].plot(tt[z], 1e3 * (ym - ys)[z], "C3", lw=1)\naxes[1, 0].set_ylabel("error [mV]"); axes[1, 0].set_xlabel("time [s]")\nfor i, name in enumerate(("test", "arrow")):\n    tt, ym, ys = runs_sb[name]\n    ax = axes[i, 1]\n    ax.plot(tt, 1e3 * ym, color="0.8", lw=0.4, label="measured output")\n    ax.plot(tt, 1e3 * (ym - ys), "C3", lw=0.4, label=f"error (RMS {1e3 * np.sqrt(np.mean((ym - ys) ** 2)):.2f} mV)")\n    ax.set_ylabel("[mV]"); ax.set_xlabel("time [s]"); ax.legend(fontsize=8, loc="upper left")\n    ax.set_title(f"{name} part: measured output and free-run error", fontsize=9)\nfig.suptitle("Silverbox: free-run simulation of the identified Duffing model")\nfig.tight_layout()'),
+    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6), gridspec_kw={"width_ratios": [1, 2]})\ntt, ym, ys = runs_sb["test"]\nz = slice(2000, 2200)\naxes[0, 0].plot(tt[z], 1e3 * ym[z], color="0.5", lw=2, alpha=0.6, label="measured")\naxes[0, 0].plot(tt[z], 1e3 * ys[z], "C0--", lw=1, label="free-run simulation")\naxes[0, 0].set_ylabel("output y [mV]"); axes[0, 0].set_xlabel("time [s]"); axes[0, 0].legend(fontsize=8)\naxes[0, 0].set_title("test part, zoom", fontsize=9)\naxes[1, 0].plot(tt[z], 1e3 * (ym - ys)[z], "C3", lw=1, label="error, measured − simulated")\naxes[1, 0].set_ylabel("error [mV]"); axes[1, 0].set_xlabel("time [s]"); axes[1, 0].legend(fontsize=8)\nfor i, name in enumerate(("test", "arrow")):\n    tt, ym, ys = runs_sb[name]\n    ax = axes[i, 1]\n    ax.plot(tt, 1e3 * ym, color="0.8", lw=0.4, label="measured output")\n    ax.plot(tt, 1e3 * (ym - ys), "C3", lw=0.4, label=f"error (RMS {1e3 * np.sqrt(np.mean((ym - ys) ** 2)):.2f} mV)")\n    ax.set_ylabel("output, error [mV]"); ax.set_xlabel("time [s]"); ax.legend(fontsize=8, loc="upper left")\n    ax.set_title(f"{name} part: measured output and free-run error", fontsize=9)\nfig.suptitle("Silverbox: free-run simulation of the identified Duffing model")\nfig.tight_layout()'),
     md('The error stays near 1 mV on both test parts, 2 % of the signal; on the arrow test it grows with the\namplitude, where the cubic spring is an approximation of the circuit.\n\n## 3. MultiArm pendulum: free swings, θ = 0 upright\n\nAbsolute angles from the upright, θ = π hanging; arm $i$ with mass $m_i$, centre of mass $a_i$ from its\npivot, pivot-to-pivot length $L_i$ and inertia $I_i$ about its centre of mass; damping from\n$D = \\tfrac12 k_1\\dot\\theta_1^2 + \\tfrac12 k_2(\\dot\\theta_2-\\dot\\theta_1)^2$. A free swing determines the\nequations only up to a common factor, so the masses (and $a_2$), and $g = 9.81$ are fixed (and the\nelbow damping $k_2$, which these swings do not determine, at 0); the comparison with the published\nvalues is made on the combinations the data determine (`jaxlag.models.multiarm.identifiable`). The\nsegments are consecutive pieces of one record, so the fit segments are joined into one experiment and\nfitted by **multiple shooting** (`identification.fit(..., shooting="multiple", polish=False)`: windows\nof 2.3–2.7 s with estimated initial states; a single-shooting polish over 20 s of a chaotic motion would\nthrow the estimate away), observing the angles and the measured angular velocities. Every segment is\nthen simulated from its first measured sample.'),
     code('from functools import partial\n\n@partial(jax.jit, static_argnums=0)\ndef _simulate_segments(system, params, Y0, T):\n    n = system.n\n    return jax.vmap(lambda y0, ts: jaxlag.simulate_core(system, params, y0[:n], y0[n:], ts).q)(Y0, T)\n\ndef segment_rms(system, params, segs):\n    # every segment simulated from its first sample (measured θ, θ̇); RMS angle error per segment and arm\n    P = {k: jnp.asarray(float(v)) for k, v in params.items()}\n    Q = np.asarray(_simulate_segments(system, P, jnp.asarray(np.stack([Y[0] for _, Y in segs])),\n                                      jnp.asarray(np.stack([t for t, _ in segs]))))\n    Y = np.stack([Y[:, :system.n] for _, Y in segs])\n    return np.sqrt(np.mean((Q - Y) ** 2, axis=1)), Q\n\ndef identify_arm(n, train, fixed, free, every, substeps, windows, max_iter=60):\n    system = ma.multiarm(n)\n    pub = ma.PUBLISHED[n]\n    e_list = [equation_error_data(system, t=t, q=Y[:, :n], window=41, order=4) for t, Y in train]\n    ee = fit_equation_error(system, e_list, guess={k: pub[k] for k in free}, fixed=fixed, positive=free)\n    T = np.concatenate([t for t, _ in train]); Y = np.concatenate([Y for _, Y in train])\n    obs = {f"theta{i + 1}": Y[::every, i] for i in range(n)}                  # angles, σ = 1 mrad\n    obs |= {f"theta{i + 1}_dot": Y[::every, n + i] for i in range(n)}         # measured velocities, σ = 50 mrad/s\n    noise = {k: 5e-2 if k.endswith("_dot") else 1e-3 for k in obs}\n    exp = idf.Experiment(t=T[::every], observations=obs, noise=noise)\n    oe = idf.fit(system, exp, guess=ee.guess(), fixed=fixed, shooting="multiple", segments=windows, polish=False,\n                 substeps=substeps, positive=free, max_iter=max_iter, options={"ftol": 1e-7})\n    return system, ee, {**fixed, **oe.params}, oe'),
     code('t0 = time.perf_counter()\nsegs1 = ma.load_segments(1)\npub1 = ma.PUBLISHED[1]\ns1, ee1, oe1, res1 = identify_arm(1, segs1[:2], {"m1": pub1["m1"], "a1": pub1["a1"], "g": 9.81}, ("I1", "k1"),\n                                  every=5, substeps=1, windows=8)\nrms1 = {name: segment_rms(s1, p, segs1)[0][:, 0] for name, p in\n        {"output error": oe1, "equation error": ee1.params, "published": pub1}.items()}\nprint(f"single pendulum ({time.perf_counter() - t0:.0f} s): output error {res1.reason}")\nprint("RMS angle error per segment [mrad] (segments 0, 1 fitted; 2, 3 held out)")\nfor name, r in rms1.items():\n    print(f"  {name:>15}: " + "  ".join(f"{1e3 * v:7.1f}" for v in r) + f"   held-out mean {1e3 * r[2:].mean():.1f}")\nfor name, p in {"output error": oe1, "published": pub1}.items():\n    print(f"  {name:>15}: " + ", ".join(f"{k} = {v:.5g}" for k, v in ma.identifiable(p, 1).items()))'),
     code('t0 = time.perf_counter()\nsegs2 = ma.load_segments(2)\npub2 = ma.PUBLISHED[2]\nfree2 = ("a1", "I1", "k1", "L1", "I2")           # k2 is not determined by these swings: fixed at 0\nfixed2 = {k: pub2[k] for k in ("m1", "m2", "a2")} | {"g": 9.81, "k2": 0.0}\ns2, ee2, oe2, res2 = identify_arm(2, segs2[:8], fixed2, free2, every=10, substeps=2, windows=8)\nprint(f"double pendulum ({time.perf_counter() - t0:.0f} s): output error {res2.reason}")\nsets2 = {"output error": oe2, "equation error": ee2.params, "published": pub2}\nrms2 = {name: segment_rms(s2, p, segs2)[0] for name, p in sets2.items()}\nprint("held-out segments 8-15, mean RMS angle error [mrad], arm 1 / arm 2")\nfor name, r in rms2.items():\n    print(f"  {name:>15}: {1e3 * r[8:, 0].mean():5.2f} / {1e3 * r[8:, 1].mean():5.2f}")\nprint("identifiable combinations (output error | published)")\nc_oe, c_pub = ma.identifiable(oe2, 2), ma.identifiable(pub2, 2)\nfor k in c_pub:\n    print(f"  {k:<40} {c_oe[k]:10.5g} | {c_pub[k]:10.5g}")'),
-    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6.5))\nk = 2                                              # a held-out single-pendulum segment\nt_, Y_ = segs1[k]\nfor name, p, ls in (("output error", oe1, "-"), ("published", pub1, ":")):\n    q = segment_rms(s1, p, [segs1[k]])[1][0]\n    axes[0, 0].plot(t_, 1e3 * (q[:, 0] - Y_[:, 0]), ls=ls, lw=1, label=f"{name} parameters")\naxes[0, 0].set_title(f"single pendulum, held-out segment {k}: simulated − measured", fontsize=9)\naxes[0, 0].set_xlabel("time [s]"); axes[0, 0].set_ylabel("theta1 error [mrad]"); axes[0, 0].legend(fontsize=8)\nw = 0.27\nfor j, (name, r) in enumerate(rms1.items()):\n    axes[0, 1].bar(np.arange(4) + (j - 1) * w, 1e3 * r, w, label=name)\naxes[0, 1].set_xlabel("segment (0, 1 fitted)"); axes[0, 1].set_ylabel("RMS angle error [mrad]")\naxes[0, 1].set_title("single pendulum: every segment from its first sample", fontsize=9); axes[0, 1].legend(fontsize=8)\nk = 8\nt_, Y_ = segs2[k]\nfor name, p, ls in (("output error", oe2, "-"), ("published", pub2, ":")):\n    q = segment_rms(s2, p, [segs2[k]])[1][0]\n    for i in range(2):\n        axes[1, 0].plot(t_, 1e3 * (q[:, i] - Y_[:, i]), color=f"C{i}", ls=ls, lw=1, label=f"theta{i + 1}, {name}")\naxes[1, 0].set_title(f"double pendulum, held-out segment {k}: simulated − measured", fontsize=9)\naxes[1, 0].set_xlabel("time [s]"); axes[1, 0].set_ylabel("angle error [mrad]"); axes[1, 0].legend(fontsize=7)\nfor j, (name, r) in enumerate(rms2.items()):\n    axes[1, 1].bar(np.arange(len(segs2)) + (j - 1) * w, 1e3 * r.mean(axis=1), w, label=name)\naxes[1, 1].set_xlabel("segment (0-7 fitted)"); axes[1, 1].set_ylabel("RMS angle error [mrad], mean of arms")\naxes[1, 1].set_title("double pendulum: every segment from its first sample", fontsize=9); axes[1, 1].legend(fontsize=8)\nfig.suptitle("MultiArm pendulum: free swings simulated from the first sample of each segment")\nfig.tight_layout()'),
+    code('fig, axes = plt.subplots(2, 2, figsize=(12, 6.5))\nk = 2                                              # a held-out single-pendulum segment\nt_, Y_ = segs1[k]\nfor name, p, ls in (("output error", oe1, "-"), ("published", pub1, ":")):\n    q = segment_rms(s1, p, [segs1[k]])[1][0]\n    axes[0, 0].plot(t_, 1e3 * (q[:, 0] - Y_[:, 0]), ls=ls, lw=1, label=f"{name} parameters")\naxes[0, 0].set_title(f"single pendulum, held-out segment {k}: simulated − measured", fontsize=9)\naxes[0, 0].set_xlabel("time [s]"); axes[0, 0].set_ylabel("theta1 error [mrad]"); axes[0, 0].legend(fontsize=8)\nw = 0.27\nfor j, (name, r) in enumerate(rms1.items()):\n    axes[0, 1].bar(np.arange(4) + (j - 1) * w, 1e3 * r, w, label=name)\naxes[0, 1].set_xticks(range(4)); axes[0, 1].set_xlabel("segment (0, 1 fitted)"); axes[0, 1].set_ylabel("RMS angle error [mrad]")\naxes[0, 1].set_title("single pendulum: every segment from its first sample", fontsize=9); axes[0, 1].legend(fontsize=8)\nk = 8\nt_, Y_ = segs2[k]\nfor name, p, ls in (("output error", oe2, "-"), ("published", pub2, ":")):\n    q = segment_rms(s2, p, [segs2[k]])[1][0]\n    for i in range(2):\n        axes[1, 0].plot(t_, 1e3 * (q[:, i] - Y_[:, i]), color=f"C{i}", ls=ls, lw=1, label=f"theta{i + 1}, {name}")\naxes[1, 0].set_title(f"double pendulum, held-out segment {k}: simulated − measured", fontsize=9)\naxes[1, 0].set_xlabel("time [s]"); axes[1, 0].set_ylabel("angle error [mrad]"); axes[1, 0].legend(fontsize=7)\nfor j, (name, r) in enumerate(rms2.items()):\n    axes[1, 1].bar(np.arange(len(segs2)) + (j - 1) * w, 1e3 * r.mean(axis=1), w, label=name)\naxes[1, 1].set_xticks(range(len(segs2))); axes[1, 1].set_xlabel("segment (0-7 fitted)"); axes[1, 1].set_ylabel("RMS angle error [mrad], mean of arms")\naxes[1, 1].set_title("double pendulum: every segment from its first sample", fontsize=9); axes[1, 1].legend(fontsize=8)\nfig.suptitle("MultiArm pendulum: free swings simulated from the first sample of each segment")\nfig.tight_layout()'),
     md('The single-pendulum published set drifts in phase (its $\\omega_0^2$ is 0.26 % higher than what these\nsegments say), so its error grows to 40–220 mrad over 9 s; the fitted set stays within a few to tens of\nmrad. On the chaotic double pendulum both sets reach 4–10 mrad on the held-out segments, within a few\nper cent of each other; the inertia and gravity ratios agree to better than 0.5 %, the damping ratios\ndo not (viscous damping is a rough model of the bearings, and $k_2$ is not excited enough to be\ndetermined).\n\n## Summary'),
     code('def r2s(p, r):\n    return r2_score(data[r].info["u_raw"], predict_inputs(system, p, data[r]))\n\nrows = [\n    ("DFKI swing-up 154220, R² joint 1/2", "≥ 0.85", "%.3f / %.3f" % tuple(r2s(ee.params, "154220")),\n     "%.3f / %.3f" % tuple(r2s(ref, "154220"))),\n    ("DFKI swing-up 154548, R² joint 1/2", "≥ 0.85", "%.3f / %.3f" % tuple(r2s(ee.params, "154548")),\n     "%.3f / %.3f" % tuple(r2s(ref, "154548"))),\n    ("Silverbox test, free-run RMS", "≤ 1.5 mV", "%.3f mV" % (1e3 * np.sqrt(np.mean(np.subtract(*runs_sb["test"][1:]) ** 2))), "≈ 1 mV (README)"),\n    ("Silverbox arrow, free-run RMS", "≤ 1.5 mV", "%.3f mV" % (1e3 * np.sqrt(np.mean(np.subtract(*runs_sb["arrow"][1:]) ** 2))), "-"),\n    ("MultiArm single, held-out RMS", "-", "%.1f mrad" % (1e3 * rms1["output error"][2:].mean()),\n     "%.1f mrad" % (1e3 * rms1["published"][2:].mean())),\n    ("MultiArm double, held-out RMS arm 1/2", "-", "%.1f / %.1f mrad" % tuple(1e3 * rms2["output error"][8:].mean(0)),\n     "%.1f / %.1f mrad" % tuple(1e3 * rms2["published"][8:].mean(0))),\n]\nprint(f"{\'figure\':<40}{\'target\':>10}{\'identified here\':>22}{\'published parameters\':>24}")\nfor r in rows:\n    print(f"{r[0]:<40}{r[1]:>10}{r[2]:>22}{r[3]:>24}")\nprint(f"\\nnotebook run time {time.perf_counter() - T_START:.0f} s")'),
 ]
