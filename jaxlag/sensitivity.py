@@ -45,6 +45,8 @@ True
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
@@ -60,14 +62,58 @@ _SLOT = (0, 1, 1, 2)
 
 def _matvec(A, x):
     """``A @ x`` as a broadcast product and a sum over the short axis. XLA on CPU fuses this into
-    one loop; a ``dot_general`` of tiny matrices under ``vmap`` becomes a batched matmul call per
-    element, measured several times slower for 2n = 4."""
+    one loop; a ``dot_general`` of tiny matrices becomes a matmul call per element (measured 3.5x
+    slower for the recurrence below with 2n = 4 and 8 tangents)."""
     return jnp.sum(A * jnp.broadcast_to(x[..., None, :], A.shape), axis=-1)
 
 
-def _matmul(A, B):
-    """``A @ B`` for small trailing matrices, by broadcasting (see :func:`_matvec`)."""
-    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+# Small matrices as nested lists whose entries are Python floats (structural constants, folded here)
+# or arrays over the stage points: the chain rule becomes fused element-wise arithmetic.
+def _mul(a, b):
+    if isinstance(a, float) and isinstance(b, float):
+        return a * b
+    if isinstance(a, float):
+        return 0.0 if a == 0.0 else (b if a == 1.0 else a * b)
+    if isinstance(b, float):
+        return 0.0 if b == 0.0 else (a if b == 1.0 else a * b)
+    return a * b
+
+
+def _plus(a, b):
+    if isinstance(a, float) and a == 0.0:
+        return b
+    if isinstance(b, float) and b == 0.0:
+        return a
+    return a + b
+
+
+def _mm(A, B):
+    out = []
+    for row in A:
+        new = []
+        for j in range(len(B[0])):
+            acc = 0.0
+            for k, a in enumerate(row):
+                acc = _plus(acc, _mul(a, B[k][j]))
+            new.append(acc)
+        out.append(new)
+    return out
+
+
+def _add(A, B):
+    return [[_plus(a, b) for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(A, B, strict=True)]
+
+
+def _axpy(s, X, Y=None):
+    """``s·X + Y`` entry-wise (``s`` a scalar or an array over the points)."""
+    sx = [[_mul(x, s) if not isinstance(s, float) else _mul(s, x) for x in row] for row in X]
+    return sx if Y is None else _add(sx, Y)
+
+
+def _stack(X, L, dtype):
+    """Nested list -> array ``(L, rows, cols)``."""
+    rows = [jnp.stack([jnp.broadcast_to(jnp.asarray(e, dtype), (L,)) for e in row], axis=-1) for row in X]
+    return jnp.stack(rows, axis=-2)
 
 
 def linear_recurrence(A, c, x0):
@@ -164,45 +210,53 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
                 new[i] = v
             return jax.tree_util.tree_unflatten(treedef, new)
 
-        # stage times and inputs, (N-1, substeps, 4) and (N-1, substeps, 4, m)
+        # stage points in stage-major order, index s·L + l for stage s of substep l (L = (N-1)·substeps)
         m = U.shape[1] // (3 * substeps)
+        L = n_int * substeps
         h = (t1s - t0s) / substeps
         k = jnp.arange(substeps, dtype=dtype)
-        c = jnp.asarray(_C, dtype)
-        t_st = (t0s[:, None] + k[None, :] * h[:, None])[:, :, None] + c[None, None, :] * h[:, None, None]
-        U3 = U.reshape(n_int, substeps, 3, m)
-        u_st = U3[:, :, jnp.asarray(_SLOT), :]
+        t_sub = (t0s[:, None] + k[None, :] * h[:, None]).reshape(L)
+        h_sub = jnp.repeat(h, substeps)
+        t_st = jnp.concatenate([t_sub + cj * h_sub for cj in _C])
+        y_st = jnp.transpose(stages, (2, 0, 1, 3)).reshape(4 * L, ns)
+        U3 = U.reshape(L, 3, m)
+        u_st = jnp.concatenate([U3[:, j] for j in _SLOT])
 
         def field_jac(t, y, u):
-            if not n2:
-                return jax.jacfwd(lambda y_, th: jac_rhs(t, y_, with_theta(th), u), argnums=(0, 1))(y, theta)
-            Fa, Ga = jax.jacrev(lambda y_, th: jac_rhs(t, y_, with_theta(th), u)[n2:], argnums=(0, 1))(y, theta)
-            top = jnp.concatenate([jnp.zeros((n2, ns - n2), dtype), jnp.eye(n2, dtype=dtype)], axis=1)
-            return (jnp.concatenate([top, Fa], axis=0),
-                    jnp.concatenate([jnp.zeros((n2, P), dtype), Ga.reshape(ns - n2, P)], axis=0))
+            f = lambda y_, th: jac_rhs(t, y_, with_theta(th), u)
+            if n2:
+                return jax.jacrev(lambda y_, th: f(y_, th)[n2:], argnums=(0, 1))(y, theta)
+            return jax.jacfwd(f, argnums=(0, 1))(y, theta)
 
-        flat = lambda a: a.reshape((n_int * substeps * 4,) + a.shape[3:])
-        F, G = jax.vmap(field_jac)(flat(t_st), flat(stages), flat(u_st))
-        F = F.reshape(n_int, substeps, 4, ns, ns)
-        G = G.reshape(n_int, substeps, 4, ns, P)
+        # struct of arrays: every Jacobian entry is one array over the stage points (measured ~10x
+        # faster for the chain rule below than (points, i, j) blocks, whose minor axis has length 2n)
+        Fj, Gj = jax.vmap(field_jac, out_axes=-1)(t_st, y_st, u_st)
+        Fj = Fj.reshape(Fj.shape[:2] + (4, L))
+        Gj = Gj.reshape((Fj.shape[0], P, 4, L))
+        rows0 = [[1.0 if c_ == r + n2 else 0.0 for c_ in range(ns)] for r in range(n2)]
 
-        # chain rule through the stages: K_j = F_j (E + a_j h K_{j-1}) + [0 | G_j]
-        hh = h[:, None, None, None]
-        eye = jnp.eye(ns, dtype=dtype)
-        E = jnp.broadcast_to(jnp.concatenate([eye, jnp.zeros((ns, P), dtype)], axis=1),
-                             (n_int, substeps, ns, ns + P))
-        K = jnp.concatenate([F[:, :, 0], G[:, :, 0]], axis=-1)
-        total = K
+        def F_(st):
+            return rows0 + [[Fj[r, c_, st] for c_ in range(ns)] for r in range(Fj.shape[0])]
+
+        def G_(st):
+            return [[0.0] * P for _ in range(n2)] + [[Gj[r, p, st] for p in range(P)] for r in range(Gj.shape[0])]
+
+        # chain rule through the stages: K_j = F_j (E + a_j h K_{j-1}) + [0 | G_j], E = [I | 0]
+        eye = [[1.0 if r == c_ else 0.0 for c_ in range(ns)] for r in range(ns)]
+        KA, KB = F_(0), G_(0)
+        tA, tB = KA, KB
         for j, (a, w) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
-            K = _matmul(F[:, :, j], E + (a * hh) * K)
-            K = K.at[..., ns:].add(G[:, :, j])
-            total = total + w * K
-        Phi = E + (hh / 6.0) * total                      # (N-1, substeps, ns, ns + P)
-        A = Phi[..., :ns].reshape(-1, ns, ns)
-        B = Phi[..., ns:]
+            Fs = F_(j)
+            KA = _mm(Fs, _axpy(a * h_sub, KA, eye))
+            KB = _add(_mm(Fs, _axpy(a * h_sub, KB)), G_(j))
+            tA, tB = _axpy(w, KA, tA), _axpy(w, KB, tB)
+        A = _stack(_axpy(h_sub / 6.0, tA, eye), L, dtype)          # (L, ns, ns)
         if P:
             dtheta, _ = ravel_pytree([dleaves[i] for i in live])
-            cvec = _matvec(B, dtheta.astype(dtype))
+            dtheta = dtheta.astype(dtype)
+            Bd = [functools.reduce(_plus, [_mul(e, dtheta[p]) for p, e in enumerate(row)], 0.0)
+                  for row in _axpy(h_sub / 6.0, tB)]
+            cvec = _stack([Bd], L, dtype)[:, 0, :].reshape(n_int, substeps, ns)
         else:
             cvec = jnp.zeros((n_int, substeps, ns), dtype)
 
