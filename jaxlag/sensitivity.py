@@ -11,7 +11,8 @@ round-off — computed in another order:
 
 1. the primal scan, recording each step's four stage states (nothing is differentiated in the loop);
 2. the vector-field Jacobians ``F = ∂f/∂y`` and ``G = ∂f/∂θ`` at all ``4·(N-1)·substeps`` stage points
-   at once, vectorised (no loop), for the parameter leaves ``θ`` that carry a tangent;
+   at once, vectorised (no loop), for the parameter leaves ``θ`` that carry a tangent (for a
+   second-order system only ``∂a`` of the accelerations, by reverse mode);
 3. the RK4 step Jacobian ``[A | B] = ∂y_{k+1}/∂(y_k, θ)`` from the stage Jacobians by the chain rule
    through the stages (``K₁ = [F₁|G₁]``, ``K_j = F_j (E + c_j h K_{j-1}) + [0|G_j]``,
    ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), batched small matrix products;
@@ -21,8 +22,11 @@ round-off — computed in another order:
 Why: ``jax.jacfwd`` through the scan differentiates the loop body; on CPU that body becomes dozens of
 tiny kernels per time step (measured 54 against 9 for the primal), and reverse mode through the scan
 stores and replays every stage. Here the loop stays the primal one and everything differentiated is
-vectorised over time. Measured on the cart-pendulum (1000 steps, 8 directions): residual + Jacobian
-11.1 → 3.8 ms, reverse-mode gradient 57 → 2.7 ms (``benchmarks/``).
+vectorised over time, in struct-of-arrays form (each Jacobian entry one array over the stage points).
+Measured on the cart-pendulum (1000 steps, 4 parameters and the initial state), CPU time in one
+process: residual 0.82 ms, residual + Jacobian 1.6 ms against 6.9 ms for ``jacfwd`` through the scan;
+reverse-mode gradient 1.9 ms against 57 ms. Under a large ``vmap`` the differentiated scan is already
+amortised over the batch and is faster (``sensitivity="autodiff"`` in :func:`jaxlag.simulate_core`).
 
 The rule is linear in the tangents and made of transposable primitives, so reverse mode (``grad``)
 works by JAX's transposition of it; it composes with ``vmap`` and with higher-order derivatives
