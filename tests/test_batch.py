@@ -208,3 +208,17 @@ def test_two_devices_equal_single_device(batch_fit, two_device_run):
         for k in FREE:
             np.testing.assert_allclose(got["params"][k][i], batch_fit.params[k][i], rtol=1e-10,
                                        err_msg=f"element {i} {k}")
+
+
+def test_use_cpu_devices_in_a_fresh_process():
+    """jaxlag.use_cpu_devices exposes the requested CPU devices, and refuses to change them later."""
+    script = ("import jax, jax.numpy as jnp, jaxlag\n"
+              "assert jaxlag.use_cpu_devices(2) == 2\n"
+              "assert jax.device_count() == 2, jax.devices()\n"
+              "jnp.ones(3).block_until_ready()\n"
+              "assert jaxlag.use_cpu_devices(2) == 2\n"
+              "try:\n    jaxlag.use_cpu_devices(1)\nexcept RuntimeError as e:\n    print('refused:', e)\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "refused: JAX is already initialised with 2 CPU device(s)" in out.stdout
