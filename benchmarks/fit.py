@@ -80,7 +80,7 @@ DURATION, RATE, NOISE = 10.0, 100.0, 1e-3
 # timed; translation_repeats: CasadiModel builds per model; demo_cache: the two `jaxlag demo` processes
 FULL = {"seeds": {"lm": 7, "gd": 2, "adam": 2}, "peer_seeds": 7, "batch_sizes": (256, 1024),
         "batch_calls": {256: 3, 1024: 2}, "loop_fits": 24, "naive": True, "naive_batch_sizes": (),
-        "ipopt": True, "ipopt_seeds": 7, "ipopt_jit": True, "ipopt_loop_fits": 24, "ipopt_jit_loop_fits": 64,
+        "ipopt": True, "ipopt_seeds": 7, "ipopt_jit": True, "ipopt_loop_fits": 12, "ipopt_jit_loop_fits": 32,
         "translation_repeats": 7, "demo_cache": True}
 QUICK = {"seeds": {"lm": 3}, "peer_seeds": 3, "batch_sizes": (64, 256), "batch_calls": {}, "loop_fits": 8,
          "naive": False, "naive_batch_sizes": (), "ipopt": True, "ipopt_seeds": 2, "ipopt_jit": False,

@@ -25,9 +25,9 @@ Candidates
 * ``CasADi``: the EOM derived by CasADi from the translated Lagrangian (``jaxlag.casadi``), one RK4
   step as a ``casadi.Function`` (the JAX path's arithmetic and stage inputs), ``mapaccum`` over the
   1000 steps, ``map`` over the batch, called numerically (SX virtual machine), and the same mapped
-  function generated as C and compiled (``jit``, ``-O2``), up to B = 1024 (quick: the C code at
-  B = 1, 64 and the VM at B = 1); ``casadi.integrator`` with the ``rk`` (RK4, one step per sample)
-  and ``cvodes`` (rtol 1e-8) plugins at B = 1 (full run only).
+  function generated as C and compiled (``jit``, ``-O2``), up to B = 1024 (the VM up to B = 64;
+  quick: the C code at B = 1, 64 and the VM at B = 1); ``casadi.integrator`` with the ``rk`` (RK4,
+  one step per sample) and ``cvodes`` (rtol 1e-8) plugins at B = 1 (full run only).
 
 The biggest batch (B = 16384) skips ``scalar=False`` and diffrax-on-the-closed-form (tens of seconds
 per call) and takes 2 repeats after the warm-up (others: 3 to 7); the quick run keeps only the
@@ -107,6 +107,7 @@ CASADI = (CA_VM, CA_C, CA_RK, CA_CVODES)
 CA_JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False},
           "jit_temp_suffix": True}
 CA_MAX_B = 1024        # CasADi's map(B) takes ~20 s to build and its VM ~30 s per call at B = 16384
+CA_VM_MAX_B = 64       # the VM's throughput is flat in B (~0.5e6 steps/s): 2 s per call at B = 1024
 
 
 class Setup:
@@ -368,8 +369,9 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     else:
         log(f"CasADi model and RK4 step built in {cap.build_s:.2f} s (translation {cap.translate_s:.3f} s)")
         if max(sizes) > CA_MAX_B:
-            notes.append(f"CasADi RK4 peers run up to B = {CA_MAX_B}: at B = 16384 building CasADi's map(B) alone "
-                         "takes ~20 s and the VM ~30 s per call")
+            notes.append(f"CasADi RK4 peers run up to B = {CA_MAX_B} (the VM up to B = {CA_VM_MAX_B}, its throughput "
+                         "is flat in B): at B = 16384 building CasADi's map(B) alone takes ~20 s and the VM needs "
+                         "~30 s per call")
 
     results: dict[str, dict[int, dict[str, Any]]] = {}
     checks: dict[int, dict[str, float]] = {}
@@ -426,7 +428,7 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
         ca_build: dict[str, float] = {}
         ca_info: dict[str, dict] = {}
         if cap is not None and B <= CA_MAX_B and (not quick or B <= 64):
-            want = [(CA_C, True)] + ([(CA_VM, False)] if not quick or B == 1 else [])
+            want = [(CA_C, True)] + ([(CA_VM, False)] if B <= (1 if quick else CA_VM_MAX_B) else [])
             for name, jit in want:
                 try:
                     cands[name], ca_build[name] = cap.mapped(q0np_b, jit)
