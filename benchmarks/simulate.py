@@ -282,7 +282,10 @@ class CasadiPeer:
         if jit:
             xs = ca.MX.sym("x", 4, B)
             ins = [ca.MX.sym(n, *a.shape) for n, a in zip(("U", "t0", "t1"), self.args, strict=True)]
-            fn = ca.Function("rk4_batch", [xs, *ins], [fn(xs, *ins)], CA_JIT)
+            from jaxlag.casadi import with_jit_directory
+
+            # with_jit_directory: the build files go to a temporary directory, not the working directory
+            fn = ca.Function("rk4_batch", [xs, *ins], [fn(xs, *ins)], with_jit_directory(CA_JIT))
         X0 = self.x0(q0s)
         build = time.perf_counter() - t0
         return (lambda: fn(X0, *self.args)), build

@@ -52,7 +52,9 @@ forgets both, :func:`cache_info` counts them.
 functions and compiles it with the system C compiler (``-O1``). That costs seconds once per
 structure (about 9 s for the 10 s cart-pendulum record on 2 cores) and makes each solve about 5x
 faster (function evaluations, mostly the Lagrangian Hessian, dominate IPOPT's time); the generated
-code evaluates the same expressions, so the results are the same.
+code evaluates the same expressions, so the results are the same. The build files (generated C, object,
+shared library) go to :func:`jaxlag.casadi.jit_directory`, a temporary directory removed at exit, not to
+the working directory (:func:`jaxlag.casadi.build_jit`).
 
 ``timings``: ``model_s`` (translation to CasADi in this call; ~0 when cached), ``build_s`` (building
 the NLP in this call; ~0 when cached), ``compile_s`` (their sum: the one-time work of this call),
@@ -89,7 +91,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxlag
-from jaxlag.casadi import CasadiModel
+from jaxlag.casadi import CasadiModel, build_jit
 from jaxlag.integrators import stage_times
 from jaxlag.signals import as_input_fn
 
@@ -364,7 +366,8 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
             cur = nxt
     obj = 0.5 * ca.sum1(ca.vertcat(*obj_terms))
     g = ca.vertcat(*g_terms) if g_terms else ca.MX(0, 1)
-    solver = ca.nlpsol("fit_ipopt", "ipopt", {"x": w, "p": pv, "f": obj, "g": g}, dict(opts))
+    # a jit build writes its C and objects into jaxlag.casadi.jit_directory(), not the working directory
+    solver = build_jit(lambda o: ca.nlpsol("fit_ipopt", "ipopt", {"x": w, "p": pv, "f": obj, "g": g}, o), opts)
 
     # ------------------------------------------------------------------ single-shooting residual and Jacobian
     zs = ca.MX.sym("z", problem.n_z)

@@ -49,6 +49,19 @@ Each is a ``casadi.Function``; the parameter argument ``p`` is a vector in ``par
 dict) and returns NumPy arrays. :func:`export_c` writes C source of the right-hand side through
 ``casadi.CodeGenerator``.
 
+C compilation (CasADi ``jit``)
+-------------------------------
+CasADi's ``jit`` with the ``shell`` compiler writes its build files (``jit_tmp*.c``,
+``tmp_casadi_compiler_shell*.o``/``.so``) into the current working directory by default, and leaves
+them there when its objects outlive the interpreter or the process is killed. :func:`jit_options`
+and :func:`with_jit_directory` point them at :func:`jit_directory`, a private temporary directory of
+this process (removed at exit), through the shell compiler's ``directory`` option; CasADi's own
+clean-up is switched off so that nothing is removed twice. One case needs more: an ``nlpsol`` with
+``jit=True`` writes the generated C of its functions to the working directory whatever the options
+say (CasADi 3.8: its code generator is given the bare file name); :func:`build_jit` moves that file
+into the directory as soon as the build returns, so it is in the working directory only while the
+C compiler runs (a process killed during that compile can still leave it behind).
+
 Example
 -------
 >>> import numpy as np, jaxlag
@@ -63,7 +76,10 @@ True
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 
@@ -75,7 +91,7 @@ from jax.extend import core as jcore
 from .objarray import find_subjaxpr, structural
 
 __all__ = ["CasadiModel", "translate", "export_c", "UnsupportedPrimitiveError", "SUPPORTED", "sx_elements",
-           "sx_scalar", "to_sx"]
+           "sx_scalar", "to_sx", "jit_directory", "jit_options", "with_jit_directory", "build_jit"]
 
 
 class UnsupportedPrimitiveError(NotImplementedError):
@@ -600,3 +616,65 @@ def export_c(system, path, name: str = "rhs", *, with_time: bool = False, header
     cg.add(fn)
     cg.generate(d + os.sep)
     return path
+
+
+# ---------------------------------------------------------------------- C compilation (CasADi jit)
+_JIT_DIR: str | None = None
+
+
+def jit_directory() -> str:
+    """The private temporary directory of this process for CasADi's JIT build files (created on first use,
+    removed with its contents at interpreter exit)."""
+    global _JIT_DIR
+    if _JIT_DIR is None or not os.path.isdir(_JIT_DIR):
+        _JIT_DIR = tempfile.mkdtemp(prefix="jaxlag-casadi-jit-")
+        atexit.register(shutil.rmtree, _JIT_DIR, True)
+    return _JIT_DIR
+
+
+def with_jit_directory(options: Mapping | None) -> dict:
+    """A copy of CasADi ``Function``/``nlpsol`` options in which a ``jit`` build with the ``shell`` compiler
+    writes its files into :func:`jit_directory` (``jit_options["directory"]``, unless given) and CasADi's own
+    removal of them is off (``jit_cleanup``, ``jit_options["cleanup"]``; the directory is removed at exit).
+    Options without ``jit`` or with another compiler are returned unchanged (copied)."""
+    opts = dict(options or {})
+    if not opts.get("jit") or opts.get("compiler", "clang") != "shell":
+        return opts
+    jo = dict(opts.get("jit_options") or {})
+    if "directory" not in jo:
+        jo["directory"] = jit_directory() + os.sep
+        jo.setdefault("cleanup", False)
+        opts.setdefault("jit_cleanup", False)
+    opts["jit_options"] = jo
+    return opts
+
+
+def jit_options(flags: Sequence[str] = ("-O1",), **options) -> dict:
+    """Options that compile a CasADi ``Function`` (or an ``nlpsol``'s functions, with :func:`build_jit`) to C
+    with the system compiler (``compiler="shell"``, ``flags``), the build files in :func:`jit_directory`."""
+    base = {"jit": True, "compiler": "shell", "jit_temp_suffix": True,
+            "jit_options": {"flags": list(flags), "verbose": False}}
+    base.update(options)
+    return with_jit_directory(base)
+
+
+def build_jit(build: Callable[[dict], ca.Function], options: Mapping | None) -> ca.Function:
+    """``build(with_jit_directory(options))``, then move the generated C that an ``nlpsol`` wrote to the working
+    directory into :func:`jit_directory` (see the module docstring). For example
+    ``build_jit(lambda o: casadi.nlpsol("s", "ipopt", nlp, o), jit_options())``."""
+    opts = with_jit_directory(options)
+    jo = opts.get("jit_options") or {}
+    d = jo.get("directory") if opts.get("jit") else None
+    if not d or not os.path.isdir(d):
+        return build(opts)
+    cwd = os.getcwd()
+    before = set(os.listdir(d))
+    try:
+        return build(opts)
+    finally:
+        # CasADi reserves each name in the directory (mkstemps), then writes an nlpsol's code under the same
+        # name in the working directory: move every such file to its reserved place
+        for name in sorted(set(os.listdir(d)) - before):
+            stray = os.path.join(cwd, name)
+            if name.endswith(".c") and os.path.isfile(stray) and not os.path.samefile(cwd, d):
+                os.replace(stray, os.path.join(d, name))

@@ -6,6 +6,7 @@ Every comparison is JAX-derived (``system.accelerations`` etc., JAX autodiff) ag
 """
 
 import ctypes
+import os
 import shutil
 import subprocess
 import zlib
@@ -340,3 +341,25 @@ def test_ipopt_solver_is_built_once_and_new_data_enter_as_parameters(cart, cart_
         assert abs(second.params[k] - truth[k]) <= 1e-6 * truth[k], (k, second.params[k])
         assert abs(second.params[k] - fresh.params[k]) <= 1e-10 * abs(fresh.params[k])
     assert second.iterations == fresh.iterations
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="CasADi's shell compiler needs gcc")
+def test_jit_build_files_stay_out_of_the_working_directory(cart, tmp_path, monkeypatch):
+    # CasADi writes jit_tmp*.c and tmp_casadi_compiler_shell*.o/.so into the working directory by default
+    # (an nlpsol's C even when told another directory); they must land in jaxlag.casadi.jit_directory()
+    from jaxlag.casadi import jit_directory, jit_options
+
+    monkeypatch.chdir(tmp_path)
+    small = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=20.0, noise=0.0, substeps=1)
+    plain = fit_ipopt(cart, small, guess=GUESS, fixed=FIXED, cache=False)
+    compiled = fit_ipopt(cart, small, guess=GUESS, fixed=FIXED, cache=False, jit=True)
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("f", [x], [ca.sin(x) * x], jit_options())
+    np.testing.assert_allclose(np.asarray(f([1.0, 2.0])).ravel(), np.sin([1.0, 2.0]) * [1.0, 2.0], rtol=1e-14)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    built = sorted(os.listdir(jit_directory()))
+    assert any(n.startswith("jit_tmp") and n.endswith(".c") for n in built), built
+    assert any(n.startswith("tmp_casadi_compiler_shell") and n.endswith(".so") for n in built), built
+    assert plain.converged and compiled.converged, (plain.reason, compiled.reason)
+    for k in GUESS:
+        assert abs(compiled.params[k] - plain.params[k]) <= 1e-9 * abs(plain.params[k]), k
