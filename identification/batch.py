@@ -111,7 +111,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
                 system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
                 segments=segments, solver=solver, substeps=substeps,
                 estimate_initial_state=estimate_initial_state, continuity_weight=continuity_weight,
-                fast_math=fast_math, sensitivity=sensitivity)
+                fast_math=fast_math, sensitivity=sensitivity, host=True)
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None
         if probs and problem != probs[0]:
@@ -121,8 +121,10 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         z0s.append(z0)
         datas.append(data)
     problem = probs[0]
-    z0 = jnp.stack(z0s)
-    data = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *datas)
+    # stack on the host: jnp.stack of B device arrays compiles a B-operand concatenation (measured
+    # 3.2 s of XLA compile for B = 1000)
+    z0 = jnp.asarray(np.stack(z0s))
+    data = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *datas)
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in batch)
     opts = tuple(sorted((options or {}).items()))

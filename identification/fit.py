@@ -169,8 +169,9 @@ def _as_experiments(data) -> list[Experiment]:
 
 def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bounds, shooting, segments,
             solver, substeps, estimate_initial_state, continuity_weight, fast_math=False,
-            sensitivity="variational"):
-    """Validate and build ``(problem, spec values, per-experiment arrays, z0)``."""
+            sensitivity="variational", host=False):
+    """Validate and build ``(problem, spec values, per-experiment arrays, z0)``; ``host=True`` returns the
+    arrays as NumPy (for callers that stack many of them before one transfer)."""
     if solver not in ("rk4", "dopri5", "midpoint"):
         raise ValueError(f"unknown solver {solver!r}; choose rk4, dopri5 or midpoint")
     if shooting not in ("single", "multiple"):
@@ -217,8 +218,9 @@ def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bo
     problem = Problem(system, spec, tuple(layouts), solver, int(substeps), kinds.pop(),
                       float(continuity_weight), bool(fast_math), _sensitivity(sensitivity))
     z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])
-    data = tuple({k: jnp.asarray(v) for k, v in d.items()} for d in arrays)
-    return problem, guess_v, fixed_v, data, jnp.asarray(z0)
+    put = (lambda v: np.asarray(v, dtype=float)) if host else jnp.asarray
+    data = tuple({k: put(v) for k, v in d.items()} for d in arrays)
+    return problem, guess_v, fixed_v, data, put(z0)
 
 
 # ---------------------------------------------------------------------- the compiled program

@@ -22,7 +22,9 @@ Algorithms
   (running maximum, as in MINPACK) by a small Cholesky solve; gain ratio ``ρ`` = actual / predicted
   reduction; accept when ``ρ > 1e-4`` and the new residual is finite (a non-finite simulation is
   always rejected); Nielsen's damping update. Initial damping ``λ₀ = 1``: measured, textbook
-  ``1e-3`` lands some fits in wrong minima.
+  ``1e-3`` lands some fits in wrong minima. It stops without evaluating the next trial point when,
+  at a near-stationary accepted point, that step is below ``xtol`` and predicts a relative decrease
+  below ``ftol`` (a confirmation evaluation would change nothing).
 * ``gradient_descent`` — Jacobi-preconditioned steepest descent ``δ = -α D⁻¹ g``, with
   Barzilai–Borwein trial steps and Armijo backtracking (``line_search="armijo"``) or a fixed step.
 * ``adam`` — Kingma & Ba with bias correction and an exponentially decaying learning rate, so it
@@ -187,6 +189,11 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         scale = jnp.maximum(s.scale, jnp.diagonal(A))
         delta = -_normal_solve(A + lam * jnp.diag(scale), g)
         pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
+        # the next step would be below xtol and predicts a negligible decrease at a near-stationary
+        # accepted point: stop without spending an evaluation on it (saves the confirmation step)
+        tiny_next = accept & near & (jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(z) + xtol)) & \
+            (pred <= ftol * jnp.maximum(cost, 1e-300))
+        reason = jnp.where((reason == 0) & tiny_next, 3, reason).astype(jnp.int32)
         new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1, reason)
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)
 

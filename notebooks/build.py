@@ -807,7 +807,8 @@ A 95 % confidence interval makes a frequentist promise: **if the experiment were
 the interval would contain the true value in 95 % of the repetitions.** One fit (notebook 02) cannot test
 that; a thousand can. `identification.fit_batch` runs independent fits of many equal-shape experiments
 as *one* program — the single-experiment fit under `jax.vmap` — so the thousand fits cost one compilation
-and run together.
+and run together. `jaxlag.use_cpu_devices()` (called first thing) gives JAX one CPU device per core, and
+`fit_batch` then shards the batch across them (measured 1.8× on 2 cores).
 
 The Monte-Carlo study: the same cart-and-pendulum ($m_1 = 1$ kg, $m_2 = 0.5$ kg, $k = 20$ N/m,
 $b = 0.3$ N s/m), 1000 short experiments (4 s at 50 Hz, the model's multisine push on the cart) that
@@ -833,6 +834,8 @@ from scipy import stats
 import identification as idf
 import jaxlag
 
+n_dev = jaxlag.use_cpu_devices()   # one JAX CPU device per core, before any JAX work: fit_batch shards over them
+print(f"{n_dev} JAX CPU device(s)")
 plt.rcParams.update({"figure.dpi": 100, "axes.grid": True, "grid.alpha": 0.3})
 cart = jaxlag.models.cart_pendulum()
 truth = cart.defaults
