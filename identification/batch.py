@@ -6,10 +6,14 @@ Contract
 
 * ``batch`` — a list of equal-shape :class:`~identification.Experiment` objects;
 * ``guess`` — a dict of scalars (shared start) or of arrays of shape ``(B,)`` (one start per element);
-* the same options as :func:`identification.fit` (single experiment per element), except that
-  ``sensitivity`` defaults to ``"autodiff"``: under ``vmap`` the differentiated ``lax.scan`` is
-  already amortised over the batch, and it measured faster than the variational form that
-  :func:`fit` uses for one experiment (see :func:`jaxlag.simulate_core`).
+* the same options as :func:`identification.fit` (single experiment per element);
+* ``chunk`` (default 8) — on one device, elements are fitted ``chunk`` at a time under ``vmap``, the
+  chunks one after another (``lax.map``); ``0`` vmaps the whole batch at once. Measured on 2 cores
+  (B = 128, 1000 samples, 8 unknowns): 61–63 fits/s for chunks of 4–16 against 24 fits/s for one vmap
+  of the batch — a lock-step batch runs until its slowest element converges, and its per-step working
+  set (tangent trajectories, stage Jacobians: tens of MB) leaves the cache;
+* ``sensitivity`` — default ``"variational"`` for chunks, ``"autodiff"`` for one vmap of the whole
+  batch (measured faster in each case; see :func:`jaxlag.simulate_core`).
 
 Each element runs the same program as :func:`fit` (``jax.vmap`` of it), so ``fit_batch`` equals a
 loop of ``fit``. Elements are independent: a non-finite simulation in one element is rejected by its
@@ -17,9 +21,11 @@ own optimizer and never touches the others; ``converged`` and ``status`` are per
 
 Devices: when ``jax.device_count() > 1`` the batch axis is sharded across the devices with a
 ``NamedSharding`` over a 1-D mesh (padded to a multiple of the device count with copies of element
-0, dropped afterwards). On several hosts, call ``jax.distributed.initialize()`` in every process
-first; the same code then shards over all global devices (each process should pass the full batch
-or use ``jax.make_array_from_process_local_data``).
+0, dropped afterwards), as one vmap of the whole batch: chunking over several XLA:CPU devices
+(``lax.map`` over chunks split across devices, or ``shard_map`` of ``lax.map``) deadlocked at
+B ≥ 32–256 in tests, so it is not used there. On several hosts, call ``jax.distributed.initialize()``
+in every process first; the same code then shards over all global devices (each process should pass
+the full batch or use ``jax.make_array_from_process_local_data``).
 """
 
 from __future__ import annotations
@@ -95,12 +101,23 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
               estimate_initial_state: bool | None = None, max_iter: int | None = None,
               options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
               identifiability_rtol: float = 1e-7, shard: bool | None = None,
-              fast_math: bool = False, sensitivity: str = "autodiff") -> BatchFitResult:
+              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 8) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring."""
     _check_method(method)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
         raise TypeError("fit_batch takes a non-empty list of identification.Experiment objects of equal shape")
     B = len(batch)
+    if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 0:
+        raise ValueError(f"chunk must be a non-negative integer (0: one vmap over the whole batch), got {chunk!r}")
+    n_dev = jax.device_count()
+    use_shard = (n_dev > 1) if shard is None else bool(shard)
+    nd = n_dev if use_shard else 1
+    # Over several devices the whole batch is one sharded vmap: chunking it (lax.map over chunks split
+    # over the devices, or shard_map of lax.map over local shards) deadlocked XLA:CPU at B >= 32-256.
+    chunk = int(chunk) if nd == 1 else 0
+    # measured: chunks of a few elements run fastest with the variational sensitivities, one vmap of a
+    # large batch with the differentiated scan (B = 256: 35 vs 28 fits/s)
+    sensitivity = sensitivity or ("variational" if chunk else "autodiff")
     guess = dict(guess) if guess is not None else None
     per_elem = {k: np.broadcast_to(np.asarray(v, dtype=float), (B,)) for k, v in (guess or {}).items()}
     probs, z0s, datas = [], [], []
@@ -128,12 +145,10 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in batch)
     opts = tuple(sorted((options or {}).items()))
-    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
-                        False, True)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    n_dev = jax.device_count()
-    use_shard = (n_dev > 1) if shard is None else bool(shard)
-    pad = (-B) % n_dev if use_shard else 0
+    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
+                        False, True, chunk)
+    pad = (-B) % nd
     if pad:
         z0 = jnp.concatenate([z0, jnp.repeat(z0[:1], pad, axis=0)])
         data = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), data)
@@ -152,7 +167,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     ci = {k: np.stack([lo, hi], axis=1) for k, (lo, hi) in _intervals(spec, z, se_z, q).items()}
     settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
                 "max_iter": max_iter, "options": dict(opts), "devices": n_dev if use_shard else 1,
-                "sensitivity": sensitivity}
+                "sensitivity": sensitivity, "chunk": int(chunk)}
     return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
                           converged=raw["converged"].astype(bool), status=raw["reason"],
                           identifiable=raw["analysis"]["identifiable"].astype(bool), free=spec.free,

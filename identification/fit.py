@@ -313,14 +313,25 @@ def _with_progress(fun):
 
 @lru_cache(maxsize=64)
 def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
-                 known_noise: bool, progress: bool, batched: bool):
-    """The jitted program for one problem structure (cached: no retrace for new data)."""
+                 known_noise: bool, progress: bool, batched: bool, chunk: int = 0):
+    """The jitted program for one problem structure (cached: no retrace for new data).
+
+    ``batched``: the fit over a leading batch axis, ``vmap``-ed in chunks of ``chunk`` elements run one
+    after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``,
+    which XLA partitions over the devices the inputs are sharded on).
+    """
     def run(z0, data, fixed):
         return _solve(problem, method, options, max_iter, polish, rtol, known_noise, progress, z0, data, fixed)
 
-    if batched:
-        return jax.jit(jax.vmap(run, in_axes=(0, 0, None)))
-    return jax.jit(run)
+    if not batched:
+        return jax.jit(run)
+
+    def batch_run(z0, data, fixed):
+        if chunk <= 0:
+            return jax.vmap(run, in_axes=(0, 0, None))(z0, data, fixed)
+        return jax.lax.map(lambda zd: run(zd[0], zd[1], fixed), (z0, data), batch_size=chunk)
+
+    return jax.jit(batch_run)
 
 
 # ---------------------------------------------------------------------- packaging

@@ -137,6 +137,21 @@ def test_batch_equals_loop_of_fit(batch_fit, loop_fits):
     assert not problems, "fit_batch differs from a loop of fit: " + "; ".join(problems)
 
 
+def test_chunking_and_one_vmap_agree(cart, noisy_batch, batch_fit):
+    """Chunks with a remainder (5 elements, chunks of 3) and one vmap of the batch (chunk=0, autodiff
+    sensitivities) give the default (chunks of 8, variational) results."""
+    assert batch_fit.settings["chunk"] == 8 and batch_fit.settings["sensitivity"] == "variational"
+    for kw, n in (({"chunk": 3}, 5), ({"chunk": 0}, B)):
+        res = idf.fit_batch(cart, noisy_batch[:n], guess=GUESS, fixed=FIXED, **kw)
+        assert res.settings["chunk"] == kw["chunk"]
+        assert res.settings["sensitivity"] == ("variational" if kw["chunk"] else "autodiff")
+        for k in FREE:
+            np.testing.assert_allclose(res.params[k], batch_fit.params[k][:n], rtol=1e-10, err_msg=f"{kw} {k}")
+        assert np.array_equal(res.converged, batch_fit.converged[:n])
+    with pytest.raises(ValueError, match="chunk must be a non-negative integer"):
+        idf.fit_batch(cart, noisy_batch, guess=GUESS, fixed=FIXED, chunk=-1)
+
+
 def test_batch_estimates_are_sensible(batch_fit):
     for k in FREE:
         err = np.abs(batch_fit.params[k] - TRUTH[k])
