@@ -174,8 +174,6 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         _, ys = jax.lax.scan(body, y0, (t0s, t1s, U))
         return ys
 
-    path = jax.custom_jvp(scan_path)
-
     def recorded(params, y0, t0s, t1s, U):
         """The primal scan, also returning every stage state ``(N-1, substeps, 4, n)``."""
         m = U.shape[1] // (3 * substeps)
@@ -194,15 +192,16 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         _, (ys, stages) = jax.lax.scan(body, y0, (t0s, t1s, U))
         return ys, stages
 
-    def rule(primals, tangents):
-        params, y0, t0s, t1s, U = primals
+    def rule(rebuild, primals, tangents):
+        p, y0, t0s, t1s, U = primals
         dparams, dy0, dt0s, dt1s, dU = tangents
+        params = rebuild(p)
         ys, stages = recorded(params, y0, t0s, t1s, U)
         n_int, ns = ys.shape
         dtype = ys.dtype
 
         # the parameter leaves that carry a tangent (static structure)
-        leaves, treedef = jax.tree_util.tree_flatten(params)
+        leaves, treedef = jax.tree_util.tree_flatten(p)
         dleaves = treedef.flatten_up_to(dparams)
         live = [i for i, d in enumerate(dleaves) if not isinstance(d, SymbolicZero)]
         theta, unravel = ravel_pytree([leaves[i] for i in live])
@@ -212,7 +211,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
             new = list(leaves)
             for i, v in zip(live, unravel(th), strict=True):
                 new[i] = v
-            return jax.tree_util.tree_unflatten(treedef, new)
+            return rebuild(jax.tree_util.tree_unflatten(treedef, new))
 
         # stage points in stage-major order, index s·L + l for stage s of substep l (L = (N-1)·substeps)
         m = U.shape[1] // (3 * substeps)
@@ -287,5 +286,27 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         xs = linear_recurrence(A, cvec.reshape(-1, ns), x0)
         return ys, xs.reshape(n_int, substeps, ns)[:, -1]
 
-    path.defjvp(rule, symbolic_zeros=True)
+    def make(rebuild):
+        core = jax.custom_jvp(lambda p, *args: scan_path(rebuild(p), *args))
+        core.defjvp(lambda primals, tangents: rule(rebuild, primals, tangents), symbolic_zeros=True)
+        return core
+
+    shared = make(lambda p: p)
+
+    def path(params, y0, t0s, t1s, U):
+        leaves, treedef = jax.tree_util.tree_flatten(params)
+        const = [not isinstance(leaf, jax.core.Tracer) for leaf in leaves]
+        if not any(const):
+            return shared(params, y0, t0s, t1s, U)
+        # concrete parameter values stay constants of the vector field, where the scalarizer folds them
+        # (measured 2.5x for one trajectory of the cart-pendulum with constant parameters)
+        traced = [leaf for leaf, c in zip(leaves, const, strict=True) if not c]
+
+        def rebuild(tr):
+            it = iter(tr)
+            return jax.tree_util.tree_unflatten(treedef, [leaf if c else next(it)
+                                                          for leaf, c in zip(leaves, const, strict=True)])
+
+        return make(rebuild)(traced, y0, t0s, t1s, U)
+
     return path
