@@ -1,8 +1,10 @@
 """Run every benchmark: ``python -m benchmarks [--quick]``.
 
-Runs :mod:`benchmarks.simulate` then :mod:`benchmarks.fit` in one process, prints their tables and
-the list of targets, writes ``benchmarks/results/{simulate,fit,all}.json`` and refreshes the results
-section of ``benchmarks/README.md`` (between ``<!-- results:start -->`` and ``<!-- results:end -->``).
+Runs :mod:`benchmarks.simulate`, :mod:`benchmarks.fit` (which starts :mod:`benchmarks.devices` in a new
+process for ``fit_batch`` on every core) and :mod:`benchmarks.grad` in one process, prints their tables
+and the list of targets, writes ``benchmarks/results/{simulate,fit,grad,all}.json`` and refreshes the
+results section of ``benchmarks/README.md`` (between ``<!-- results:start -->`` and
+``<!-- results:end -->``) and the targets in the project README.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import os
 import re
 import time
 
-from . import fit, simulate
+from . import fit, grad, simulate
 from .common import (
     RESULTS_DIR,
     environment,
@@ -30,14 +32,15 @@ TOP_README = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 
 
-def results_markdown(env, sim, ft, targets, quick: bool, wall_s: float, waited: float = 0.0) -> str:
+def results_markdown(env, sim, ft, gr, targets, quick: bool, wall_s: float, waited: float = 0.0) -> str:
     m, v, f = env["machine"], env["versions"], env["jax_flags"]
     vers = ", ".join(f"{k} {v[k]}" for k in ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax",
                                                "casadi"))
     lines = [
         f"Run `python -m benchmarks{' --quick' if quick else ''}` on {env['started'][:10]} "
         f"({'quick' if quick else 'full'} run, {wall_s:.0f} s in all: simulate {sim['wall_s']:.0f} s, "
-        f"fit {ft['wall_s']:.0f} s" + (f"; after waiting {waited:.0f} s for the load to drop" if waited > 1 else "")
+        f"fit {ft['wall_s']:.0f} s, gradient cost {gr['wall_s']:.0f} s"
+        + (f"; after waiting {waited:.0f} s for the load to drop" if waited > 1 else "")
         + ").",
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), {m['memory_gib']} GiB; "
@@ -64,6 +67,11 @@ def results_markdown(env, sim, ft, targets, quick: bool, wall_s: float, waited: 
         if ft["tables"].get(key):
             lines += [ft["tables"][key], ""]
     lines += [f"* {n}" for n in ft["notes"]] + ([""] if ft["notes"] else [])
+    lines += ["### Gradient cost", ""]
+    for key in grad.TABLE_ORDER:
+        if gr["tables"].get(key):
+            lines += [gr["tables"][key], ""]
+    lines += [f"* {n}" for n in gr["notes"]] + ([""] if gr["notes"] else [])
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -91,7 +99,9 @@ def main(argv=None) -> dict:
     simulate.print_report(sim)
     ft = fit.run(quick=a.quick, write=write)
     fit.print_report(ft)
-    targets = list(sim["targets"]) + list(ft["targets"])
+    gr = grad.run(quick=a.quick, write=write, in_suite=True)
+    grad.print_report(gr)
+    targets = list(sim["targets"]) + list(ft["targets"]) + list(gr["targets"])
     wall = time.perf_counter() - t0
     section("all targets")
     print(targets_table(targets))
@@ -101,11 +111,11 @@ def main(argv=None) -> dict:
           f"({'quick' if a.quick else 'full'} run)")
     doc = dict(env, name="all", quick=a.quick, waited_for_load_s=waited, wall_s=wall, load_average_end=load_average(),
                finished=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), targets=targets,
-               simulate=sim, fit=ft)
+               simulate=sim, fit=ft, grad=gr)
     if write:
         write_json(os.path.join(RESULTS_DIR, "all.json"), doc)
         if not a.no_readme:
-            text = results_markdown(env, sim, ft, targets, a.quick, wall, waited)
+            text = results_markdown(env, sim, ft, gr, targets, a.quick, wall, waited)
             refresh_readme(text)
             # the project README carries the machine, versions and the targets; the full tables stay here
             short = text.split("### Simulate")[0].rstrip() + "\n\nFull tables: `benchmarks/README.md`.\n"

@@ -26,21 +26,26 @@ Figures
   builds the NLP (once per problem structure; reported as the build), the next fits reuse the built
   solver with the data as NLP parameters; fit time is the wall time of the whole call (median over
   seeds), split into prepare / IPOPT solve (function evaluations by kind, IPOPT itself) / uncertainty;
-* **batch throughput**: ``identification.fit_batch`` at B = 256 and 1024 (quick: 64 and 256) in fits
-  per second (``B / res.timings["run_s"]``) with the fraction converged and its compile time; the naive
-  JAX LM vmapped at the same B; Python loops of scipy+numba fits and of CasADi + IPOPT fits over the
-  batch's first experiments (a documented number timed, extrapolated: each fit is independent);
+* **batch throughput**: ``identification.fit_batch`` (its defaults) at B = 256 and 1024 (quick: 64) in
+  fits per second (``B / res.timings["run_s"]``) with the fraction converged and its compile time, in
+  this process (one JAX CPU device) and again in a new process that exposes every usable core as a
+  device (``jaxlag.use_cpu_devices()`` right after import, :mod:`benchmarks.devices`; same experiments,
+  same calls), with the ratio and the agreement of the estimates; the naive JAX LM vmapped at the same
+  B; Python loops of scipy+numba fits and of CasADi + IPOPT fits over the batch's first experiments (a
+  documented number timed, extrapolated: each fit is independent). The fit_batch targets are evaluated
+  against the faster of the two configurations, the one-device figure beside it;
 * **translation**: ``jaxlag.casadi.CasadiModel(system)`` for every model of ``jaxlag.models.REGISTRY``;
 * **persistent compilation cache** (full run only): ``jaxlag demo`` in two new processes sharing a new,
   empty ``JAXLAG_CACHE_DIR``; the first is the cold demo, the second reads the cache.
 
 The quick run skips GD and Adam (a single Adam fit runs for tens of seconds on 2 cores), the naive
-JAX LM, the C-code IPOPT variant and the compile-cache processes.
+JAX LM, CasADi + IPOPT and the compile-cache processes, and runs fit_batch at B = 64 only.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 from typing import Any
@@ -81,13 +86,20 @@ DURATION, RATE, NOISE = 10.0, 100.0, 1e-3
 FULL = {"seeds": {"lm": 7, "gd": 2, "adam": 2}, "peer_seeds": 7, "batch_sizes": (256, 1024),
         "batch_calls": {256: 3, 1024: 2}, "loop_fits": 24, "naive": True, "naive_batch_sizes": (),
         "ipopt": True, "ipopt_seeds": 7, "ipopt_jit": True, "ipopt_loop_fits": 12, "ipopt_jit_loop_fits": 32,
-        "translation_repeats": 7, "demo_cache": True}
-QUICK = {"seeds": {"lm": 3}, "peer_seeds": 3, "batch_sizes": (64, 256), "batch_calls": {}, "loop_fits": 8,
-         "naive": False, "naive_batch_sizes": (), "ipopt": True, "ipopt_seeds": 2, "ipopt_jit": False,
-         "ipopt_loop_fits": 3, "ipopt_jit_loop_fits": 0, "translation_repeats": 3, "demo_cache": False}
+        "translation_repeats": 7, "demo_cache": True, "devices_sizes": (256, 1024)}
+QUICK = {"seeds": {"lm": 3}, "peer_seeds": 3, "batch_sizes": (64,), "batch_calls": {}, "loop_fits": 8,
+         "naive": False, "naive_batch_sizes": (), "ipopt": False, "ipopt_seeds": 1, "ipopt_jit": False,
+         "ipopt_loop_fits": 2, "ipopt_jit_loop_fits": 0, "translation_repeats": 1, "demo_cache": False,
+         "devices_sizes": (64,)}
 IPOPT = "identification.fit ipopt (CasADi + IPOPT)"
 IPOPT_JIT = "fit_ipopt jit=True (CasADi C code + IPOPT)"
 IPOPT_VARIANTS = {IPOPT: False, IPOPT_JIT: True}
+
+
+@functools.lru_cache(maxsize=1)
+def cart_model():
+    """The cart-pendulum system shared by the fit and gradient benchmarks (its compiled simulation is reused)."""
+    return jaxlag.models.cart_pendulum()
 
 
 def experiment(cart, seed: int):
@@ -293,6 +305,62 @@ def demo_cache_effect(timeout: float = 240.0) -> dict[str, Any]:
             "wall_ratio": runs[1]["wall_s"] / runs[0]["wall_s"]}
 
 
+def devices_subprocess(bexps, sizes, calls, timeout: float) -> dict[str, Any]:
+    """``fit_batch`` at each ``B`` in ``sizes`` in a new interpreter that exposes every usable core as a JAX CPU
+    device (``jaxlag.use_cpu_devices()`` right after import; :mod:`benchmarks.devices`), on the same experiments
+    (pickled) and with the same calls per ``B`` as this process; stopped after ``timeout`` seconds."""
+    import json
+    import os
+    import pickle
+    import subprocess
+    import sys
+    import tempfile
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory(prefix="jaxlag-bench-devices-") as d:
+        src, dst = os.path.join(d, "job.pkl"), os.path.join(d, "out.json")
+        with open(src, "wb") as fh:
+            pickle.dump({"experiments": list(bexps[:max(sizes)]), "sizes": list(sizes),
+                         "calls": {B: calls.get(B, 1) for B in sizes}, "guess": GUESS, "fixed": FIXED}, fh)
+        t0 = time.perf_counter()
+        try:
+            p = subprocess.run([sys.executable, "-m", "benchmarks.devices", src, dst], cwd=root, capture_output=True,
+                               text=True, timeout=timeout)
+        except subprocess.TimeoutExpired as err:
+            done = [ln for ln in (err.stderr or b"").decode(errors="replace").splitlines() if ln.startswith("#")]
+            return {"error": f"benchmarks.devices did not finish in {timeout:.0f} s (stopped); last progress: "
+                             f"{done[-1][2:].strip() if done else 'none'}", "wall_s": time.perf_counter() - t0}
+        wall = time.perf_counter() - t0
+        for line in p.stderr.splitlines():
+            if line.startswith("#"):
+                log(line[2:])
+        if p.returncode != 0 or not os.path.exists(dst):
+            tail = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
+            return {"error": f"benchmarks.devices exited with {p.returncode}: {tail[:200]}", "wall_s": wall}
+        with open(dst) as fh:
+            out = json.load(fh)
+    out["batch"] = {int(B): v for B, v in out["batch"].items()}
+    out["process_wall_s"] = wall
+    out["command"] = "python -m benchmarks.devices (a new interpreter; jaxlag.use_cpu_devices() right after import)"
+    return out
+
+
+def batch_configs(doc, B) -> list[tuple[str, dict[str, Any]]]:
+    """``[(label, fit_batch entry)]`` measured at ``B``: this process (1 device) and the all-cores process."""
+    e = doc["batch"][B]
+    n1 = doc.get("main_devices", 1)
+    out = [(f"{n1} device{'s' if n1 > 1 else ''}", e["fit_batch"])]
+    if "fit_batch_devices" in e:
+        nd = e["fit_batch_devices"]["devices"]
+        out.append((f"{nd} devices", e["fit_batch_devices"]))
+    return out
+
+
+def best_config(doc, B) -> tuple[str, dict[str, Any]]:
+    """The fastest configuration measured at ``B`` (what the fit_batch targets are evaluated against)."""
+    return max(batch_configs(doc, B), key=lambda c: c[1]["fits_per_s"])
+
+
 # ---------------------------------------------------------------------- the run
 def run(quick: bool = False, write: bool = True, settings: dict | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
@@ -300,11 +368,12 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
     doc.update(name=NAME, quick=quick, settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
                problem={"model": "cart_pendulum", "free": list(FREE), "fixed": FIXED, "guess": GUESS,
-                        "truth": {k: jaxlag.models.cart_pendulum().defaults[k] for k in FREE},
+                        "truth": {k: cart_model().defaults[k] for k in FREE},
                         "data": f"synthetic_experiment(duration={DURATION}, rate={RATE}, noise={NOISE}), x and theta",
                         "unknowns": "4 log-parameters + initial state (x, theta, x_dot, theta_dot)"})
     notes: list[str] = []
-    cart = jaxlag.models.cart_pendulum()
+    doc["main_devices"] = jax.device_count()
+    cart = cart_model()
     truth = {k: cart.defaults[k] for k in FREE}
     seeds_by_method = cfg["seeds"]
     n_seeds = max(max(seeds_by_method.values()), cfg["peer_seeds"])
@@ -379,10 +448,12 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
     if cfg["naive"]:
         peers["naive JAX LM (jit, closed-form RK4)"] = _peer_summary(recs[1:], lm_opt, truth, compile_s=c1.total_s)
 
-    casadi = optional_import("casadi") if cfg["ipopt"] else None
-    if cfg["ipopt"] and casadi is None:
+    casadi = optional_import("casadi")
+    if casadi is None:
         notes.append("casadi is not importable: the CasADi + IPOPT peer and the translation times are skipped")
-    if casadi is not None:
+    elif not cfg["ipopt"]:
+        notes.append("quick run: the CasADi + IPOPT peer is skipped (its fits and loops take ~5 s)")
+    if casadi is not None and cfg["ipopt"]:
         from identification.ipopt import clear_cache
 
         clear_cache()                         # the first call translates and builds from scratch
@@ -415,7 +486,8 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
             calls.append({"compile_s": res.timings["compile_s"], "run_s": res.timings["run_s"],
                           "converged": float(np.mean(res.converged)),
                           "iterations_median": float(np.median(res.iterations)),
-                          "iterations_max": int(np.max(res.iterations))})
+                          "iterations_max": int(np.max(res.iterations)),
+                          "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")}})
         timed = calls[1:] or calls        # the first (compiling) call is the warm-up when there are more
         run_s = statistics.median(c["run_s"] for c in timed)
         if len(calls) == 1:
@@ -431,6 +503,24 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
         if B in cfg["naive_batch_sizes"]:
             entry["naive_jax_lm"] = _naive_batch(prog, barr[:B], est, budget=10.0)
         batch[B] = entry
+    dsizes = tuple(B for B in cfg["devices_sizes"] if B in batch)
+    if dsizes and doc["main_devices"] > 1:
+        notes.append(f"this process already has {doc['main_devices']} JAX devices: the all-cores process is skipped")
+    elif dsizes:
+        # the time limit: 30 s + 1.5x what the same calls took on one device (a hang must not eat the suite's budget)
+        limit = 30.0 + 1.5 * sum(c["compile_s"] + c["run_s"] for B in dsizes for c in batch[B]["fit_batch"]["calls"])
+        log(f"fit_batch on every CPU core, B={', '.join(map(str, dsizes))}: a new process (limit {limit:.0f} s) ...")
+        dv = devices_subprocess(bexps, dsizes, cfg["batch_calls"], timeout=limit)
+        doc["devices_process"] = {k: v for k, v in dv.items() if k != "batch"}
+        if "error" in dv:
+            notes.append(f"fit_batch on all cores failed: {dv['error']}")
+        elif dv["devices"] < 2:
+            notes.append("only one usable core: the all-cores fit_batch process measured one device")
+        for B, r in dv.get("batch", {}).items():
+            p2 = r.pop("params")
+            r["rel_diff_vs_one_device_max"] = float(np.max(np.stack(
+                [np.abs(np.asarray(p2[k]) - est_by_B[B][k]) / np.abs(est_by_B[B][k]) for k in FREE])))
+            batch[B]["fit_batch_devices"] = r
     if sn is not None:
         n = cfg["loop_fits"]
         log(f"scipy + numba: a Python loop of {n} fits ...")
@@ -513,12 +603,19 @@ def targets(doc) -> list[Target]:
     t.append(Target("fit compile", "≤ 2 s", f"{c:.2f} s", c / 2.0, c <= 2.0, "LM, first call; ratio = measured / goal"))
     Bs = sorted(doc["batch"])
     B = 1024 if 1024 in doc["batch"] else Bs[-1]
-    fb = doc["batch"][B]["fit_batch"]
+    # the fit_batch targets hold for the fastest configuration measured (this process's one device, or the new
+    # process with every core as a device); the one-device figure is shown next to it
+    lbl, fb = best_config(doc, B)
+    one = doc["batch"][B]["fit_batch"]
+    multi = len(batch_configs(doc, B)) > 1
     ok = fb["fits_per_s"] >= 300.0 and fb["converged"] == 1.0
     qnote = "" if B == 1024 else f"{'quick run: ' if doc.get('quick') else ''}measured at B={B}"
+    cfg_note = f"best configuration: {lbl}" if multi else "one configuration measured: 1 device"
+    one_note = (f"1 device: {one['fits_per_s']:.0f} fits/s, {100 * one['converged']:.1f} % converged"
+                if multi and fb is not one else "")
     t.append(Target("fit_batch at B=1024", "≥ 300 fits/s, 100 % converged",
-                    f"{fb['fits_per_s']:.0f} fits/s, {100 * fb['converged']:.1f} % converged", fb["fits_per_s"] / 300.0,
-                    ok, qnote))
+                    f"{fb['fits_per_s']:.0f} fits/s, {100 * fb['converged']:.1f} % converged ({lbl})",
+                    fb["fits_per_s"] / 300.0, ok, "; ".join(x for x in (cfg_note, one_note, qnote) if x)))
     if sp is not None:
         e = sp["rel_err_vs_lm_max"]
         ip = doc["peers"].get(IPOPT)
@@ -528,8 +625,10 @@ def targets(doc) -> list[Target]:
     lp = doc.get("scipy_numba_loop")
     if lp:
         r = fb["fits_per_s"] / lp["fits_per_s"]
-        t.append(Target("fit_batch vs scipy+numba loop, B=1024", "≥ 3× throughput", f"{r:.2f}×", r, r >= 3.0,
-                        "; ".join(x for x in (f"{fb['fits_per_s']:.0f} vs {lp['fits_per_s']:.0f} fits/s", qnote) if x)))
+        one_r = f"1 device: {one['fits_per_s'] / lp['fits_per_s']:.2f}×" if multi and fb is not one else ""
+        t.append(Target("fit_batch vs scipy+numba loop, B=1024", "≥ 3× throughput", f"{r:.2f}× ({lbl})", r, r >= 3.0,
+                        "; ".join(x for x in (f"{fb['fits_per_s']:.0f} vs {lp['fits_per_s']:.0f} fits/s", one_r,
+                                              qnote) if x)))
     loops = doc.get("ipopt_loop", {})
     if loops:
         # the reference is the faster IPOPT loop measured (the C-code variant when it ran)
@@ -537,17 +636,27 @@ def targets(doc) -> list[Target]:
         ref = loops[ref_name]
         others = "; ".join(f"vs {n.split(' (')[0]} loop: {fb['fits_per_s'] / v['fits_per_s']:.1f}×"
                            for n, v in loops.items() if n != ref_name)
-        lbl = "CasADi C code + IPOPT" if ref["jit"] else "CasADi + IPOPT"
+        lbl_ip = "CasADi C code + IPOPT" if ref["jit"] else "CasADi + IPOPT"
         r = fb["fits_per_s"] / ref["fits_per_s"]
-        t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", f"{r:.1f}×", r, r >= 50.0,
-                        "; ".join(x for x in (f"vs the {lbl} loop ({ref['fits_timed']} fits timed, extrapolated)",
-                                              others, qnote) if x)))
-        per_B = [(doc["batch"][b]["fit_batch"]["fits_per_s"] / ref["fits_per_s"], b) for b in Bs]
+        one_r = f"1 device: {one['fits_per_s'] / ref['fits_per_s']:.1f}×" if multi and fb is not one else ""
+        t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", f"{r:.1f}× ({lbl})", r, r >= 50.0,
+                        "; ".join(x for x in (f"vs the {lbl_ip} loop ({ref['fits_timed']} fits timed, extrapolated)",
+                                              one_r, others, qnote) if x)))
+        per_B = []
+        for b in Bs:
+            lb, best = best_config(doc, b)
+            per_B.append((best["fits_per_s"] / ref["fits_per_s"], b, lb,
+                          doc["batch"][b]["fit_batch"]["fits_per_s"] / ref["fits_per_s"]))
         worst = min(per_B)
         t.append(Target("JAX vs IPOPT at batch scale", "≥ 10× throughput", f"{worst[0]:.1f}× (worst, B={worst[1]})",
                         worst[0], worst[0] >= 10.0,
-                        "; ".join([f"B={b}: {x:.1f}×" for x, b in sorted(per_B, key=lambda v: v[1])]
-                                  + [f"vs the {lbl} loop"] + ([qnote.replace("B=", "B ≤ ")] if qnote else []))))
+                        "; ".join([f"B={b}: {x:.1f}× ({lb}; 1 device {x1:.1f}×)" if lb != "1 device" else
+                                   f"B={b}: {x:.1f}× (1 device)" for x, b, lb, x1 in sorted(per_B, key=lambda v: v[1])]
+                                  + [f"vs the {lbl_ip} loop"] + ([qnote.replace("B=", "B ≤ ")] if qnote else []))))
+    else:
+        why = "skipped in the quick run" if doc.get("quick") else "the CasADi + IPOPT peer did not run"
+        t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", "not run", None, None, why))
+        t.append(Target("JAX vs IPOPT at batch scale", "≥ 10× throughput", "not run", None, None, why))
     dc = doc.get("demo_cache")
     if dc and "runs" in dc and len(dc["runs"]) == 2:
         w = dc["runs"][0]["wall_s"]
@@ -585,9 +694,15 @@ def tables(doc) -> dict[str, str]:
                        "max rel. err vs LM optimum", "max rel. err vs truth", "fits timed"], rows)
     brows = []
     for B, e in sorted(doc["batch"].items()):
-        for name, key in (("identification.fit_batch lm", "fit_batch"), ("naive JAX LM (vmap)", "naive_jax_lm")):
+        for name, key in (("identification.fit_batch lm", "fit_batch"),
+                          ("identification.fit_batch lm, every core a device (new process)", "fit_batch_devices"),
+                          ("naive JAX LM (vmap)", "naive_jax_lm")):
             if key in e:
                 r = e[key]
+                if key == "fit_batch_devices":
+                    name = f"identification.fit_batch lm, {r['devices']} devices (new process, use_cpu_devices)"
+                elif key == "fit_batch":
+                    name += f", {doc.get('main_devices', 1)} device" + ("s" if doc.get("main_devices", 1) > 1 else "")
                 brows.append([name, B, r["fits_per_s"], f"{100 * r['converged']:.1f} %", fmt_time(r["run_s"]),
                               fmt_time(r["compile_s"]), f"{r['iterations_median']:.0f} / {r['iterations_max']}"])
     lp = doc.get("scipy_numba_loop")
@@ -606,21 +721,33 @@ def tables(doc) -> dict[str, str]:
     naive = any("naive_jax_lm" in e for e in doc["batch"].values())
     loops = doc.get("ipopt_loop", {})
     single_lm = doc["single"]["lm"]["run_s"]
+    multi = any("fit_batch_devices" in e for e in doc["batch"].values())
     for B, e in sorted(doc["batch"].items()):
-        fb, nv = e["fit_batch"], e.get("naive_jax_lm")
-        row = [B, fb["fits_per_s"] / lp["fits_per_s"] if lp else None, fb["fits_per_s"] * single_lm]
-        row += [fb["fits_per_s"] / lq["fits_per_s"] for lq in loops.values()]
-        if naive:
-            row += [fb["fits_per_s"] / nv["fits_per_s"] if nv else None,
-                    f"{100 * nv['frac_within_1e-6_of_fit_batch']:.1f} %" if nv else "—"]
-        ratio_rows.append(row)
-    hdr = ["B", "fit_batch / scipy+numba loop", "fit_batch / loop of identification.fit"]
-    hdr += [f"fit_batch / {'IPOPT (C code)' if lq['jit'] else 'IPOPT'} loop" for lq in loops.values()]
+        nv = e.get("naive_jax_lm")
+        one = e["fit_batch"]
+        best_lbl = best_config(doc, B)[0]
+        for lbl, fb in batch_configs(doc, B):
+            row = [B, lbl + (" (best)" if multi and lbl == best_lbl else ""), fb["fits_per_s"]]
+            if multi:
+                row += [fb["fits_per_s"] / one["fits_per_s"], fb.get("rel_diff_vs_one_device_max", 0.0)]
+            row += [fb["fits_per_s"] / lp["fits_per_s"] if lp else None, fb["fits_per_s"] * single_lm]
+            row += [fb["fits_per_s"] / lq["fits_per_s"] for lq in loops.values()]
+            if naive:
+                row += [fb["fits_per_s"] / nv["fits_per_s"] if nv else None,
+                        f"{100 * nv['frac_within_1e-6_of_fit_batch']:.1f} %" if nv and fb is one else "—"]
+            ratio_rows.append(row)
+    hdr = ["B", "fit_batch on", "fits/s"]
+    if multi:
+        hdr += ["/ 1 device", "max rel. diff of the estimates vs 1 device"]
+    hdr += ["/ scipy+numba loop", "/ loop of identification.fit"]
+    hdr += [f"/ {'IPOPT (C code)' if lq['jit'] else 'IPOPT'} loop" for lq in loops.values()]
     if naive:
-        hdr += ["fit_batch / naive JAX LM (vmap)", "naive LM within 1e-6 of fit_batch"]
-    ratios = md_table(hdr, ratio_rows)
+        hdr += ["/ naive JAX LM (vmap)", "naive LM within 1e-6 of fit_batch"]
+    ratios = md_table(hdr, ratio_rows, align="ll" + "r" * (len(hdr) - 2))
     out = {"single": "Single fit (median over seeds; the compiling call is excluded)\n\n" + single,
-           "batch": "Batch throughput\n\n" + batch, "batch_ratios": "Batch ratios (same run)\n\n" + ratios}
+           "batch": "Batch throughput\n\n" + batch,
+           "batch_ratios": "Batch ratios (same run; the all-cores process ran right after this process's fit_batch "
+                           "calls, one after the other, not interleaved)\n\n" + ratios}
     out.update(_ipopt_tables(doc))
     return out
 
@@ -651,10 +778,11 @@ def _ipopt_tables(doc) -> dict[str, str]:
         loops = doc.get("ipopt_loop", {})
         head, r1 = ["", *ips], ["one fit: IPOPT time / LM time", *[p["seconds"] / lm for p in ips.values()]]
         rows = [r1]
-        for B, e in sorted(doc["batch"].items()):
-            fb = e["fit_batch"]["fits_per_s"]
-            rows.append([f"B={B}: fit_batch fits/s / IPOPT loop fits/s",
-                         *[fb / loops[n]["fits_per_s"] if n in loops else None for n in ips]])
+        for B in sorted(doc["batch"]):
+            for lbl, r in batch_configs(doc, B):
+                fb = r["fits_per_s"]
+                rows.append([f"B={B}: fit_batch ({lbl}) fits/s / IPOPT loop fits/s",
+                             *[fb / loops[n]["fits_per_s"] if n in loops else None for n in ips]])
         rows.append(["IPOPT loop fits/s", *[loops[n]["fits_per_s"] if n in loops else None for n in ips]])
         rows.append(["max rel. diff IPOPT vs fit_batch (loop fits)",
                      *[loops[n]["rel_diff_vs_fit_batch_max"] if n in loops else None for n in ips]])
@@ -699,7 +827,7 @@ def print_report(doc) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.fit", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="LM only, B = 64 and 256, fewer seeds")
+    ap.add_argument("--quick", action="store_true", help="LM only, B = 64, no IPOPT, fewer seeds")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/fit.json")
     ap.add_argument("--batch-sizes", type=int, nargs="+", help="override the fit_batch sizes")
     ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")

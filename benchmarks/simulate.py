@@ -2,7 +2,7 @@
 
 Run ``python -m benchmarks.simulate [--quick]``. Problem: 10 s, RK4 with dt = 0.01 (1000 steps), both
 positions saved at every step, float64, the model's multisine F1 excitation, a batch of ``B`` initial
-positions (zero initial velocities), ``B`` = 1, 64, 1024, 16384 (quick: 1, 64, 1024).
+positions (zero initial velocities), ``B`` = 1, 64, 1024, 16384 (quick: 1, 64).
 
 Candidates
 ----------
@@ -31,8 +31,8 @@ Candidates
 
 The biggest batch (B = 16384) skips ``scalar=False`` and diffrax-on-the-closed-form (tens of seconds
 per call) and takes 2 repeats after the warm-up (others: 3 to 7); the quick run keeps only the
-candidates the targets need (jaxlag, the closed forms, numba, and diffrax RK4 on the autodiff EOM at
-the largest B).
+candidates the targets need (jaxlag, the closed forms, numba) and two CasADi rows, and skips diffrax
+(its compile alone takes 2–4 s of the quick run's minute; the diffrax target is then not evaluated).
 
 Throughput is trajectory-steps per second: ``B * 1000 / (seconds per call)`` (output samples for the
 adaptive solvers). Compile time is ``jax.jit(f).lower(x).compile()`` for JAX, first call for numba.
@@ -72,7 +72,7 @@ NAME = "simulate"
 DT = 0.01
 N_STEPS = 1000
 SIZES_FULL = (1, 64, 1024, 16384)
-SIZES_QUICK = (1, 64, 1024)
+SIZES_QUICK = (1, 64)
 
 # settings: (repeats, min_repeats, min_time per sample, time budget per candidate and size)
 FULL = {"repeats": 7, "min_repeats": 3, "min_repeats_big": 2, "min_time": 0.05, "budget": 5.0}
@@ -400,7 +400,7 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
         extras = not quick and B <= 1024
         if extras:
             jax_cands[NOSCALAR] = (jax.vmap(jaxlag_fn(s, scalar=False)), q0s)
-        if dfx is not None and (not quick or B == max(sizes)):
+        if dfx is not None and not quick:          # the quick run skips diffrax (its compile: 2-4 s)
             jax_cands[DFX_RK4] = (jax.vmap(diffrax_fn(s, dfx, "autodiff", False)), q0s)
             if extras:
                 jax_cands[DFX_RK4_CF] = (jax.vmap(diffrax_fn(s, dfx, "closed", False)), q0s)
@@ -592,7 +592,8 @@ def targets(doc, quick: bool) -> list[Target]:
     d = r.get("jaxlag_over_diffrax_rk4_autodiff")
     dcf = r.get("jaxlag_over_diffrax_rk4_closed_form")
     t.append(Target("jaxlag vs diffrax fixed-step, B=16384", "≥ 10× throughput",
-                    f"{d:.1f}×" if d else "—", d, None if d is None else d >= 10.0,
+                    f"{d:.1f}×" if d else "not run", d, None if d is None else d >= 10.0,
+                    "skipped in the quick run" if quick and d is None else
                     "; ".join(x for x in ("diffrax on the same autodiff EOM (cart.rhs)", note_big,
                                           f"diffrax on the closed form: {dcf:.1f}×" if dcf else "") if x)))
     chk = doc["max_abs_diff_vs_jaxlag"]
@@ -683,7 +684,7 @@ def print_report(doc) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.simulate", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="B = 1, 64, 1024 and fewer repeats (≤ 1 min)")
+    ap.add_argument("--quick", action="store_true", help="B = 1, 64, fewer repeats, no diffrax")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/simulate.json")
     ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
