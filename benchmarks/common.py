@@ -352,3 +352,29 @@ def section(title: str) -> None:
 
 def log(msg: str) -> None:
     print(f"# {msg}", file=sys.stderr, flush=True)
+
+
+def print_report(doc, name: str, table_order) -> None:
+    """Print a benchmark's tables (in ``table_order``), its targets and notes, and its wall time."""
+    section(f"{name} ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, "
+            f"{doc['machine']['cores']} cores")
+    for key in table_order:
+        if doc["tables"].get(key):
+            print(doc["tables"][key], end="\n\n")
+    print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
+    for n in doc["notes"]:
+        print(f"* note: {n}")
+    print(f"\n{name} benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
+          f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}", flush=True)
+
+
+def benchmark_parser(prog: str, description: str, quick_help: str, results_file: str):
+    """The options every benchmark script shares: --quick, --no-write, --max-load, --max-wait."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--no-write", action="store_true", help=f"do not write benchmarks/results/{results_file}")
+    ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
+    ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
+    return ap

@@ -44,7 +44,6 @@ JAX LM, CasADi + IPOPT and the compile-cache processes, and runs fit_batch at B 
 
 from __future__ import annotations
 
-import argparse
 import functools
 import statistics
 import time
@@ -61,6 +60,7 @@ from identification.residuals import initial_state_guess
 from . import closed_form as cf
 from .common import (
     Target,
+    benchmark_parser,
     compile_jax,
     environment,
     finish,
@@ -68,11 +68,10 @@ from .common import (
     log,
     md_table,
     optional_import,
-    section,
-    targets_table,
     time_interleaved,
     wait_for_load,
 )
+from .common import print_report as _print_report
 
 NAME = "fit"
 GUESS = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}
@@ -814,24 +813,13 @@ TABLE_ORDER = ("single", "batch", "batch_ratios", "jax_vs_ipopt", "ipopt_profile
 
 
 def print_report(doc) -> None:
-    section(f"fit ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, {doc['machine']['cores']} cores")
-    for key in TABLE_ORDER:
-        if doc["tables"].get(key):
-            print(doc["tables"][key], end="\n\n")
-    print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
-    for n in doc["notes"]:
-        print(f"* note: {n}")
-    print(f"\nfit benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
-          f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}", flush=True)
+    _print_report(doc, "fit", TABLE_ORDER)
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.fit", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="LM only, B = 64, no IPOPT, fewer seeds")
-    ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/fit.json")
+    ap = benchmark_parser("python -m benchmarks.fit", __doc__.splitlines()[0],
+                          "LM only, B = 64, no IPOPT, fewer seeds", "fit.json")
     ap.add_argument("--batch-sizes", type=int, nargs="+", help="override the fit_batch sizes")
-    ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
-    ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
     settings = {"batch_sizes": tuple(a.batch_sizes)} if a.batch_sizes else None

@@ -33,7 +33,6 @@ derivatives of the two sensitivities are compared element by element.
 
 from __future__ import annotations
 
-import argparse
 import time
 from typing import Any
 
@@ -46,17 +45,17 @@ from identification.residuals import make_residual
 
 from .common import (
     Target,
+    benchmark_parser,
     compile_jax,
     environment,
     finish,
     fmt_time,
     log,
     md_table,
-    section,
-    targets_table,
     time_interleaved,
     wait_for_load,
 )
+from .common import print_report as _print_report
 from .fit import FIXED, GUESS, cart_model, experiment
 
 NAME = "grad"
@@ -235,25 +234,13 @@ TABLE_ORDER = ("grad_times", "grad_compile", "grad_vs")
 
 
 def print_report(doc) -> None:
-    section(f"gradient cost ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, "
-            f"{doc['machine']['cores']} cores")
-    for key in TABLE_ORDER:
-        if doc["tables"].get(key):
-            print(doc["tables"][key], end="\n\n")
-    print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
-    for n in doc["notes"]:
-        print(f"* note: {n}")
-    print(f"\ngrad benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
-          f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}", flush=True)
+    _print_report(doc, "gradient cost", TABLE_ORDER)
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.grad", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="B = 1 and 8, variational only, fewer repeats")
-    ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/grad.json")
+    ap = benchmark_parser("python -m benchmarks.grad", __doc__.splitlines()[0],
+                          "B = 1 and 8, variational only, fewer repeats", "grad.json")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
-    ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
-    ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
     doc = run(quick=a.quick, write=not a.no_write, settings={"sizes": tuple(a.sizes)} if a.sizes else None)

@@ -40,7 +40,6 @@ adaptive solvers). Compile time is ``jax.jit(f).lower(x).compile()`` for JAX, fi
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -54,6 +53,7 @@ import jaxlag
 from . import closed_form as cf
 from .common import (
     Target,
+    benchmark_parser,
     blocking,
     compile_jax,
     environment,
@@ -62,11 +62,10 @@ from .common import (
     log,
     md_table,
     optional_import,
-    section,
-    targets_table,
     time_interleaved,
     wait_for_load,
 )
+from .common import print_report as _print_report
 
 NAME = "simulate"
 DT = 0.01
@@ -670,25 +669,13 @@ def tables(doc) -> dict[str, str]:
 
 
 def print_report(doc) -> None:
-    section(f"simulate ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, "
-            f"{doc['machine']['cores']} cores")
-    for key in ("throughput", "per_call", "compile", "ratios", "other_diffs", "params_traced"):
-        if doc["tables"].get(key):
-            print(doc["tables"][key], end="\n\n")
-    print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
-    for n in doc["notes"]:
-        print(f"* note: {n}")
-    print(f"\nsimulate benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
-          f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}", flush=True)
+    _print_report(doc, "simulate", ("throughput", "per_call", "compile", "ratios", "other_diffs", "params_traced"))
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.simulate", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="B = 1, 64, fewer repeats, no diffrax")
+    ap = benchmark_parser("python -m benchmarks.simulate", __doc__.splitlines()[0],
+                          "B = 1, 64, fewer repeats, no diffrax", "simulate.json")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
-    ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/simulate.json")
-    ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
-    ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
     doc = run(quick=a.quick, sizes=a.sizes, write=not a.no_write)
