@@ -5,8 +5,7 @@ fit_batch calls share one compiled program, and the individual fits share the pr
 (same session-wide ``cart`` from tests/conftest.py, same shapes). The Monte-Carlo calibration therefore
 runs as 25 batches of 8 (5 s records rather than 4 s, to reuse that program).
 
-Rank promotion: strict once the library traces under conftest's 'raise' policy, 'allow' until then (see the
-module docstring of test_fit.py, whose test_traces_under_strict_rank_promotion keeps the bug visible).
+Rank promotion: strict (conftest's 'raise' policy), like the rest of the suite.
 """
 
 import json
@@ -16,13 +15,11 @@ import sys
 import textwrap
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import identification as idf
 import jaxlag
-from identification.fit import _solve, prepare
 
 jax.config.update("jax_enable_x64", True)
 
@@ -35,33 +32,6 @@ B = 8
 SEEDS = tuple(range(500, 500 + B))
 MC_BATCHES = 25                     # 25 x 8 = 200 Monte-Carlo data sets
 DEVICE_SEEDS = SEEDS[:5]            # 5 elements on 2 devices: one padding element
-
-
-def library_traces_strictly(cart) -> bool:
-    """Does a (vmapped) single-shooting fit trace under rank_promotion='raise'? (eval_shape, no compile)"""
-    e = idf.Experiment(t=np.arange(5.0), observations={"x": np.zeros(5)})
-    problem, _, fixed_v, data, z0 = prepare(cart, [e], guess=GUESS, fixed=FIXED, positive="auto", bounds=None,
-                                            shooting="single", segments=None, solver="rk4", substeps=1,
-                                            estimate_initial_state=None, continuity_weight=10.0)
-    fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    run = jax.vmap(lambda z0, d, f: _solve(problem, "lm", (), 100, True, 1e-7, False, False, z0, d, f),
-                   in_axes=(0, 0, None))
-    z0, data = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (z0, data))
-    try:
-        with jax.numpy_rank_promotion("raise"):
-            jax.eval_shape(run, z0, data, fixed_j)
-    except ValueError as err:
-        if "rank_promotion" in str(err):
-            return False
-        raise
-    return True
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _rank_promotion(cart):
-    """Strict (conftest's policy) once the library supports it; until then 'allow' (see test_fit.py)."""
-    with jax.numpy_rank_promotion("raise" if library_traces_strictly(cart) else "allow"):
-        yield
 
 
 def synth(cart, seed):

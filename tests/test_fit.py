@@ -7,9 +7,8 @@ test_batch.py uses too), so most tests below cost only their run time.
 
 Rank promotion: tests/conftest.py switches on ``jax_numpy_rank_promotion="raise"``. The identification
 package did not trace under it at first (implicit ``(N, k) * (k,)`` broadcasts in ``residuals.py`` and
-``fit.py``); ``test_traces_under_strict_rank_promotion`` checks every fit path for that. The module fixture runs
-all tests strictly when the library traces strictly, and falls back to 'allow' otherwise, so that the numerics
-are still tested while such a bug is open.
+``fit.py``); ``test_traces_under_strict_rank_promotion`` checks every fit path for that, and every test here
+runs under the strict policy.
 """
 
 import math
@@ -37,25 +36,6 @@ Q0, QD0 = (0.05, 0.3), (0.1, -0.2)
 # Adam options that reach the noise-free optimum: lr 0.2 halving every 200 iterations, 2000 iterations.
 ADAM_OPTIONS = {"learning_rate": 0.2, "decay_steps": 200.0}
 ADAM_ITER = 2000
-
-
-def library_traces_strictly(cart) -> bool:
-    """Does a single-shooting fit trace under rank_promotion='raise'? (cheap: eval_shape, no compile)"""
-    e = idf.Experiment(t=np.arange(5.0), observations={"x": np.zeros(5)})
-    try:
-        _strict_trace(cart, [e])
-    except ValueError as err:
-        if "rank_promotion" in str(err):
-            return False
-        raise
-    return True
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _rank_promotion(cart):
-    """Strict (conftest's policy) once the library supports it; until then 'allow', so the numerics are tested."""
-    with jax.numpy_rank_promotion("raise" if library_traces_strictly(cart) else "allow"):
-        yield
 
 
 def synth(cart, **kw):
