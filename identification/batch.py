@@ -22,8 +22,9 @@ own optimizer and never touches the others; ``converged`` and ``status`` are per
 Devices: when ``jax.device_count() > 1`` the batch axis is sharded across the devices with a
 ``NamedSharding`` over a 1-D mesh (padded to a multiple of the device count with copies of element
 0, dropped afterwards), as one vmap of the whole batch: chunking over several XLA:CPU devices
-(``lax.map`` over chunks split across devices, or ``shard_map`` of ``lax.map``) deadlocked at
-B ≥ 32–256 in tests, so it is not used there. On several hosts, call ``jax.distributed.initialize()``
+(``lax.map`` over chunks split across devices, ``shard_map`` of ``lax.map``, or even two independent
+single-device chunked programs dispatched to the two devices at once) hung at B ≥ 32–256 in tests —
+two programs with while loops running concurrently on XLA:CPU devices — so it is not used there. On several hosts, call ``jax.distributed.initialize()``
 in every process first; the same code then shards over all global devices (each process should pass
 the full batch or use ``jax.make_array_from_process_local_data``).
 """

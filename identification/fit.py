@@ -457,16 +457,24 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
 _COMPILED: OrderedDict = OrderedDict()     # bounded: least recently used executables are dropped
 _COMPILED_MAX = 64
 
+#: XLA options for the fit programs. XLA's while-loop invariant code motion hoists every scalar that
+#: depends only on the parameters out of the integrator's time loop (54 loop-carried scalars for the
+#: cart-pendulum), which costs compile time and buys nothing at run time here. Measured on the
+#: benchmark fit (2 cores, interleaved): XLA compile 2.0 -> 1.65 s, run time unchanged (25.9 / 24.9 ms).
+COMPILER_OPTIONS: dict[str, Any] = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion"}
+
 
 def run_compiled(prog, *args):
     """Compile ``prog`` once per argument shapes/shardings (cached), run it; return (outputs, timings)."""
     leaves = jax.tree_util.tree_leaves(args)
+    options = dict(COMPILER_OPTIONS)
     key = (prog, jax.tree_util.tree_structure(args),
-           tuple((a.shape, str(a.dtype), str(getattr(a, "sharding", ""))) for a in leaves))
+           tuple((a.shape, str(a.dtype), str(getattr(a, "sharding", ""))) for a in leaves),
+           tuple(sorted(options.items())))
     t0 = time.perf_counter()
     compiled = _COMPILED.get(key)
     if compiled is None:
-        compiled = prog.lower(*args).compile()
+        compiled = prog.lower(*args).compile(compiler_options=options or None)
         _COMPILED[key] = compiled
         while len(_COMPILED) > _COMPILED_MAX:
             _COMPILED.popitem(last=False)

@@ -24,7 +24,10 @@ Algorithms
   always rejected); Nielsen's damping update. Initial damping ``λ₀ = 1``: measured, textbook
   ``1e-3`` lands some fits in wrong minima. It stops without evaluating the next trial point when,
   at a near-stationary accepted point, that step is below ``xtol`` and predicts a relative decrease
-  below ``ftol`` (a confirmation evaluation would change nothing).
+  below ``ftol`` (a confirmation evaluation would change nothing); and when the step is below
+  ``final_step`` and the contraction of successive steps bounds the error left after it below
+  ``xtol``, it takes that step without evaluating it and stops (``r`` and ``J`` are then those of the
+  point one step before).
 * ``gradient_descent`` — Jacobi-preconditioned steepest descent ``δ = -α D⁻¹ g``, with
   Barzilai–Borwein trial steps and Armijo backtracking (``line_search="armijo"``) or a fixed step.
 * ``adam`` — Kingma & Ba with bias correction and an exponentially decaying learning rate, so it
@@ -114,9 +117,9 @@ def _normal_solve(M, b):
 
 
 class LMState(NamedTuple):
-    z: jax.Array            # accepted point
-    r: jax.Array            # residual at z
-    J: jax.Array            # Jacobian at z
+    z: jax.Array            # accepted point (after a final unevaluated step: that step's end)
+    r: jax.Array            # residual at the last accepted evaluated point (z, except after a final step)
+    J: jax.Array            # Jacobian there
     cost: jax.Array
     z_trial: jax.Array      # the next point to evaluate
     pred: jax.Array         # predicted reduction of the trial step
@@ -127,15 +130,24 @@ class LMState(NamedTuple):
     cost_floor: jax.Array   # absolute "zero residual" level (see minimize's cost_floor)
     iteration: jax.Array    # evaluations so far (the first is the starting point)
     reason: jax.Array
+    step_prev: jax.Array    # norm of the last accepted step (inf before the first)
 
 
 def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-12,
                         xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
-                        stationary: float = 1e-4, residual_shape: tuple[int, ...] | None = None) -> Optimizer:
+                        stationary: float = 1e-4, final_step: float = 1e-6,
+                        residual_shape: tuple[int, ...] | None = None) -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
 
     Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
     compiled loop holds a single copy of the (expensive) forward-mode simulation.
+
+    ``final_step``: the last step is taken without evaluating the residual at its end when, at a
+    near-stationary accepted point, the proposed step ``δ`` is below ``final_step`` (relative) and the
+    contraction of successive steps ``c = ‖δ‖ / ‖previous accepted step‖ ≤ ½`` bounds the error left
+    after it, ``c/(1 − c)·‖δ‖``, below ``xtol`` (relative). The fit then ends (reason 3); the returned
+    ``r`` and ``J`` are those of the last evaluated point, one step ``δ`` before. This saves the
+    evaluation that would only confirm the step. ``0`` turns the shortcut off.
     """
 
     def init(fun, z0):
@@ -145,7 +157,7 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
                        jnp.asarray(jnp.inf, z0.dtype), z0, nan, jnp.asarray(damping, z0.dtype),
                        jnp.asarray(2.0, z0.dtype), jnp.full(z0.shape, 1e-300, z0.dtype),
                        jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(-jnp.inf, z0.dtype), jnp.zeros((), jnp.int32),
-                       jnp.zeros((), jnp.int32))
+                       jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
 
     def step(fun, s: LMState):
         first = s.iteration == 0
@@ -194,7 +206,17 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         tiny_next = accept & near & (jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(z) + xtol)) & \
             (pred <= ftol * jnp.maximum(cost, 1e-300))
         reason = jnp.where((reason == 0) & tiny_next, 3, reason).astype(jnp.int32)
-        new = LMState(z, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1, reason)
+        # a small step whose remaining error (bounded by the contraction of successive steps) is below
+        # xtol: take it without evaluating the residual there, and stop
+        dnorm, znorm = jnp.linalg.norm(delta), jnp.linalg.norm(z) + xtol
+        step_prev = jnp.where(accept & ~first, jnp.linalg.norm(s.z_trial - s.z), s.step_prev)
+        c = dnorm / jnp.maximum(step_prev, 1e-300)
+        last = (reason == 0) & accept & ~first & near & (dnorm <= final_step * znorm) & (c <= 0.5) & \
+            (c / (1.0 - c) * dnorm <= xtol * znorm)
+        reason = jnp.where(last, 3, reason).astype(jnp.int32)
+        z_out = jnp.where(last, z + delta, z)
+        new = LMState(z_out, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1,
+                      reason, step_prev)
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)
 
     def terminate(s):

@@ -200,3 +200,34 @@ def test_nan_at_start_reason_6(name):
     assert int(out.reason) == 6, REASONS[int(out.reason)]
     assert not bool(out.converged)
     assert int(out.iterations) == 1
+
+
+def _exp_fit_problem():
+    """A non-zero-residual nonlinear least-squares problem: y = a·exp(-b t) + c plus fixed noise."""
+    t = jnp.linspace(0.0, 4.0, 60)
+    noise = 0.02 * jnp.sin(7.3 * t) * jnp.cos(2.1 * t + 0.4)
+    y = 2.0 * jnp.exp(-1.3 * t) + 0.5 + noise
+    return lambda z: z[0] * jnp.exp(-z[1] * t) + z[2] - y, jnp.array([1.0, 0.5, 0.0])
+
+
+def test_lm_final_unevaluated_step_reaches_the_scipy_optimum():
+    """The shortcut that takes a tiny last step without evaluating it ends on the same optimum as
+    scipy's MINPACK at tight tolerance, with one evaluation fewer than without it; r and J are those of
+    the point one step before (relative distance <= final_step)."""
+    from scipy.optimize import least_squares
+
+    fun, z0 = _exp_fit_problem()
+    ref = least_squares(lambda z: np.asarray(fun(jnp.asarray(z))), np.asarray(z0), method="lm",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    with_cut = _run(levenberg_marquardt(), fun, z0, 100)
+    without = _run(levenberg_marquardt(final_step=0.0), fun, z0, 100)
+    for out in (with_cut, without):
+        assert int(out.reason) in (2, 3)
+        # MINPACK and this LM agree to 1e-10 relative here (b is the worst-determined component)
+        np.testing.assert_allclose(np.asarray(out.z), ref, rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(with_cut.z), np.asarray(without.z), rtol=1e-12)
+    assert int(with_cut.reason) == 3
+    assert int(with_cut.iterations) == int(without.iterations) - 1
+    r_at_end = fun(with_cut.z)
+    assert float(jnp.linalg.norm(with_cut.state.r - r_at_end)) <= 1e-6 * float(jnp.linalg.norm(r_at_end))
+    assert float(jnp.linalg.norm(with_cut.state.r - r_at_end)) > 0.0
