@@ -24,9 +24,10 @@ Devices: when ``jax.device_count() > 1`` the batch axis is sharded across the de
 0, dropped afterwards), as one vmap of the whole batch: chunking over several XLA:CPU devices
 (``lax.map`` over chunks split across devices, ``shard_map`` of ``lax.map``, or even two independent
 single-device chunked programs dispatched to the two devices at once) hung at B ≥ 32–256 in tests —
-two programs with while loops running concurrently on XLA:CPU devices — so it is not used there. On several hosts, call ``jax.distributed.initialize()``
-in every process first; the same code then shards over all global devices (each process should pass
-the full batch or use ``jax.make_array_from_process_local_data``).
+two programs with while loops running concurrently on XLA:CPU devices — so it is not used there.
+On several hosts, call ``jax.distributed.initialize()`` in every process first; the same code then
+shards over all global devices (each process should pass the full batch or use
+``jax.make_array_from_process_local_data``).
 """
 
 from __future__ import annotations
