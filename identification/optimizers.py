@@ -203,12 +203,11 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
         # the next step would be below xtol and predicts a negligible decrease at a near-stationary
         # accepted point: stop without spending an evaluation on it (saves the confirmation step)
-        tiny_next = accept & near & (jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(z) + xtol)) & \
-            (pred <= ftol * jnp.maximum(cost, 1e-300))
+        dnorm, znorm = jnp.linalg.norm(delta), jnp.linalg.norm(z) + xtol
+        tiny_next = accept & near & (dnorm <= xtol * znorm) & (pred <= ftol * jnp.maximum(cost, 1e-300))
         reason = jnp.where((reason == 0) & tiny_next, 3, reason).astype(jnp.int32)
         # a small step whose remaining error (bounded by the contraction of successive steps) is below
         # xtol: take it without evaluating the residual there, and stop
-        dnorm, znorm = jnp.linalg.norm(delta), jnp.linalg.norm(z) + xtol
         step_prev = jnp.where(accept & ~first, jnp.linalg.norm(s.z_trial - s.z), s.step_prev)
         c = dnorm / jnp.maximum(step_prev, 1e-300)
         last = (reason == 0) & accept & ~first & near & (dnorm <= final_step * znorm) & (c <= 0.5) & \
