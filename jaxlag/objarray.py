@@ -28,7 +28,7 @@ STRUCTURAL = frozenset({"slice", "squeeze", "expand_dims", "reshape", "broadcast
                         "reduce_max", "reduce_min"})
 
 
-def dot_general(a, b, dimension_numbers, add: Callable = operator.add):
+def dot_general(a, b, dimension_numbers, add: Callable = operator.add, mul: Callable = operator.mul):
     """``lax.dot_general`` as explicit sums of scalar products."""
     (lc, rc), (lb, rb) = dimension_numbers
     lf = [i for i in range(a.ndim) if i not in lc and i not in lb]
@@ -46,7 +46,7 @@ def dot_general(a, b, dimension_numbers, add: Callable = operator.add):
     for i in range(nb):
         for j in range(A.shape[1]):
             for k in range(Bm.shape[2]):
-                terms = [A[i, j, c] * Bm[i, c, k] for c in range(nc)]
+                terms = [mul(A[i, j, c], Bm[i, c, k]) for c in range(nc)]
                 out[i, j, k] = reduce(add, terms) if terms else 0.0
     return out.reshape(tuple(bs) + tuple(fa) + tuple(fb))
 
@@ -145,7 +145,7 @@ def structural(name, ins, params, out_avals=None, *, add: Callable = operator.ad
     if name == "iota" and out_avals is not None:
         return [_iota(params, out_avals[0])]
     if name == "dot_general":
-        return [dot_general(ins[0], ins[1], params["dimension_numbers"], add)]
+        return [dot_general(ins[0], ins[1], params["dimension_numbers"], add, mul)]
     if name == "reduce_sum":
         return [reduce_axes(x, params["axes"], add)]
     if name == "reduce_prod":

@@ -18,6 +18,9 @@ re-evaluates the jaxpr with every array value held as a NumPy *object array of J
   index bookkeeping — no operation at all in the output program;
 * ``dot_general`` and reductions become explicit sums of scalar products;
 * nested ``jit``/``closed_call``/``checkpoint`` bodies are inlined;
+* every scalar operation is folded when its operands are constants or identities (``x·0``, ``x·1``,
+  ``x+0``, …) and shared when the same primitive was already applied to the same operands (common
+  subexpressions: the autodiff EOM evaluates ``sin θ`` once per mass-matrix entry and Jacobian term);
 * anything else (``scan``, ``cond``, ``while``, gathers with traced indices, and ``custom_jvp_call`` /
   ``custom_vjp_call``, whose custom derivative rules must be kept) falls back to the original
   primitive on re-assembled arrays, so the result and its derivatives are always correct.
@@ -167,7 +170,80 @@ def _fold(name, xs, params, dtype):
     return _NOFOLD
 
 
-def _eval(jaxpr, consts, args, rules):
+def _binary_prims():
+    eqns = jax.make_jaxpr(lambda x, y: (x + y, x * y))(1.0, 2.0).eqns
+    return {e.primitive.name: (e.primitive, dict(e.params)) for e in eqns}
+
+
+_BINARY_PRIMS = _binary_prims()
+
+
+class _Builder:
+    """Applies element-wise primitives to scalars with constant folding (:func:`_fold`) and common
+    subexpression elimination: one output equation per distinct ``(primitive, params, operands)``.
+
+    The autodiff equations of motion repeat themselves (``sin θ`` once per mass-matrix entry and
+    per Jacobian term, products with structural zeros and ones from ``dot_general``\\ s of Hessians);
+    folding and sharing them here shrinks the scalar program the integrator repeats at every stage."""
+
+    _COMMUTATIVE = frozenset({"add", "add_any", "mul", "max", "min", "eq", "ne", "and", "or"})
+
+    def __init__(self, rules, simplify: bool = True):
+        self.rules = rules
+        self.simplify = simplify
+        self.memo: dict | None = {} if simplify else None
+
+    def contractions(self):
+        """``add``/``mul`` for :func:`jaxlag.objarray.structural` (plain operators without ``simplify``)."""
+        return {"add": self.binary("add"), "mul": self.binary("mul")} if self.simplify else {}
+
+    @staticmethod
+    def _key(x):
+        if _is_const(x):
+            a = np.asarray(x)
+            return ("c", a.dtype.str, a.tobytes())
+        return ("t", id(x))
+
+    def apply(self, prim, raw, params, dtypes, out_dt):
+        name = prim.name
+        folded = _fold(name, raw, params, out_dt)
+        if folded is not _NOFOLD:
+            return folded
+        try:
+            pkey = tuple(sorted(params.items()))
+            hash(pkey)
+        except TypeError:
+            pkey = None
+        key = None
+        if pkey is not None and self.memo is not None:
+            ops = [self._key(x) for x in raw]
+            if name in self._COMMUTATIVE and len(ops) == 2:
+                ops = sorted(ops)
+            key = (name, pkey, tuple(ops), str(out_dt))
+            hit = self.memo.get(key)
+            if hit is not None:
+                return hit[0]
+        xs = [_scalar(x, dt) for x, dt in zip(raw, dtypes, strict=True)]
+        fn = self.rules.get(name)
+        out = fn(*xs, **params) if fn is not None else prim.bind(*xs, **params)
+        if key is not None:
+            self.memo[key] = (out, raw)          # keep the operands alive: their ids are in the key
+        return out
+
+    def binary(self, name):
+        """The folded, shared binary ``name`` (``add``/``mul``) for the structural contractions
+        (``dot_general``, reductions), bound with the parameters ``jax.lax`` itself uses."""
+        prim, params = _BINARY_PRIMS[name]
+
+        def f(x, y):
+            dts = [np.asarray(v).dtype if _is_const(v) else v.dtype for v in (x, y)]
+            out_dt = next((v.dtype for v in (x, y) if not _is_const(v)), np.result_type(*dts))
+            return self.apply(prim, [x, y], params, [out_dt, out_dt], out_dt)
+        return f
+
+
+def _eval(jaxpr, consts, args, rules, builder=None):
+    builder = _Builder(rules) if builder is None else builder
     env: dict = {}
 
     def read(v):
@@ -187,24 +263,19 @@ def _eval(jaxpr, consts, args, rules):
         if name in ELEMENTWISE and all(getattr(v.aval, "shape", None) in (out_avals[0].shape, ())
                                        for v in eqn.invars):
             dtypes = [v.aval.dtype for v in eqn.invars]
-            fn = rules.get(name)
             shape = out_avals[0].shape
             res = np.empty(shape, dtype=object)
             out_dt = out_avals[0].dtype
             for idx in np.ndindex(*shape):
                 raw = [a[idx] if a.ndim else a[()] for a in ins]
-                folded = _fold(name, raw, eqn.params, out_dt)
-                if folded is not _NOFOLD:
-                    res[idx] = folded
-                    continue
-                xs = [_scalar(x, dt) for x, dt in zip(raw, dtypes, strict=True)]
-                res[idx] = fn(*xs, **eqn.params) if fn is not None else eqn.primitive.bind(*xs, **eqn.params)
+                res[idx] = builder.apply(eqn.primitive, raw, eqn.params, dtypes, out_dt)
             outs = [res]
         elif name in _CALLS and find_subjaxpr(eqn.params) is not None:
             sub, sub_consts = find_subjaxpr(eqn.params)
-            outs = _eval(sub, sub_consts, ins, rules)
+            outs = _eval(sub, sub_consts, ins, rules, builder)
         else:
-            outs = structural(name, ins, eqn.params, out_avals, fmax=jnp.maximum, fmin=jnp.minimum)
+            outs = structural(name, ins, eqn.params, out_avals, fmax=jnp.maximum, fmin=jnp.minimum,
+                              **builder.contractions())
         if outs is None:
             # fallback: the original primitive on re-assembled arrays
             arrs = [_arr(a, v.aval.dtype) for a, v in zip(ins, eqn.invars, strict=True)]
@@ -234,12 +305,18 @@ def _fast_cos(x, **_):
 FAST_TRIG = {"sin": _fast_sin, "cos": _fast_cos}
 
 
-def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Callable:
+def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, simplify: bool = True) -> Callable:
     """Return a function equal to ``fun`` whose program is scalar element-wise arithmetic.
 
     The scalarized program is built once per argument signature (tree structure, shapes, dtypes) and
     cached on the returned function; later calls with the same signature replay the cached jaxpr,
     inlined into the caller's trace (no call boundary, so XLA still fuses across it).
+
+    ``simplify`` (default) folds the products and sums of ``dot_general`` and the reductions like every
+    other element-wise operation, and shares repeated subexpressions (:class:`_Builder`). Measured on
+    the cart-pendulum: 322 → 163 scalar equations, the fit's compile 3.3 → 2.3 s and its run 20 → 17 ms.
+    ``simplify=False`` is the plain element-by-element translation (folding element-wise primitives
+    only), kept for comparison.
     """
     rules = dict(rules or {})
     cache: dict = {}
@@ -250,7 +327,7 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None) -> Cal
         leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
 
         def scalar_program(*fl):
-            outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], rules)
+            outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], rules, _Builder(rules, simplify))
             return [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)]
 
         program = jax.make_jaxpr(scalar_program)(*flat)
