@@ -5,9 +5,94 @@ True)``), because identification needs double precision; set it yourself before 
 if you import jax first. Public names: :class:`LagrangianSystem`, :class:`PointForce`,
 :class:`Signal`, :func:`simulate`, :class:`Trajectory`, :func:`energy_balance`,
 :class:`EnergyBalance`, :mod:`jaxlag.models`.
+
+XLA: importing jaxlag also adds :data:`XLA_CPU_BACKEND_OPTIONS` to ``XLA_FLAGS`` (process-wide; the
+integrator loops run 1.4–3.6× faster with it), so import jaxlag before the first JAX computation;
+``JAXLAG_XLA_FLAGS=0`` opts out, :data:`XLA_CPU_OPTIONS_ACTIVE` tells whether it took effect.
 """
 
-import jax as _jax
+import os as _os
+
+#: XLA:CPU backend option that jaxlag adds to ``XLA_FLAGS`` at import (before JAX starts its backend).
+#: A while loop whose body touches fewer bytes than the threshold per iteration is compiled as one
+#: function ("small call") instead of the thunk runtime's one kernel launch per operation and
+#: iteration. Every integrator time loop is such a loop: dozens of tiny kernels per step were the
+#: cost. Loops holding a custom call (LAPACK) are never hoisted, whatever the threshold. Measured on
+#: 2 cores, in one process each: residual of 1000 RK4 steps 0.73 -> 0.20 ms, residual + Jacobian
+#: 1.40 -> 1.03 ms, one LM fit 16 -> 11 ms, GD 2.1 -> 0.73 s, Adam 1.5 -> 0.96 s, fit_batch B = 64
+#: 75 -> 93 fits/s. Set ``JAXLAG_XLA_FLAGS=0`` to leave ``XLA_FLAGS`` alone.
+XLA_CPU_BACKEND_OPTIONS = {"xla_cpu_small_while_loop_byte_threshold": "1000000000"}
+
+
+def _cpu_device_request() -> int:
+    """CPU devices requested through the environment (``XLA_FLAGS`` / ``JAX_NUM_CPU_DEVICES``)."""
+    import re
+
+    m = re.search(r"--xla_force_host_platform_device_count=(\d+)", _os.environ.get("XLA_FLAGS", ""))
+    n = int(m.group(1)) if m else 1
+    try:
+        n = max(n, int(_os.environ.get("JAX_NUM_CPU_DEVICES", "1")))
+    except ValueError:
+        pass
+    return n
+
+
+def _edit_backend_options(flags: str, add: dict[str, str] | None = None, drop=()) -> str:
+    """``XLA_FLAGS`` with entries added to / dropped from its ``--xla_backend_extra_options`` list."""
+    tokens = flags.split()
+    prefix = "--xla_backend_extra_options="
+    at = next((i for i, tok in enumerate(tokens) if tok.startswith(prefix)), None)
+    entries = [e for e in (tokens[at][len(prefix):].split(",") if at is not None else []) if e]
+    entries = [e for e in entries if e.split("=", 1)[0] not in drop]
+    entries += [f"{k}={v}" for k, v in (add or {}).items() if not any(e.split("=", 1)[0] == k for e in entries)]
+    if at is not None:
+        tokens.pop(at)
+    if entries:
+        tokens.insert(at if at is not None else len(tokens), prefix + ",".join(entries))
+    return " ".join(tokens)
+
+
+def _set_flags(flags: str) -> None:
+    if flags:
+        _os.environ["XLA_FLAGS"] = flags
+    else:
+        _os.environ.pop("XLA_FLAGS", None)
+
+
+def _add_xla_cpu_options() -> bool:
+    """Merge :data:`XLA_CPU_BACKEND_OPTIONS` into ``XLA_FLAGS``; ``True`` when they are in effect,
+    ``False`` when opted out, too late (the backend had started), or when several CPU devices are
+    requested: sharded fit_batch programs hang in XLA's runtime with hoisted loops (measured at
+    B >= 16 on 2 devices), so the options are then taken out of ``XLA_FLAGS`` (also when inherited
+    from a parent process) and multi-device runs keep the thunk loops."""
+    from jax._src import xla_bridge
+
+    flags = _os.environ.get("XLA_FLAGS", "")
+    if xla_bridge.backends_are_initialized():
+        return all(k in flags for k in XLA_CPU_BACKEND_OPTIONS) and _cpu_device_request() == 1
+    if _cpu_device_request() > 1:
+        _set_flags(_edit_backend_options(flags, drop=XLA_CPU_BACKEND_OPTIONS))
+        return False
+    if all(k in flags for k in XLA_CPU_BACKEND_OPTIONS):
+        return True
+    if _os.environ.get("JAXLAG_XLA_FLAGS", "1") == "0":
+        return False
+    _set_flags(_edit_backend_options(flags, add=XLA_CPU_BACKEND_OPTIONS))
+    return True
+
+
+def _remove_xla_cpu_options() -> None:
+    """Take :data:`XLA_CPU_BACKEND_OPTIONS` out of ``XLA_FLAGS`` (before the backend starts)."""
+    global XLA_CPU_OPTIONS_ACTIVE
+    _set_flags(_edit_backend_options(_os.environ.get("XLA_FLAGS", ""), drop=XLA_CPU_BACKEND_OPTIONS))
+    XLA_CPU_OPTIONS_ACTIVE = False
+
+
+#: Whether :data:`XLA_CPU_BACKEND_OPTIONS` apply in this process (``False`` when JAX had already
+#: started its backend when jaxlag was imported: import jaxlag before the first JAX computation).
+XLA_CPU_OPTIONS_ACTIVE = _add_xla_cpu_options()
+
+import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
@@ -40,6 +125,10 @@ def use_cpu_devices(n: int | None = None) -> int:
     B = 256 ran 1.8x faster on 2 devices than on 1 (one XLA CPU device runs a batched loop on one
     core). Call it right after the imports, before any JAX computation; returns the device count.
 
+    With ``n > 1`` it also takes :data:`XLA_CPU_BACKEND_OPTIONS` back out of ``XLA_FLAGS`` (XLA's
+    runtime hangs sharded programs with hoisted loops), so single-trajectory loops run at the slower
+    thunk speed in that process.
+
     It sets ``jax_num_cpu_devices``, a process-wide JAX setting, so it is opt-in. Once JAX's backend is
     initialised the count can no longer change: a different request then raises ``RuntimeError``.
     """
@@ -58,10 +147,12 @@ def use_cpu_devices(n: int | None = None) -> int:
                                f"jaxlag.use_cpu_devices({want}) right after the imports, before any JAX "
                                f"computation (or set XLA_FLAGS=--xla_force_host_platform_device_count={want})")
         return have
+    if want > 1:
+        _remove_xla_cpu_options()       # see _add_xla_cpu_options: hoisted loops hang sharded programs
     _jax.config.update("jax_num_cpu_devices", want)
     return want
 
 
 __all__ = ["LagrangianSystem", "PointForce", "Signal", "multisine", "simulate", "simulate_core", "Trajectory",
            "RESULTS", "SOLVERS", "energy_balance", "EnergyBalance", "models", "spd_solve", "enable_compilation_cache",
-           "use_cpu_devices", "__version__"]
+           "use_cpu_devices", "XLA_CPU_BACKEND_OPTIONS", "XLA_CPU_OPTIONS_ACTIVE", "__version__"]
