@@ -21,8 +21,11 @@ Contract
   variational equation of :mod:`jaxlag.sensitivity`, measured 3–4× faster per Jacobian for one
   experiment) or ``"autodiff"`` (``jacfwd`` through the ``lax.scan``). Same derivatives to round-off.
 
-The whole optimisation (and the uncertainty analysis) is one jit-compiled program per problem
-structure and data shapes: a second fit with new data of the same shapes does not recompile.
+The whole optimisation is one jit-compiled program per problem structure and data shapes: a second
+fit with new data of the same shapes does not recompile. The uncertainty analysis of its optimum
+(one QR and one SVD of the Jacobian) runs in NumPy on the host, which is cheaper than compiling it
+(``fit_batch`` keeps it in its vmapped program). ``timings``: ``compile_s`` (trace, lower and XLA
+compile of the first call of a structure; ~0 afterwards) and ``run_s`` (the program and the analysis).
 The result carries estimates, standard errors, 95 % confidence intervals, the correlation matrix,
 identifiability (see :mod:`identification.uncertainty`), per-channel fit quality, the history, and a
 status with an actionable message.
@@ -244,8 +247,9 @@ def _ms_to_ss(problem: Problem, z):
 
 
 def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
-           known_noise: bool, progress: bool, z0, data, fixed):
-    """Trace-level fit: optimisation, polish, analysis. Returns a dict of arrays."""
+           known_noise: bool, progress: bool, z0, data, fixed, analysis: bool = True):
+    """Trace-level fit: optimisation, polish, analysis. Returns a dict of arrays. ``analysis=False``
+    returns the final ``r`` and ``J`` instead of their analysis, for :func:`host_analysis`."""
     opt = _optimizer(method, options, problem.residual_size())
     out: dict[str, Any] = {}
     multiple = any(e.n_segments > 1 for e in problem.experiments)
@@ -275,8 +279,11 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
     else:
         r, J = residual_and_jacobian(fun, z)
     cost = 0.5 * jnp.sum(r * r)
-    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
-    an = analyse(problem.spec, z, r, J, cost, n_data, known_noise, rtol)
+    if analysis:
+        n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+        out["analysis"] = analyse(problem.spec, z, r, J, cost, n_data, known_noise, rtol)._asdict()
+    else:
+        out["r"], out["J"] = r, J       # analysed on the host (host_analysis)
     sims, x0s = [], []
     off_z, off_r = problem.spec.n_free, 0
     for e, d, size in zip(problem.experiments, data, problem.nuisance_sizes(), strict=True):
@@ -286,7 +293,7 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         sims.append(d["y"] - r[off_r:off_r + m].reshape(e.n_samples, -1) / d["w"][None, :])   # simulated observations
         off_r += m
     out.update(z=z, cost=cost, iterations=res.iterations, reason=res.reason, converged=res.converged,
-               history=res.history._asdict(), analysis=an._asdict(), sims=tuple(sims), x0s=tuple(x0s))
+               history=res.history._asdict(), sims=tuple(sims), x0s=tuple(x0s))
     return out
 
 
@@ -316,12 +323,18 @@ def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, p
                  known_noise: bool, progress: bool, batched: bool, chunk: int = 0):
     """The jitted program for one problem structure (cached: no retrace for new data).
 
+    A single fit's program ends at the optimum's ``r`` and ``J``; :func:`host_analysis` does the
+    uncertainty and identifiability analysis in NumPy (measured: 0.25 s less XLA compile, and the
+    SVD of one Jacobian takes well under a millisecond on the host). A batched program keeps the
+    analysis inside, vmapped.
+
     ``batched``: the fit over a leading batch axis, ``vmap``-ed in chunks of ``chunk`` elements run one
     after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``,
     which XLA partitions over the devices the inputs are sharded on).
     """
     def run(z0, data, fixed):
-        return _solve(problem, method, options, max_iter, polish, rtol, known_noise, progress, z0, data, fixed)
+        return _solve(problem, method, options, max_iter, polish, rtol, known_noise, progress, z0, data, fixed,
+                      analysis=batched)
 
     if not batched:
         return jax.jit(run)
@@ -356,6 +369,17 @@ def _quality(y, ysim, names):
         out[nm] = {"rms": float(np.sqrt(np.mean(e**2))),
                    "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / max(np.linalg.norm(dev), 1e-300)))}
     return out
+
+
+def host_analysis(problem: Problem, raw, known_noise: bool, rtol: float):
+    """``raw`` with the analysis of its final ``r``, ``J`` (:func:`identification.uncertainty.analyse`
+    in NumPy) in place of them."""
+    raw = dict(raw)
+    r, J = np.asarray(raw.pop("r")), np.asarray(raw.pop("J"))
+    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    raw["analysis"] = analyse(problem.spec, np.asarray(raw["z"]), r, J, np.asarray(raw["cost"]), n_data,
+                              known_noise, rtol, xp=np)._asdict()
+    return raw
 
 
 def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> FitResult:
@@ -445,6 +469,9 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
                         bool(progress), False)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
     raw, timings = run_compiled(prog, z0, arrays, fixed_j)
+    t0 = time.perf_counter()
+    raw = host_analysis(problem, raw, known_noise, float(identifiability_rtol))
+    timings["run_s"] += time.perf_counter() - t0       # the fit's run time includes its analysis
     settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
                 "segments": [e.n_segments for e in problem.experiments], "max_iter": max_iter,
                 "options": dict(opts), "estimate_initial_state": [not e.x0_known for e in problem.experiments],

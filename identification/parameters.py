@@ -55,33 +55,35 @@ class ParameterSpec:
         return np.asarray(z, dtype=float)
 
     def from_z(self, z):
-        """Physical values of the free parameters (a JAX function of ``z``)."""
+        """Physical values of the free parameters (a JAX function of ``z``; NumPy for a NumPy ``z``)."""
+        xp = np if isinstance(z, np.ndarray) else jnp
         out = {}
         for i, (name, tr, bd) in enumerate(zip(self.free, self.transforms, self.bounds, strict=True)):
             zi = z[..., i]
             if tr == "log":
-                out[name] = jnp.exp(zi)
+                out[name] = xp.exp(zi)
             elif tr == "bounded":
                 lo, hi = bd
-                out[name] = lo + (hi - lo) / (1 + jnp.exp(-zi))
+                out[name] = lo + (hi - lo) / (1 + xp.exp(-zi))
             else:
                 out[name] = zi
         return out
 
     def dp_dz(self, z):
-        """Diagonal of ``∂p/∂z``."""
+        """Diagonal of ``∂p/∂z`` (NumPy for a NumPy ``z``)."""
+        xp = np if isinstance(z, np.ndarray) else jnp
         cols = []
         for i, (tr, bd) in enumerate(zip(self.transforms, self.bounds, strict=True)):
             zi = z[..., i]
             if tr == "log":
-                cols.append(jnp.exp(zi))
+                cols.append(xp.exp(zi))
             elif tr == "bounded":
                 lo, hi = bd
-                s = 1 / (1 + jnp.exp(-zi))
+                s = 1 / (1 + xp.exp(-zi))
                 cols.append((hi - lo) * s * (1 - s))
             else:
-                cols.append(jnp.ones_like(zi))
-        return jnp.stack(cols, axis=-1)
+                cols.append(xp.ones_like(zi))
+        return xp.stack(cols, axis=-1)
 
     def params(self, z, fixed_values):
         """Full params dict: free from ``z`` plus the fixed values (arrays or floats)."""

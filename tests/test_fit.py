@@ -344,3 +344,31 @@ def test_multiple_shooting_recovers_truth_on_long_record(cart, long_record):
     np.testing.assert_allclose(res.initial_states[0]["q0"], MS_Q0, atol=1e-8)
     np.testing.assert_allclose(res.initial_states[0]["qd0"], MS_QD0, atol=1e-8)
     assert res.fit_quality["theta"]["rms"] < 1e-8
+
+
+def test_host_analysis_equals_the_jax_analysis(cart):
+    """fit() analyses its optimum in NumPy, fit_batch in JAX (vmapped): the same function with
+    ``xp=numpy`` / ``jax.numpy`` must agree, for a well-determined and a rank-deficient Jacobian
+    (one column the sum of two others: one undetermined direction, infinite standard errors)."""
+    from identification.parameters import make_spec
+    from identification.uncertainty import analyse
+
+    spec, _, _ = make_spec(cart, {"m1": 1.2, "m2": 0.4, "k": 18.0, "b": 0.25}, {"l": 0.8, "g": 9.81}, "auto", None)
+    rng = np.random.default_rng(3)
+    z = np.concatenate([spec.to_z({"m1": 1.2, "m2": 0.4, "k": 18.0, "b": 0.25}), rng.normal(size=4)])
+    r = 1e-3 * rng.normal(size=400)
+    J_full = rng.normal(size=(400, 8))
+    J_def = J_full.copy()
+    J_def[:, 3] = J_def[:, 1] + J_def[:, 2]
+    for J, identifiable in ((J_full, True), (J_def, False)):
+        a_np = analyse(spec, z, r, J, 0.5 * r @ r, 400, False, 1e-7, xp=np)
+        a_jx = analyse(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(0.5 * r @ r), 400, False,
+                       1e-7)
+        assert bool(a_np.identifiable) == bool(a_jx.identifiable) == identifiable
+        S = np.asarray(a_jx.singular_values)
+        np.testing.assert_allclose(a_np.singular_values, S, rtol=1e-10, atol=1e-12 * S[0])   # zero ones: roundoff
+        np.testing.assert_array_equal(np.isinf(a_np.se_z), np.isinf(np.asarray(a_jx.se_z)))
+        fin = np.isfinite(a_np.se_z)
+        np.testing.assert_allclose(a_np.se_z[fin], np.asarray(a_jx.se_z)[fin], rtol=1e-10)
+        np.testing.assert_allclose(a_np.cov_z, a_jx.cov_z, rtol=1e-9, atol=1e-14)
+    assert not np.all(np.isfinite(a_np.se_z))
