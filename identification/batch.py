@@ -162,7 +162,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     z = raw["z"]
     se_z = raw["analysis"]["se_z"]
     dpdz = np.asarray(spec.dp_dz(z[:, :spec.n_free]))
-    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    n_data = problem.n_data
     q = _t975(n_data - z.shape[1])
     pv = {k: np.asarray(v) for k, v in spec.from_z(z[:, :spec.n_free]).items()}
     stderr = {k: dpdz[:, i] * se_z[:, i] for i, k in enumerate(spec.free)}

@@ -280,8 +280,7 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         r, J = residual_and_jacobian(fun, z)
     cost = 0.5 * jnp.sum(r * r)
     if analysis:
-        n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
-        out["analysis"] = analyse(problem.spec, z, r, J, cost, n_data, known_noise, rtol)._asdict()
+        out["analysis"] = analyse(problem.spec, z, r, J, cost, problem.n_data, known_noise, rtol)._asdict()
     else:
         out["r"], out["J"] = r, J       # analysed on the host (host_analysis)
     sims, x0s = [], []
@@ -376,8 +375,7 @@ def host_analysis(problem: Problem, raw, known_noise: bool, rtol: float):
     in NumPy) in place of them."""
     raw = dict(raw)
     r, J = np.asarray(raw.pop("r")), np.asarray(raw.pop("J"))
-    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
-    raw["analysis"] = analyse(problem.spec, np.asarray(raw["z"]), r, J, np.asarray(raw["cost"]), n_data,
+    raw["analysis"] = analyse(problem.spec, np.asarray(raw["z"]), r, J, np.asarray(raw["cost"]), problem.n_data,
                               known_noise, rtol, xp=np)._asdict()
     return raw
 
@@ -386,7 +384,7 @@ def package(problem: Problem, raw, fixed_v, experiments, settings, timings) -> F
     spec = problem.spec
     z = np.asarray(raw["z"])
     an = {k: np.asarray(v) for k, v in raw["analysis"].items()}
-    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    n_data = problem.n_data
     q = _t975(n_data - z.shape[0])
     pv = {k: float(v) for k, v in spec.from_z(z[:spec.n_free]).items()}
     dpdz = np.asarray(spec.dp_dz(z[:spec.n_free]))

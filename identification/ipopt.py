@@ -529,7 +529,7 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     r = np.asarray(outs[0]).ravel()
     J = np.asarray(ca.densify(outs[1]))
     cost = 0.5 * float(r @ r)
-    n_data = sum(e.n_samples * len(e.obs_index) for e in problem.experiments)
+    n_data = problem.n_data
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
     an = _analyse_jit(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(cost), n_data, known_noise,
                       float(identifiability_rtol))

@@ -73,6 +73,11 @@ class Problem:
     def n_z(self) -> int:
         return self.spec.n_free + sum(self.nuisance_sizes())
 
+    @property
+    def n_data(self) -> int:
+        """Number of observed data values (samples × observed channels, over the experiments)."""
+        return sum(e.n_samples * len(e.obs_index) for e in self.experiments)
+
     def residual_size(self) -> int:
         """Length of the residual vector (static)."""
         m = 0

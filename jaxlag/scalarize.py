@@ -44,6 +44,7 @@ True
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 
 import jax
@@ -170,12 +171,11 @@ def _fold(name, xs, params, dtype):
     return _NOFOLD
 
 
+@functools.cache
 def _binary_prims():
+    """``add``/``mul`` primitives with the parameters ``jax.lax`` binds them with (traced once, on first use)."""
     eqns = jax.make_jaxpr(lambda x, y: (x + y, x * y))(1.0, 2.0).eqns
     return {e.primitive.name: (e.primitive, dict(e.params)) for e in eqns}
-
-
-_BINARY_PRIMS = _binary_prims()
 
 
 class _Builder:
@@ -190,12 +190,11 @@ class _Builder:
 
     def __init__(self, rules, simplify: bool = True):
         self.rules = rules
-        self.simplify = simplify
-        self.memo: dict | None = {} if simplify else None
+        self.memo: dict | None = {} if simplify else None      # None: no sharing, plain contractions
 
     def contractions(self):
         """``add``/``mul`` for :func:`jaxlag.objarray.structural` (plain operators without ``simplify``)."""
-        return {"add": self.binary("add"), "mul": self.binary("mul")} if self.simplify else {}
+        return {"add": self.binary("add"), "mul": self.binary("mul")} if self.memo is not None else {}
 
     @staticmethod
     def _key(x):
@@ -233,7 +232,7 @@ class _Builder:
     def binary(self, name):
         """The folded, shared binary ``name`` (``add``/``mul``) for the structural contractions
         (``dot_general``, reductions), bound with the parameters ``jax.lax`` itself uses."""
-        prim, params = _BINARY_PRIMS[name]
+        prim, params = _binary_prims()[name]
 
         def f(x, y):
             dts = [np.asarray(v).dtype if _is_const(v) else v.dtype for v in (x, y)]
@@ -242,8 +241,7 @@ class _Builder:
         return f
 
 
-def _eval(jaxpr, consts, args, rules, builder=None):
-    builder = _Builder(rules) if builder is None else builder
+def _eval(jaxpr, consts, args, builder: _Builder):
     env: dict = {}
 
     def read(v):
@@ -272,7 +270,7 @@ def _eval(jaxpr, consts, args, rules, builder=None):
             outs = [res]
         elif name in _CALLS and find_subjaxpr(eqn.params) is not None:
             sub, sub_consts = find_subjaxpr(eqn.params)
-            outs = _eval(sub, sub_consts, ins, rules, builder)
+            outs = _eval(sub, sub_consts, ins, builder)
         else:
             outs = structural(name, ins, eqn.params, out_avals, fmax=jnp.maximum, fmin=jnp.minimum,
                               **builder.contractions())
@@ -327,7 +325,7 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
         leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
 
         def scalar_program(*fl):
-            outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], rules, _Builder(rules, simplify))
+            outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], _Builder(rules, simplify))
             return [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)]
 
         program = jax.make_jaxpr(scalar_program)(*flat)
