@@ -7,32 +7,45 @@ Contract
 * ``batch`` — a list of equal-shape :class:`~identification.Experiment` objects;
 * ``guess`` — a dict of scalars (shared start) or of arrays of shape ``(B,)`` (one start per element);
 * the same options as :func:`identification.fit` (single experiment per element);
-* ``chunk`` (default 8) — on one device, elements are fitted ``chunk`` at a time under ``vmap``, the
-  chunks one after another (``lax.map``); ``0`` vmaps the whole batch at once. Measured on 2 cores
-  (B = 128, 1000 samples, 8 unknowns): 61–63 fits/s for chunks of 4–16 against 24 fits/s for one vmap
-  of the batch — a lock-step batch runs until its slowest element converges, and its per-step working
-  set (tangent trajectories, stage Jacobians: tens of MB) leaves the cache;
-* ``sensitivity`` — default ``"variational"`` for chunks, ``"autodiff"`` for one vmap of the whole
-  batch (measured faster in each case; see :func:`jaxlag.simulate_core`).
+* ``chunk`` (default 8) — elements are fitted ``chunk`` at a time under ``vmap``, the chunks one
+  after another (``lax.map``); ``0`` vmaps each part of the batch at once. A lock-step batch runs until
+  its slowest element converges, and its per-step working set (tangent trajectories, stage Jacobians:
+  tens of MB) leaves the cache: measured on 2 cores (B = 128, 1000 samples, 8 unknowns, one thread),
+  102–112 fits/s for chunks of 4–8, 87 for 16, 60 for 32;
+* ``workers`` (default: the usable cores) — on one device the batch is cut into that many equal parts
+  (at most one per chunk), fitted concurrently by the same compiled program from a pool of threads
+  (XLA:CPU runs one program on one core). Measured, B = 1024 on 2 cores: 233–258 fits/s against
+  ~146 with one thread;
+* ``sensitivity`` — default ``"variational"`` for chunks, ``"autodiff"`` for one vmap of a large part
+  (measured faster in each case; see :func:`jaxlag.simulate_core`).
 
 Each element runs the same program as :func:`fit` (``jax.vmap`` of it), so ``fit_batch`` equals a
 loop of ``fit``. Elements are independent: a non-finite simulation in one element is rejected by its
 own optimizer and never touches the others; ``converged`` and ``status`` are per element.
 
+No LAPACK: the batched program's LM solves use :func:`jaxlag.linalg.cholesky_solve` (option
+``linear_solver="jnp"``) and it reduces each element's Jacobian to a ``(p, p)`` factor
+(:func:`identification.uncertainty.reduce_jacobian`), analysed for the whole batch in NumPy on the
+host. A vmapped LAPACK kernel splits its batch over XLA's intra-op thread pool and blocks a pool
+thread until the pieces finish, so two programs running at once — two threads, or a batch sharded over
+two CPU devices — waited on each other for ever (seen in a debugger: both pool threads in
+``ParallelBatchMap`` of ``lapack_dgeqrf_ffi``). That was the hang that kept earlier versions from
+chunking over devices and from the XLA loop option there.
+
 Devices: when ``jax.device_count() > 1`` the batch axis is sharded across the devices with a
 ``NamedSharding`` over a 1-D mesh (padded to a multiple of the device count with copies of element
-0, dropped afterwards), as one vmap of the whole batch: chunking over several XLA:CPU devices
-(``lax.map`` over chunks split across devices, ``shard_map`` of ``lax.map``, or even two independent
-single-device chunked programs dispatched to the two devices at once) hung at B ≥ 32–256 in tests —
-two programs with while loops running concurrently on XLA:CPU devices — so it is not used there.
-On several hosts, call ``jax.distributed.initialize()`` in every process first; the same code then
-shards over all global devices (each process should pass the full batch or use
+0, dropped afterwards), and each device fits its shard in chunks (``shard_map`` of the chunked map,
+no communication). On several hosts, call ``jax.distributed.initialize()`` in every process first;
+the same code then shards over all global devices (each process should pass the full batch or use
 ``jax.make_array_from_process_local_data``).
 """
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,8 +55,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .experiment import Experiment
-from .fit import DEFAULT_MAX_ITER, _check_method, _intervals, _t975, compiled_fit, prepare, run_compiled
+from .fit import DEFAULT_MAX_ITER, _check_method, _intervals, _t975, compile_cached, compiled_fit, prepare
 from .optimizers import REASONS
+from .uncertainty import analyse
 
 __all__ = ["fit_batch", "BatchFitResult"]
 
@@ -91,6 +105,13 @@ class BatchFitResult:
         return "\n".join(lines)
 
 
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _mesh_put(tree, n_dev):
     mesh = Mesh(np.array(jax.devices()), ("batch",))
     sh = NamedSharding(mesh, PartitionSpec("batch"))
@@ -103,20 +124,30 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
               estimate_initial_state: bool | None = None, max_iter: int | None = None,
               options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
               identifiability_rtol: float = 1e-7, shard: bool | None = None,
-              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 8) -> BatchFitResult:
-    """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring."""
+              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 8,
+              workers: int | None = None) -> BatchFitResult:
+    """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring.
+
+    >>> import identification as idf, jaxlag
+    >>> cart = jaxlag.models.cart_pendulum()
+    >>> data = [idf.synthetic_experiment(cart, cart.defaults, duration=2.0, rate=50.0, noise=1e-3, seed=s)
+    ...         for s in range(4)]
+    >>> res = idf.fit_batch(cart, data, guess={"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21},
+    ...                     fixed={"l": 0.8, "g": 9.81})
+    >>> res.params["m1"].shape, bool(res.converged.all())
+    ((4,), True)
+    """
     _check_method(method)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
         raise TypeError("fit_batch takes a non-empty list of identification.Experiment objects of equal shape")
     B = len(batch)
     if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 0:
         raise ValueError(f"chunk must be a non-negative integer (0: one vmap over the whole batch), got {chunk!r}")
+    if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
+        raise ValueError(f"workers must be a positive integer (threads on one device), got {workers!r}")
     n_dev = jax.device_count()
     use_shard = (n_dev > 1) if shard is None else bool(shard)
     nd = n_dev if use_shard else 1
-    # Over several devices the whole batch is one sharded vmap: chunking it (lax.map over chunks split
-    # over the devices, or shard_map of lax.map over local shards) deadlocked XLA:CPU at B >= 32-256.
-    chunk = int(chunk) if nd == 1 else 0
     # measured: chunks of a few elements run fastest with the variational sensitivities, one vmap of a
     # large batch with the differentiated scan (B = 256: 35 vs 28 fits/s)
     sensitivity = sensitivity or ("variational" if chunk else "autodiff")
@@ -142,25 +173,46 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     problem = probs[0]
     # stack on the host: jnp.stack of B device arrays compiles a B-operand concatenation (measured
     # 3.2 s of XLA compile for B = 1000)
-    z0 = jnp.asarray(np.stack(z0s))
-    data = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *datas)
+    z0 = np.stack(z0s)
+    data = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *datas)
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in batch)
-    opts = tuple(sorted((options or {}).items()))
+    options = dict(options or {})
+    if method == "lm":
+        # no LAPACK call in a batched program: vmapped LAPACK kernels deadlock concurrent programs
+        options.setdefault("linear_solver", "jnp")
+    opts = tuple(sorted(options.items()))
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
-                        False, True, chunk)
-    pad = (-B) % nd
+    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), False, True, int(chunk), nd)
+    # one part per device (sharded) or per worker thread on one device, all of one shape (padded with
+    # copies of element 0, dropped afterwards), so that one compiled program serves every part
+    n_parts = 1 if use_shard else max(1, min(int(workers or _usable_cores()), -(-B // max(int(chunk), 1))))
+    size = -(-B // (nd * n_parts)) * nd
+    pad = size * n_parts - B
     if pad:
-        z0 = jnp.concatenate([z0, jnp.repeat(z0[:1], pad, axis=0)])
-        data = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), data)
+        z0 = np.concatenate([z0, np.repeat(z0[:1], pad, axis=0)])
+        data = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:1], pad, axis=0)]), data)
+    parts = [jax.tree_util.tree_map(lambda a, i=i: jnp.asarray(a[i * size:(i + 1) * size]), (z0, data))
+             for i in range(n_parts)]
     if use_shard:
-        z0, data = _mesh_put((z0, data), n_dev)
-    raw, timings = run_compiled(prog, z0, data, fixed_j)
-    raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
+        parts = [_mesh_put(parts[0], n_dev)]
+    compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
+    t0 = time.perf_counter()
+    if n_parts == 1:
+        outs = [jax.block_until_ready(compiled(*parts[0], fixed_j))]
+    else:
+        with ThreadPoolExecutor(n_parts) as pool:
+            outs = list(pool.map(lambda a: jax.block_until_ready(compiled(*a, fixed_j)), parts))
+    raw = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+    timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    raw = jax.tree_util.tree_map(lambda a: a[:B], raw)
     spec = problem.spec
     z = raw["z"]
-    se_z = raw["analysis"]["se_z"]
+    analysis = analyse(spec, z, None, raw["R"], raw["cost"], problem.n_data, known_noise,
+                       float(identifiability_rtol), xp=np, n_z=z.shape[1])
+    timings["run_s"] += time.perf_counter() - t0       # the run time includes the batch's analysis
+    se_z = analysis.se_z
     dpdz = np.asarray(spec.dp_dz(z[:, :spec.n_free]))
     n_data = problem.n_data
     q = _t975(n_data - z.shape[1])
@@ -169,8 +221,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     ci = {k: np.stack([lo, hi], axis=1) for k, (lo, hi) in _intervals(spec, z, se_z, q).items()}
     settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
                 "max_iter": max_iter, "options": dict(opts), "devices": n_dev if use_shard else 1,
-                "sensitivity": sensitivity, "chunk": int(chunk)}
+                "sensitivity": sensitivity, "chunk": int(chunk), "workers": n_parts}
     return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
                           converged=raw["converged"].astype(bool), status=raw["reason"],
-                          identifiable=raw["analysis"]["identifiable"].astype(bool), free=spec.free,
+                          identifiable=np.asarray(analysis.identifiable, dtype=bool), free=spec.free,
                           settings=settings, timings=timings)

@@ -53,12 +53,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from .experiment import Experiment
 from .optimizers import REASONS, LMState, adam, gradient_descent, levenberg_marquardt, minimize, residual_and_jacobian
 from .parameters import ParameterSpec, make_spec
 from .residuals import ExperimentLayout, Problem, initial_state_guess, make_residual, segment_layout
-from .uncertainty import analyse
+from .uncertainty import analyse, reduce_jacobian
 
 __all__ = ["fit", "FitResult", "METHODS", "prepare"]
 
@@ -246,10 +247,11 @@ def _ms_to_ss(problem: Problem, z):
     return jnp.concatenate(parts)
 
 
-def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
-           known_noise: bool, progress: bool, z0, data, fixed, analysis: bool = True):
-    """Trace-level fit: optimisation, polish, analysis. Returns a dict of arrays. ``analysis=False``
-    returns the final ``r`` and ``J`` instead of their analysis, for :func:`host_analysis`."""
+def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, progress: bool,
+           z0, data, fixed, batched: bool = False):
+    """Trace-level fit: optimisation and polish. Returns a dict of arrays, with the final ``r`` and
+    ``J`` for :func:`host_analysis` or, ``batched``, only the reduced factor of
+    :func:`~identification.uncertainty.reduce_jacobian` (analysed over the batch on the host)."""
     opt = _optimizer(method, options, problem.residual_size())
     out: dict[str, Any] = {}
     multiple = any(e.n_segments > 1 for e in problem.experiments)
@@ -268,7 +270,8 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
         fun = make_residual(ss, data, fixed)
         z_ss = _ms_to_ss(problem, res.z)
         if polish:
-            res = minimize(levenberg_marquardt(residual_shape=(ss.residual_size(),)), fun, z_ss,
+            lin = dict(options).get("linear_solver", "lapack") if method == "lm" else "lapack"
+            res = minimize(levenberg_marquardt(residual_shape=(ss.residual_size(),), linear_solver=lin), fun, z_ss,
                            max_iter=DEFAULT_MAX_ITER["lm"], cost_floor=floor)
         else:
             res = res._replace(z=z_ss)
@@ -279,8 +282,8 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
     else:
         r, J = residual_and_jacobian(fun, z)
     cost = 0.5 * jnp.sum(r * r)
-    if analysis:
-        out["analysis"] = analyse(problem.spec, z, r, J, cost, problem.n_data, known_noise, rtol)._asdict()
+    if batched:
+        out["R"] = reduce_jacobian(J, problem.spec.n_free)
     else:
         out["r"], out["J"] = r, J       # analysed on the host (host_analysis)
     sims, x0s = [], []
@@ -318,22 +321,22 @@ def _with_progress(fun):
 
 
 @lru_cache(maxsize=64)
-def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, rtol: float,
-                 known_noise: bool, progress: bool, batched: bool, chunk: int = 0):
+def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, progress: bool,
+                 batched: bool, chunk: int = 0, devices: int = 1):
     """The jitted program for one problem structure (cached: no retrace for new data).
 
     A single fit's program ends at the optimum's ``r`` and ``J``; :func:`host_analysis` does the
     uncertainty and identifiability analysis in NumPy (measured: 0.25 s less XLA compile, and the
-    SVD of one Jacobian takes well under a millisecond on the host). A batched program keeps the
-    analysis inside, vmapped.
+    SVD of one Jacobian takes well under a millisecond on the host). A batched program ends at each
+    element's reduced ``(p, p)`` factor (:func:`~identification.uncertainty.reduce_jacobian`, no LAPACK
+    call), analysed over the whole batch on the host.
 
     ``batched``: the fit over a leading batch axis, ``vmap``-ed in chunks of ``chunk`` elements run one
-    after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``,
-    which XLA partitions over the devices the inputs are sharded on).
+    after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``);
+    ``devices > 1``: the same on every device's shard of the batch (``shard_map``).
     """
     def run(z0, data, fixed):
-        return _solve(problem, method, options, max_iter, polish, rtol, known_noise, progress, z0, data, fixed,
-                      analysis=batched)
+        return _solve(problem, method, options, max_iter, polish, progress, z0, data, fixed, batched=batched)
 
     if not batched:
         return jax.jit(run)
@@ -343,6 +346,13 @@ def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, p
             return jax.vmap(run, in_axes=(0, 0, None))(z0, data, fixed)
         return jax.lax.map(lambda zd: run(zd[0], zd[1], fixed), (z0, data), batch_size=chunk)
 
+    if devices > 1:
+        # each device fits its own shard, chunk after chunk, with no communication (the scalarized
+        # programs bind primitives without varying-axis annotations, hence check_vma=False)
+        mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+        return jax.jit(jax.shard_map(batch_run, mesh=mesh, in_specs=(PartitionSpec("batch"), PartitionSpec("batch"),
+                                                                     PartitionSpec()),
+                                     out_specs=PartitionSpec("batch"), check_vma=False))
     return jax.jit(batch_run)
 
 
@@ -463,8 +473,7 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
     max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
     known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
     opts = tuple(sorted((options or {}).items()))
-    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), float(identifiability_rtol), known_noise,
-                        bool(progress), False)
+    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), bool(progress), False)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
     raw, timings = run_compiled(prog, z0, arrays, fixed_j)
     t0 = time.perf_counter()
@@ -491,6 +500,14 @@ COMPILER_OPTIONS: dict[str, Any] = {"xla_disable_hlo_passes": "while-loop-invari
 
 def run_compiled(prog, *args):
     """Compile ``prog`` once per argument shapes/shardings (cached), run it; return (outputs, timings)."""
+    compiled, compile_s = compile_cached(prog, *args)
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, {"compile_s": compile_s, "run_s": time.perf_counter() - t1}
+
+
+def compile_cached(prog, *args):
+    """``(compiled, seconds spent compiling)`` for ``prog`` at these argument shapes/shardings (cached)."""
     leaves = jax.tree_util.tree_leaves(args)
     options = dict(COMPILER_OPTIONS)
     key = (prog, jax.tree_util.tree_structure(args),
@@ -505,7 +522,4 @@ def run_compiled(prog, *args):
             _COMPILED.popitem(last=False)
     else:
         _COMPILED.move_to_end(key)
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
-    return out, {"compile_s": t1 - t0, "run_s": t2 - t1}
+    return compiled, time.perf_counter() - t0

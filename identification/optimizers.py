@@ -55,7 +55,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from jaxlag.linalg import spd_solve
+from jaxlag.linalg import cholesky_solve, spd_solve
 
 __all__ = ["Optimizer", "StepInfo", "LMState", "GDState", "AdamState", "levenberg_marquardt",
            "gradient_descent", "adam", "minimize", "MinimizeResult", "REASONS", "residual_and_jacobian"]
@@ -107,12 +107,16 @@ def _finite(x):
 
 
 # ---------------------------------------------------------------------- Levenberg–Marquardt
-def _normal_solve(M, b):
-    """Solve the damped normal equations (SPD): closed form up to 4 unknowns, else LAPACK Cholesky.
+def _normal_solve(M, b, linear_solver: str = "lapack"):
+    """Solve the damped normal equations (SPD): closed form up to 4 unknowns, else a Cholesky
+    factorisation — LAPACK's (``"lapack"``) or :func:`jaxlag.linalg.cholesky_solve` (``"jnp"``, no
+    custom call: what ``fit_batch`` uses, since vmapped LAPACK calls deadlock concurrent programs).
     The unrolled scalar Cholesky of :func:`jaxlag.linalg.spd_solve` pays off inside an integrator, not
     here: for 8 unknowns it doubled the compile time of the whole LM loop (measured 1.3 against 0.6 s)."""
     if M.shape[-1] <= 4:
         return spd_solve(M, b)
+    if linear_solver == "jnp":
+        return cholesky_solve(M, b)
     return jsl.cho_solve(jsl.cho_factor(M, lower=True), b)
 
 
@@ -136,7 +140,7 @@ class LMState(NamedTuple):
 def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-12,
                         xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
                         stationary: float = 1e-4, final_step: float = 1e-6,
-                        residual_shape: tuple[int, ...] | None = None) -> Optimizer:
+                        residual_shape: tuple[int, ...] | None = None, linear_solver: str = "lapack") -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
 
     Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
@@ -148,7 +152,12 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
     after it, ``c/(1 − c)·‖δ‖``, below ``xtol`` (relative). The fit then ends (reason 3); the returned
     ``r`` and ``J`` are those of the last evaluated point, one step ``δ`` before. This saves the
     evaluation that would only confirm the step. ``0`` turns the shortcut off.
+
+    ``linear_solver``: ``"lapack"`` (Cholesky by LAPACK) or ``"jnp"`` (the same factorisation in
+    ``jax.numpy`` vector operations, no custom call; see :func:`jaxlag.linalg.cholesky_solve`).
     """
+    if linear_solver not in ("lapack", "jnp"):
+        raise ValueError(f"linear_solver must be 'lapack' or 'jnp', got {linear_solver!r}")
 
     def init(fun, z0):
         r = jax.ShapeDtypeStruct(residual_shape, z0.dtype) if residual_shape else jax.eval_shape(fun, z0)
@@ -199,7 +208,7 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         reason = jnp.where((reason == 0) & (lam > max_damping), 7, reason).astype(jnp.int32)
         # propose the next trial point from the accepted one
         scale = jnp.maximum(s.scale, jnp.diagonal(A))
-        delta = -_normal_solve(A + lam * jnp.diag(scale), g)
+        delta = -_normal_solve(A + lam * jnp.diag(scale), g, linear_solver)
         pred = -(g @ delta) - 0.5 * delta @ (A @ delta)
         # the next step would be below xtol and predicts a negligible decrease at a near-stationary
         # accepted point: stop without spending an evaluation on it (saves the confirmation step)

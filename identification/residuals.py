@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxlag
-from jaxlag.simulate import simulate_core
+from jaxlag.simulate import simulate_core, stage_inputs
 
 from .parameters import ParameterSpec
 
@@ -101,13 +101,22 @@ def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
     return L, n_segments * L + 1
 
 
-def state_trajectory(problem: Problem, params, x0, d):
-    """Full state trajectory ``(N, 2n)`` of one experiment from ``x0`` (single shooting)."""
+def _stage_table(problem: Problem, ts, us):
+    """The solver's stage inputs for one record (fixed-step solvers; ``None`` otherwise): they depend
+    only on the data, so :func:`make_residual` forms them once, outside the optimizer's iterations."""
+    if problem.solver not in ("rk4", "midpoint"):
+        return None
+    return stage_inputs(problem.system, ts, jaxlag.Signal(ts, us, kind=problem.input_kind), problem.substeps)
+
+
+def state_trajectory(problem: Problem, params, x0, d, U=None):
+    """Full state trajectory ``(N, 2n)`` of one experiment from ``x0`` (single shooting); ``U`` its
+    stage inputs (:func:`_stage_table`), formed here when not given."""
     n = problem.system.n
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
     tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
                        substeps=problem.substeps, fast_math=problem.fast_math,
-                       sensitivity=problem.sensitivity)
+                       sensitivity=problem.sensitivity, stage_inputs=U)
     return jnp.concatenate([tr.q, tr.qd], axis=1)
 
 
@@ -118,27 +127,36 @@ def _pad(a, total):
     return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)], axis=0)
 
 
-def _segments(problem: Problem, e: ExperimentLayout, d, params, starts):
-    """Simulate all segments in parallel; returns states ``(S, L+1, 2n)`` and the padded data."""
+def _segment_data(e: ExperimentLayout, d):
+    """Sample times and inputs of every shooting segment, ``(S, L+1)`` and ``(S, L+1, m)``, and the
+    sample index of each ``(S, L+1)`` (the last segment padded past the record's end)."""
     S, L = e.n_segments, e.segment_length
     total = S * L + 1
     N = e.n_samples
     t = d["t"]
     dt_last = t[-1] - t[-2]
     t_pad = jnp.concatenate([t, t[-1] + dt_last * jnp.arange(1, total - N + 1, dtype=t.dtype)])
-    u_pad = _pad(d["u"], total)
     idx = np.arange(S)[:, None] * L + np.arange(L + 1)[None, :]
-    n = problem.system.n
+    return t_pad[idx], _pad(d["u"], total)[idx], idx
 
-    def one(x0, ts, us):
-        sig = jaxlag.Signal(ts, us, kind=problem.input_kind)
-        tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts, sig, solver=problem.solver,
+
+def _segments(problem: Problem, e: ExperimentLayout, d, params, starts, U=None):
+    """Simulate all segments in parallel; returns states ``(S, L+1, 2n)`` and the sample indices.
+    ``U``: the segments' stage inputs ``(S, …)``, formed here when not given."""
+    ts, us, idx = _segment_data(e, d)
+    n = problem.system.n
+    if U is None:
+        U = jax.vmap(lambda a, b: _stage_table(problem, a, b))(ts, us)
+
+    def one(x0, ts_, us_, U_):
+        sig = jaxlag.Signal(ts_, us_, kind=problem.input_kind)
+        tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts_, sig, solver=problem.solver,
                            substeps=problem.substeps, fast_math=problem.fast_math,
-                       sensitivity=problem.sensitivity)
+                           sensitivity=problem.sensitivity, stage_inputs=U_)
         return jnp.concatenate([tr.q, tr.qd], axis=1)
 
-    X = jax.vmap(one)(starts, t_pad[idx], u_pad[idx])
-    return X, idx, t_pad
+    X = jax.vmap(one)(starts, ts, us, U)
+    return X, idx
 
 
 def make_residual(problem: Problem, data, fixed):
@@ -146,24 +164,33 @@ def make_residual(problem: Problem, data, fixed):
     p = problem.spec.n_free
     sizes = problem.nuisance_sizes()
     ns = problem.n_state
+    # stage inputs depend on the data only: formed here, once, not in every evaluation of fun
+    tables = []
+    for e, d in zip(problem.experiments, data, strict=True):
+        if e.n_segments == 1:
+            tables.append(_stage_table(problem, d["t"], d["u"]))
+        else:
+            ts, us, _ = _segment_data(e, d)
+            tables.append(None if problem.solver not in ("rk4", "midpoint")
+                          else jax.vmap(lambda a, b: _stage_table(problem, a, b))(ts, us))
 
     def fun(z):
         params = problem.spec.params(z[:p], fixed)
         out = []
         off = p
-        for e, d, size in zip(problem.experiments, data, sizes, strict=True):
+        for e, d, size, U in zip(problem.experiments, data, sizes, tables, strict=True):
             nz = z[off:off + size]
             off += size
             obs = np.asarray(e.obs_index)
             if e.n_segments == 1:
                 x0 = d["x0"] if e.x0_known else nz
-                X = state_trajectory(problem, params, x0, d)
+                X = state_trajectory(problem, params, x0, d, U)
                 out.append(((d["y"] - X[:, obs]) * d["w"][None, :]).ravel())
                 continue
             starts = nz.reshape(-1, ns)
             if e.x0_known:
                 starts = jnp.concatenate([d["x0"][None], starts], axis=0)
-            X, idx, _ = _segments(problem, e, d, params, starts)
+            X, idx = _segments(problem, e, d, params, starts, U)
             S, L = e.n_segments, e.segment_length
             N = e.n_samples
             y_pad = _pad(d["y"], S * L + 1)

@@ -2,10 +2,12 @@
 
 Contract
 --------
-:func:`analyse` is a pure JAX function (vmappable, so ``fit_batch`` gets per-element uncertainty)
-of the solution ``z``, the residual ``r`` and the Jacobian ``J = ∂r/∂z``; with ``xp=numpy`` the same
-code runs on the host (``fit`` does that: a NumPy SVD of one Jacobian costs well under a millisecond,
-while compiling it into the fit program cost 0.25 s):
+:func:`analyse` is a pure JAX function (vmappable) of the solution ``z``, the residual ``r`` and the
+Jacobian ``J = ∂r/∂z``; with ``xp=numpy`` the same code runs on the host, for one fit or a whole
+batch (leading axes). ``fit`` analyses its optimum there (a NumPy SVD of one Jacobian costs well
+under a millisecond, while compiling it into the fit program cost 0.25 s); ``fit_batch`` reduces
+each element's Jacobian in its program to the ``(p, p)`` factor of :func:`reduce_jacobian` (pure
+``jax.numpy``, no LAPACK call) and analyses all factors at once on the host:
 
 * Nuisance columns (initial states) are projected out: ``J⊥ = (I - P_n) J_p`` with ``P_n`` the
   orthogonal projector on the nuisance columns (QR), so ``J⊥ᵀJ⊥`` is the Schur complement and its
@@ -29,7 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Analysis", "analyse"]
+from jaxlag.linalg import qr_r
+
+__all__ = ["Analysis", "analyse", "reduce_jacobian"]
 
 
 class Analysis(NamedTuple):
@@ -41,34 +45,57 @@ class Analysis(NamedTuple):
     sigma2: jax.Array
 
 
-def analyse(spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float, xp=jnp) -> Analysis:
+def reduce_jacobian(J, p: int):
+    """The ``(p, p)`` factor ``R⊥`` with ``R⊥ᵀR⊥ = J⊥ᵀJ⊥``: the parameter block of the R factor of the
+    QR decomposition of ``[J_n | J_p]`` (nuisance columns first). ``analyse(..., R⊥, n_z=J.shape[1])``
+    equals ``analyse(..., J)``: ``J⊥ = Q₂R⊥`` with orthonormal ``Q₂``, so the projection, singular values
+    and right-singular vectors are those of ``R⊥``. Pure ``jax.numpy`` with no LAPACK call
+    (:func:`jaxlag.linalg.qr_r`), so ``fit_batch`` reduces each element's ``(m, n_z)`` Jacobian in its
+    program and analyses ``(B, p, p)`` factors on the host."""
+    R = qr_r(jnp.concatenate([J[:, p:], J[:, :p]], axis=1))
+    return R[R.shape[0] - p:, R.shape[1] - p:]
+
+
+def analyse(spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float, xp=jnp,
+            n_z: int | None = None) -> Analysis:
+    """The analysis of one fit, or of a batch with ``xp=numpy``: leading axes of ``z``, ``J``, ``cost``
+    are batch axes. ``J`` is the Jacobian ``(m, n_z)`` or the reduced ``(p, p)`` factor of
+    :func:`reduce_jacobian` with ``n_z`` (the number of unknowns, for the degrees of freedom)."""
     p = spec.n_free
+    n_z = J.shape[-1] if n_z is None else int(n_z)
+    bad = None
     if xp is np:
-        z, r, J, cost = (np.asarray(a, dtype=float) for a in (z, r, J, cost))
-        if not (np.all(np.isfinite(J)) and np.all(np.isfinite(z))):
-            # a failed fit (non-finite start): what LAPACK under JAX returns, where NumPy would raise
-            nan = np.full(p, np.nan)
-            return Analysis(nan, np.full((p, p), np.nan), nan, np.full((p, p), np.nan), np.asarray(False),
-                            np.asarray(np.nan))
-    Jp, Jn = J[:, :p], J[:, p:]
-    if Jn.shape[1] > 0:
+        z, J, cost = (np.array(a, dtype=float) for a in (z, J, cost))
+        # a failed fit (non-finite start) gets a NaN analysis, as LAPACK under JAX gives, where NumPy
+        # would raise: analyse a harmless stand-in and blank those elements afterwards
+        bad = ~(np.all(np.isfinite(J), axis=(-2, -1)) & np.all(np.isfinite(z), axis=-1))
+        if np.any(bad):
+            J[bad] = np.eye(*J.shape[-2:])
+            z[bad] = 0.0
+    Jp, Jn = J[..., :p], J[..., p:]
+    if Jn.shape[-1] > 0:
         Q, _ = xp.linalg.qr(Jn)
-        Jp = Jp - Q @ (Q.T @ Jp)
-    zp = z[:p]
+        Jp = Jp - Q @ (xp.swapaxes(Q, -1, -2) @ Jp)
+    zp = z[..., :p]
     dpdz = spec.dp_dz(zp)
-    pv = xp.stack([spec.from_z(zp)[k] for k in spec.free])
+    pv = xp.stack([spec.from_z(zp)[k] for k in spec.free], axis=-1)
     rel_scale = xp.where(xp.abs(pv) > 0, xp.abs(pv), 1.0) / dpdz
-    Js = Jp * rel_scale[None, :]
+    Js = Jp * rel_scale[..., None, :]
     _, S, Vt = xp.linalg.svd(Js, full_matrices=False)
-    rel = S / xp.maximum(S[0], 1e-300)
+    rel = S / xp.maximum(S[..., :1], 1e-300)
     good = rel > rtol
-    identifiable = xp.all(good)
-    dof = max(n_data - J.shape[1], 1)
-    sigma2 = xp.asarray(1.0) if known_noise else 2.0 * cost / dof
+    identifiable = xp.all(good, axis=-1)
+    dof = max(n_data - n_z, 1)
+    sigma2 = xp.ones_like(cost) if known_noise else 2.0 * cost / dof
     # covariance of the relative (scaled) coordinates, then back to z: z-scale = rel_scale * s-scale
     inv = xp.where(good, 1.0 / xp.where(good, S, 1.0) ** 2, 0.0)
-    cov_s = sigma2 * (Vt.T * inv[None, :]) @ Vt
-    cov_z = cov_s * (rel_scale[:, None] * rel_scale[None, :])
-    involved = xp.any((~good)[None, :] & (xp.abs(Vt.T) > 1e-6), axis=1)
-    se_z = xp.where(involved, xp.inf, xp.sqrt(xp.maximum(xp.diagonal(cov_z), 0.0)))
-    return Analysis(se_z, cov_z, S, Vt, identifiable, sigma2)
+    V = xp.swapaxes(Vt, -1, -2)
+    cov_s = sigma2[..., None, None] * (V * inv[..., None, :]) @ Vt
+    cov_z = cov_s * (rel_scale[..., :, None] * rel_scale[..., None, :])
+    involved = xp.any((~good)[..., None, :] & (xp.abs(V) > 1e-6), axis=-1)
+    se_z = xp.where(involved, xp.inf, xp.sqrt(xp.maximum(xp.diagonal(cov_z, axis1=-2, axis2=-1), 0.0)))
+    out = Analysis(se_z, cov_z, S, Vt, identifiable, sigma2)
+    if bad is not None and np.any(bad):
+        out = Analysis(*(np.where(bad.reshape(bad.shape + (1,) * (np.ndim(a) - bad.ndim)), np.nan, a)
+                         if np.asarray(a).dtype.kind == "f" else np.where(bad, False, a) for a in out))
+    return out

@@ -11,6 +11,14 @@ shape ``(n, n)`` and ``b`` of shape ``(n,)``. It never forms a pseudo-inverse:
   substitutions, written as scalar expressions so that XLA fuses them and vmap vectorises them;
 * larger ``n``: :func:`jax.scipy.linalg.cho_factor` / ``cho_solve``.
 
+``cholesky_solve(M, b)`` and ``qr_r(A)`` are the same kind of building block for the small dense
+systems of the estimators (normal equations, the R factor of a sensitivity Jacobian): written in
+``jax.numpy`` vector operations, one per column, with no LAPACK call. A vmapped LAPACK call
+(``potrf``, ``geqrf``, ``gesdd``) splits its batch over XLA's intra-op thread pool and blocks a pool
+thread until the parts finish; two such programs running at once (two threads, or a batch sharded
+over two CPU devices) then wait on each other for ever. Programs built from these functions have no
+custom calls at all, so they can run concurrently and XLA:CPU compiles their loops whole.
+
 All branches are selected on the static shape, are pure, and work under jit, vmap, grad and jacfwd.
 ``jnp.linalg`` calls on tiny matrices are avoided on purpose: they dominate the cost of a 2x2 solve
 inside an integrator (measured 3-20x slower than the closed form).
@@ -35,7 +43,7 @@ import numpy as np
 
 UNROLL_MAX = 8
 
-__all__ = ["spd_solve", "is_positive_definite", "UNROLL_MAX"]
+__all__ = ["spd_solve", "cholesky_solve", "qr_r", "is_positive_definite", "UNROLL_MAX"]
 
 
 def _solve2(M, b):
@@ -91,6 +99,67 @@ def spd_solve(M, b):
     if n <= UNROLL_MAX:
         return _solve_unrolled_cholesky(M, b)
     return jsl.cho_solve(jsl.cho_factor(M, lower=True), b)
+
+
+def cholesky_solve(M, b):
+    """Solve ``M x = b`` for a symmetric positive-definite ``M`` ``(n, n)`` and ``b`` ``(n,)`` by a
+    column-oriented Cholesky factorisation ``M = L Lᵀ`` and two triangular substitutions, each step a
+    few vector operations of length ``n`` (``O(n)`` operations in the program, ``O(n³)`` arithmetic;
+    no LAPACK call, see the module docstring). Not positive definite: non-finite entries.
+
+    >>> import jax.numpy as jnp
+    >>> from jaxlag.linalg import cholesky_solve
+    >>> cholesky_solve(jnp.array([[4.0, 2.0, 0.0], [2.0, 5.0, 1.0], [0.0, 1.0, 2.0]]), jnp.array([2.0, 3.0, 1.0])) * 7
+    Array([2., 3., 2.], dtype=float64)
+    """
+    M = jnp.asarray(M)
+    b = jnp.asarray(b)
+    n = M.shape[-1]
+    if M.shape != (n, n) or b.shape != (n,):
+        raise ValueError(f"cholesky_solve expects M of shape (n, n) and b of shape (n,); got {M.shape} and {b.shape}")
+    rows = jnp.arange(n)
+    L = jnp.zeros_like(M)
+    for j in range(n):
+        # column j of L: (M[:, j] - Σ_{k<j} L[:, k] L[j, k]) / L[j, j], zero above the diagonal
+        v = M[:, j] - jnp.sum(L * L[j][None, :], axis=1)
+        d = jnp.sqrt(v[j])
+        L = L.at[:, j].set(jnp.where(rows >= j, v / d, 0.0))
+    y = jnp.zeros_like(b)
+    for i in range(n):                       # L y = b
+        y = y.at[i].set((b[i] - jnp.sum(L[i] * y)) / L[i, i])
+    x = jnp.zeros_like(b)
+    for i in reversed(range(n)):             # Lᵀ x = y
+        x = x.at[i].set((y[i] - jnp.sum(L[:, i] * x)) / L[i, i])
+    return x
+
+
+def qr_r(A):
+    """The ``(n, n)`` upper-triangular factor ``R`` of ``A = QR`` for ``A`` ``(m, n)``, ``m ≥ n``, by
+    Householder reflections in vector operations (no LAPACK call, see the module docstring). ``RᵀR =
+    AᵀA`` and ``R`` has the singular values and right-singular vectors of ``A``, without squaring
+    its condition number as the normal matrix does. Row signs follow the reflections (``R[k, k]`` may
+    be negative).
+
+    >>> import jax.numpy as jnp
+    >>> from jaxlag.linalg import qr_r
+    >>> A = jnp.array([[3.0, 1.0], [4.0, 2.0], [0.0, 2.0]])
+    >>> bool(jnp.allclose(qr_r(A).T @ qr_r(A), A.T @ A))
+    True
+    """
+    A = jnp.asarray(A)
+    if A.ndim != 2 or A.shape[0] < A.shape[1]:
+        raise ValueError(f"qr_r expects a matrix of shape (m, n) with m >= n; got {A.shape}")
+    m, n = A.shape
+    rows = jnp.arange(m)
+    for k in range(n):
+        x = jnp.where(rows >= k, A[:, k], 0.0)
+        norm = jnp.sqrt(jnp.sum(x * x))
+        alpha = jnp.where(x[k] < 0, norm, -norm)          # reflect x onto alpha·e_k, no cancellation
+        v = x.at[k].add(-alpha)
+        vv = jnp.sum(v * v)
+        scale = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        A = A - (scale * v)[:, None] * jnp.sum(v[:, None] * A, axis=0)[None, :]
+    return jnp.triu(A[:n])
 
 
 def is_positive_definite(M, rtol: float = 1e-12) -> tuple[bool, float]:

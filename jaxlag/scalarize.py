@@ -83,6 +83,10 @@ def _obj(x) -> np.ndarray:
 
 def _arr(a: np.ndarray, dtype):
     """Re-assemble an object array of scalars into one JAX array."""
+    if not isinstance(a, np.ndarray):           # a bare element (e.g. a folded constant) is a 0-d array
+        box = np.empty((), dtype=object)
+        box[()] = a
+        a = box
     if a.shape == ():
         return jnp.asarray(a[()], dtype=dtype)
     if a.size == 0:
@@ -277,7 +281,8 @@ def _eval(jaxpr, consts, args, builder: _Builder):
         if outs is None:
             # fallback: the original primitive on re-assembled arrays
             arrs = [_arr(a, v.aval.dtype) for a, v in zip(ins, eqn.invars, strict=True)]
-            res = eqn.primitive.bind(*arrs, **eqn.params)
+            # bind parameters, not jaxpr parameters (custom_jvp_call gets its functions back, as in eval_jaxpr)
+            res = eqn.primitive.bind(*arrs, **eqn.primitive.get_bind_params(eqn.params))
             res = res if eqn.primitive.multiple_results else [res]
             outs = [_obj(r) for r in res]
         for v, o in zip(eqn.outvars, outs, strict=True):

@@ -10,14 +10,17 @@ JVP is the exact derivative of that discrete map — what ``jax.jvp`` through th
 round-off — computed in another order:
 
 1. the primal scan, recording each step's four stage states (nothing is differentiated in the loop);
-2. the vector-field Jacobians ``F = ∂f/∂y`` and ``G = ∂f/∂θ`` at all ``4·(N-1)·substeps`` stage points
-   at once, vectorised (no loop), for the parameter leaves ``θ`` that carry a tangent (for a
-   second-order system only ``∂a`` of the accelerations, by reverse mode);
+2. the vector-field Jacobians ``F = ∂f/∂y`` and ``G = ∂f/∂θ`` at all ``4·(N-1)·substeps`` stage points,
+   vectorised over the points of each stage, for the parameter leaves ``θ`` that carry a tangent (for
+   a second-order system only ``∂a`` of the accelerations), by reverse mode on scalar inputs and
+   outputs, scalarized: every entry is one array over the points;
 3. the RK4 step Jacobian ``[A | B] = ∂y_{k+1}/∂(y_k, θ)`` from the stage Jacobians by the chain rule
    through the stages (``K₁ = [F₁|G₁]``, ``K_j = F_j (E + c_j h K_{j-1}) + [0|G_j]``,
-   ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), batched small matrix products;
-4. the tangent from the linear recurrence ``δy_{k+1} = A_k δy_k + B_k δθ (+ the data terms)`` by a
-   ``lax.scan`` whose body is one 2n×2n matrix product.
+   ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), entry by entry;
+4. the sensitivity matrices ``S_k = ∂y_k/∂(θ, y0)`` from ``S_{k+1} = A_k S_k + [B_k | 0]``,
+   ``S_0 = [0 | I]``, by a ``lax.scan`` of scalar arithmetic. They depend on the primals only, so
+   under ``jacfwd`` (a ``vmap`` over tangent directions) they are formed once; each direction is the
+   contraction ``δy_k = S_k (δθ, δy0)`` (plus, for tangents of the data, a tangent recurrence).
 
 Why: ``jax.jacfwd`` through the scan differentiates the loop body; on CPU that body becomes dozens of
 tiny kernels per time step (measured 54 against 9 for the primal), and reverse mode through the scan
@@ -48,8 +51,6 @@ True
 """
 
 from __future__ import annotations
-
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -150,6 +151,66 @@ def _stages(rhs, params, t, y, h, u):
     return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), jnp.stack([y, y2, y3, y4])
 
 
+def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, P: int, m: int, dtype):
+    """``jac(t, ys, ths, us) -> [(∂f_r/∂y_c for c), (∂f_r/∂θ_p for p)] for each output row r`` at one
+    point, with the state, parameters and inputs given as separate scalars and every entry returned as
+    its own scalar (rows ``r`` are the accelerations ``f[n2:]`` of a second-order system, else all of
+    ``f``), by reverse mode, one pullback per row, and scalarized as a whole.
+
+    Why scalars: ``vmap``-ed over the stage points, the Jacobian of a vector field taking a ``(ns,)``
+    state slices its input columns and stacks its outputs; reverse mode turns every slice into a pad
+    and every stack into slices, and XLA spent about half of a batched residual + Jacobian evaluation
+    moving these blocks (pads, transposes, copies; measured in a profile of 8 vmapped evaluations).
+    With scalar inputs and outputs the whole program is element-wise arithmetic on arrays over the
+    points, and the scalarizer folds the one-hot cotangents."""
+    from .scalarize import scalarize
+
+    def acc(t, ys, ths, us):
+        y = jnp.stack(ys)
+        u = jnp.stack(us) if us else jnp.zeros((0,), dtype)
+        f = jac_rhs(t, y, with_theta(jnp.stack(ths) if ths else jnp.zeros((0,), dtype)), u)
+        return tuple(f[i] for i in range(n2, ns))
+
+    def jac(t, ys, ths, us):
+        outs, pullback = jax.vjp(lambda ys_, ths_: acc(t, ys_, ths_, us), ys, ths)
+        return [pullback(tuple(jnp.ones_like(o) if j == i else jnp.zeros_like(o) for j, o in enumerate(outs)))
+                for i in range(len(outs))]
+
+    return scalarize(jac)
+
+
+def _sensitivity_matrices(A, Bm, ns: int, P: int, y0_live: bool, L: int, dtype):
+    """``S`` ``(L, ns, Q)`` from ``S_{l+1} = A_l S_l + [B_l | 0]``, ``S_0 = [0 | I]`` (the identity block
+    only when the initial state carries a tangent; ``Q = P (+ ns)``). ``A``, ``Bm``: nested lists of
+    entries, each an array over the ``L`` steps or a Python float (a structural constant, folded).
+
+    One ``lax.scan`` whose carry is the ``ns·Q`` entries as separate scalars: the body is scalar
+    arithmetic, fused into one loop (and, under ``vmap``, vectorised over the batch)."""
+    Q = P + (ns if y0_live else 0)
+    keys = [("A", r, c) for r in range(ns) for c in range(ns) if not isinstance(A[r][c], float)]
+    keys += [("B", r, p) for r in range(ns) for p in range(P) if not isinstance(Bm[r][p], float)]
+    src = {"A": A, "B": Bm}
+    seq = tuple(src[k][r][c] for k, r, c in keys)
+    S0 = tuple(jnp.asarray(1.0 if (q >= P and q - P == r) else 0.0, dtype) for r in range(ns) for q in range(Q))
+
+    def body(S, x):
+        e = {"A": [list(row) for row in A], "B": [list(row) for row in Bm]}
+        for (k, r, c), v in zip(keys, x, strict=True):
+            e[k][r][c] = v
+        new = []
+        for r in range(ns):
+            for q in range(Q):
+                acc = e["B"][r][q] if q < P else 0.0
+                for c in range(ns):
+                    acc = _plus(acc, _mul(e["A"][r][c], S[c * Q + q]))
+                new.append(jnp.asarray(acc, dtype) if isinstance(acc, float) else acc)
+        new = tuple(new)
+        return new, new
+
+    _, out = jax.lax.scan(body, S0, seq, length=L)
+    return jnp.stack(out, axis=-1).reshape(-1, ns, Q)
+
+
 def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
     """``path(params, y0, t0s, t1s, U) -> ys`` for ``y' = rhs(t, y, params, u)`` with ``substeps`` RK4
     steps per interval and a custom forward-mode derivative (see the module docstring).
@@ -221,28 +282,28 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         t_sub = (t0s[:, None] + k[None, :] * h[:, None]).reshape(L)
         h_sub = jnp.repeat(h, substeps)
         t_st = jnp.concatenate([t_sub + cj * h_sub for cj in _C])
-        y_st = jnp.transpose(stages, (2, 0, 1, 3)).reshape(4 * L, ns)
-        U3 = U.reshape(L, 3, m)
-        u_st = jnp.concatenate([U3[:, j] for j in _SLOT])
 
-        def field_jac(t, y, u):
-            f = lambda y_, th: jac_rhs(t, y_, with_theta(th), u)
-            if n2:
-                return jax.jacrev(lambda y_, th: f(y_, th)[n2:], argnums=(0, 1))(y, theta)
-            return jax.jacfwd(f, argnums=(0, 1))(y, theta)
-
-        # struct of arrays: every Jacobian entry is one array over the stage points (measured ~10x
-        # faster for the chain rule below than (points, i, j) blocks, whose minor axis has length 2n)
-        Fj, Gj = jax.vmap(field_jac, out_axes=-1)(t_st, y_st, u_st)
-        Fj = Fj.reshape(Fj.shape[:2] + (4, L))
-        Gj = Gj.reshape((Fj.shape[0], P, 4, L))
+        # the field Jacobians in struct-of-arrays form: every state component and input is one array over
+        # the points of a stage, every Jacobian entry comes out as one array (see _soa_field_jacobian).
+        # One stage per iteration of a short loop: its outputs are materialised, where a fusible
+        # Jacobian was fused into (and recomputed by) each consumer of the chain rule below (measured 18
+        # against 1 ms for 8 evaluations; XLA:CPU drops optimization_barrier before fusion).
+        y_sl = jnp.transpose(stages, (2, 3, 0, 1)).reshape(4, ns, L)
+        U3 = jnp.transpose(U.reshape(L, 3, m), (1, 2, 0))                       # (3, m, L)
+        u_sl = jnp.stack([U3[j] for j in _SLOT])                                  # (4, m, L)
+        th_list = tuple(theta[i] for i in range(P))
+        jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, P, m, dtype), in_axes=(0, 0, None, 0))
+        rows = jax.lax.map(lambda a: jac(a[0], tuple(a[1]), th_list, tuple(a[2])),
+                           (t_st.reshape(4, L), y_sl, u_sl))
+        Fj = [list(dys) for dys, _ in rows]            # Fj[r][c]: (4, L), one row per stage
+        Gj = [list(dths) for _, dths in rows]
         rows0 = [[1.0 if c_ == r + n2 else 0.0 for c_ in range(ns)] for r in range(n2)]
 
         def F_(st):
-            return rows0 + [[Fj[r, c_, st] for c_ in range(ns)] for r in range(Fj.shape[0])]
+            return rows0 + [[Fj[r][c_][st] for c_ in range(ns)] for r in range(len(Fj))]
 
         def G_(st):
-            return [[0.0] * P for _ in range(n2)] + [[Gj[r, p, st] for p in range(P)] for r in range(Gj.shape[0])]
+            return [[0.0] * P for _ in range(n2)] + [[Gj[r][p_][st] for p_ in range(P)] for r in range(len(Gj))]
 
         # chain rule through the stages: K_j = F_j (E + a_j h K_{j-1}) + [0 | G_j], E = [I | 0]
         eye = [[1.0 if r == c_ else 0.0 for c_ in range(ns)] for r in range(ns)]
@@ -253,19 +314,29 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
             KA = _mm(Fs, _axpy(a * h_sub, KA, eye))
             KB = _add(_mm(Fs, _axpy(a * h_sub, KB)), G_(j))
             tA, tB = _axpy(w, KA, tA), _axpy(w, KB, tB)
-        A = _stack(_axpy(h_sub / 6.0, tA, eye), L, dtype)          # (L, ns, ns)
-        if P:
-            dtheta, _ = ravel_pytree([dleaves[i] for i in live])
-            dtheta = dtheta.astype(dtype)
-            Bd = [functools.reduce(_plus, [_mul(e, dtheta[p]) for p, e in enumerate(row)], 0.0)
-                  for row in _axpy(h_sub / 6.0, tB)]
-            cvec = _stack([Bd], L, dtype)[:, 0, :].reshape(n_int, substeps, ns)
-        else:
-            cvec = jnp.zeros((n_int, substeps, ns), dtype)
+        A = _axpy(h_sub / 6.0, tA, eye)                              # ns x ns entries over the L substeps
+        Bm = _axpy(h_sub / 6.0, tB)                                  # ns x P
+
+        # the sensitivity matrix S_l = ∂y_l/∂(θ, y0) by S_{l+1} = A_l S_l + [B_l | 0], S_0 = [0 | I]: it
+        # depends on the primals only, so under jacfwd (a vmap over tangent directions) it is formed once,
+        # and every direction is one contraction S·(δθ, δy0) afterwards
+        y0_live = not isinstance(dy0, SymbolicZero)
+        Q = P + (ns if y0_live else 0)
+        xs = jnp.zeros((n_int, ns), dtype)
+        if Q:
+            S = _sensitivity_matrices(A, Bm, ns, P, y0_live, L, dtype)          # (L, ns, Q)
+            dz = []
+            if P:
+                dtheta, _ = ravel_pytree([dleaves[i] for i in live])
+                dz.append(dtheta.astype(dtype))
+            if y0_live:
+                dz.append(dy0.astype(dtype))
+            xs = S.reshape(n_int, substeps, ns, Q)[:, -1] @ jnp.concatenate(dz)
 
         data = [(j, d) for j, d in ((2, dt0s), (3, dt1s), (4, dU)) if not isinstance(d, SymbolicZero)]
         if data:
-            # tangents of the sample times / inputs: jvp of each interval's map, added at its last substep
+            # tangents of the sample times / inputs (rare: differentiating with respect to the data): jvp of
+            # each interval's map, added at its last substep and carried by the tangent recurrence
             y_start = jnp.concatenate([y0[None], ys[:-1]], axis=0)
 
             def data_term(y, t0, t1, Ui, *ds):
@@ -280,11 +351,10 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
                 return jax.jvp(g, [args[j] for j, _ in data], list(ds))[1]
 
             extra = jax.vmap(data_term)(y_start, t0s, t1s, U, *[d for _, d in data])
-            cvec = cvec.at[:, -1].add(extra)
-
-        x0 = jnp.zeros_like(y0) if isinstance(dy0, SymbolicZero) else dy0
-        xs = linear_recurrence(A, cvec.reshape(-1, ns), x0)
-        return ys, xs.reshape(n_int, substeps, ns)[:, -1]
+            cvec = jnp.zeros((n_int, substeps, ns), dtype).at[:, -1].add(extra)
+            xd = linear_recurrence(_stack(A, L, dtype), cvec.reshape(-1, ns), jnp.zeros_like(y0))
+            xs = xs + xd.reshape(n_int, substeps, ns)[:, -1]
+        return ys, xs
 
     def make(rebuild):
         core = jax.custom_jvp(lambda p, *args: scan_path(rebuild(p), *args))

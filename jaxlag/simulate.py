@@ -196,9 +196,23 @@ def rk4_path(system, substeps: int, scalar: bool, fast_math: bool):
     return _sens.rk4_path(rhs, substeps, jac_rhs=jac, second_order=system.n)
 
 
+def stage_inputs(system, ts, inputs=None, substeps: int = 1):
+    """The inputs at every stage of the fixed-step solvers (``rk4``, ``midpoint``): ``(N-1, 3·substeps·m)``,
+    one flat row per sample interval (start, midpoint and end of each substep), evaluated at once,
+    vectorised. They depend only on the data, so a fit computes them once, outside its iterations, and
+    passes them to :func:`simulate_core` (``stage_inputs=``): evaluated inside the residual they were
+    an interpolation search per evaluation (0.1 ms of the 1 ms of a batched residual + Jacobian)."""
+    u_fn = as_input_fn(inputs, system.n_inputs)
+    t_st, t_ref = _int.stage_times(ts, substeps)
+    return jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(ts.shape[0] - 1, -1)
+
+
+_stage_inputs = stage_inputs
+
+
 def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
                   atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
-                  fast_math: bool = False, sensitivity: str = "variational") -> Trajectory:
+                  fast_math: bool = False, sensitivity: str = "variational", stage_inputs=None) -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code.
 
     ``sensitivity`` (``rk4`` only) chooses how the trajectory is differentiated: ``"variational"``
@@ -207,6 +221,9 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
     JAX differentiating the ``lax.scan`` — faster for large ``vmap`` batches, where the loop's kernels
     are already amortised over the batch and the variational form's extra memory traffic dominates
     (measured ~3× at B = 256). Both give the same derivatives to round-off.
+
+    ``stage_inputs``: the table of :func:`stage_inputs` for these ``ts`` and ``inputs`` (fixed-step
+    solvers), when the caller has it already.
     """
     if sensitivity not in ("variational", "autodiff"):
         raise ValueError(f"sensitivity must be 'variational' or 'autodiff', got {sensitivity!r}")
@@ -221,8 +238,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
     if solver in ("rk4", "midpoint"):
         # every stage input of a fixed-step solver is known in advance: evaluate them all at once,
         # vectorised, so the time loop does no interpolation search
-        t_st, t_ref = _int.stage_times(ts, substeps)
-        U = jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel()).reshape(ts.shape[0] - 1, -1)
+        U = _stage_inputs(system, ts, inputs, substeps) if stage_inputs is None else stage_inputs
 
     if solver == "rk4":
         if sensitivity == "variational":

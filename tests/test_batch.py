@@ -52,6 +52,7 @@ _DEVICE_SCRIPT = textwrap.dedent("""
     print("RESULT" + json.dumps({{
         "device_count": jax.device_count(),
         "devices": res.settings["devices"],
+        "chunk": res.settings["chunk"],
         "params": {{k: v.tolist() for k, v in res.params.items()}},
         "converged": res.converged.tolist(),
         "n": len(res),
@@ -111,15 +112,41 @@ def test_chunking_and_one_vmap_agree(cart, noisy_batch, batch_fit):
     """Chunks with a remainder (5 elements, chunks of 3) and one vmap of the batch (chunk=0, autodiff
     sensitivities) give the default (chunks of 8, variational) results."""
     assert batch_fit.settings["chunk"] == 8 and batch_fit.settings["sensitivity"] == "variational"
-    for kw, n in (({"chunk": 3}, 5), ({"chunk": 0}, B)):
+    for kw, n in (({"chunk": 3, "workers": 2}, 5), ({"chunk": 0, "workers": 1}, B)):
         res = idf.fit_batch(cart, noisy_batch[:n], guess=GUESS, fixed=FIXED, **kw)
         assert res.settings["chunk"] == kw["chunk"]
+        # 5 elements in chunks of 3 on 2 worker threads: two concurrent parts of 3 (one padding element)
+        assert res.settings["workers"] == kw["workers"]
         assert res.settings["sensitivity"] == ("variational" if kw["chunk"] else "autodiff")
         for k in FREE:
             np.testing.assert_allclose(res.params[k], batch_fit.params[k][:n], rtol=1e-10, err_msg=f"{kw} {k}")
         assert np.array_equal(res.converged, batch_fit.converged[:n])
     with pytest.raises(ValueError, match="chunk must be a non-negative integer"):
         idf.fit_batch(cart, noisy_batch, guess=GUESS, fixed=FIXED, chunk=-1)
+    with pytest.raises(ValueError, match="workers must be a positive integer"):
+        idf.fit_batch(cart, noisy_batch, guess=GUESS, fixed=FIXED, workers=0)
+
+
+def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
+    """Vmapped LAPACK kernels split their batch over XLA's thread pool and block a pool thread, so two
+    batched programs running at once (worker threads, devices) deadlock. The batched fit must have none:
+    its LM solves and Jacobian reductions are jax.numpy (jaxlag.linalg)."""
+    import re
+
+    from identification.fit import compile_cached, compiled_fit, prepare
+
+    problem, _, fixed_v, data, z0 = prepare(
+        cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single",
+        segments=None, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0,
+        sensitivity="variational", host=True)
+    prog = compiled_fit(problem, "lm", tuple(sorted(batch_fit.settings["options"].items())), 100, True, False, True,
+                        8, 1)
+    stack = lambda a: jax.numpy.asarray(np.stack([a] * B))
+    compiled, seconds = compile_cached(prog, stack(z0), jax.tree_util.tree_map(stack, data),
+                                       {k: jax.numpy.asarray(v) for k, v in fixed_v.items()})
+    assert seconds < 1.0, "expected the program fit_batch compiled for this batch (cached)"
+    assert batch_fit.settings["options"] == {"linear_solver": "jnp"}
+    assert not re.findall(r'custom_call_target="([^"]+)"', compiled.as_text())
 
 
 def test_batch_estimates_are_sensible(batch_fit):
@@ -186,6 +213,7 @@ def test_two_devices_equal_single_device(batch_fit, two_device_run):
     got = json.loads(line[-1][len("RESULT"):])
     assert got["device_count"] == 2
     assert got["devices"] == 2
+    assert got["chunk"] == 8                # each device fits its shard in chunks (shard_map of lax.map)
     assert jax.device_count() == 1 and batch_fit.settings["devices"] == 1
     assert got["n"] == len(DEVICE_SEEDS)
     for i in range(len(DEVICE_SEEDS)):

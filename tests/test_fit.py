@@ -81,7 +81,7 @@ def _strict_trace(cart, experiments, batched=False, **kw):
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
 
     def run(z0, data, fixed):
-        return _solve(problem, "lm", (), 100, True, 1e-7, False, False, z0, data, fixed)
+        return _solve(problem, "lm", (), 100, True, False, z0, data, fixed, batched=batched)
 
     if batched:
         run = jax.vmap(run, in_axes=(0, 0, None))
@@ -347,9 +347,9 @@ def test_multiple_shooting_recovers_truth_on_long_record(cart, long_record):
 
 
 def test_host_analysis_equals_the_jax_analysis(cart):
-    """fit() analyses its optimum in NumPy, fit_batch in JAX (vmapped): the same function with
-    ``xp=numpy`` / ``jax.numpy`` must agree, for a well-determined and a rank-deficient Jacobian
-    (one column the sum of two others: one undetermined direction, infinite standard errors)."""
+    """The analysis is one function for ``xp=numpy`` (what fit and fit_batch run) and ``jax.numpy``
+    (vmappable, for users' programs): both must agree, for a well-determined and a rank-deficient
+    Jacobian (one column the sum of two others: one undetermined direction, infinite standard errors)."""
     from identification.parameters import make_spec
     from identification.uncertainty import analyse
 
@@ -372,3 +372,39 @@ def test_host_analysis_equals_the_jax_analysis(cart):
         np.testing.assert_allclose(a_np.se_z[fin], np.asarray(a_jx.se_z)[fin], rtol=1e-10)
         np.testing.assert_allclose(a_np.cov_z, a_jx.cov_z, rtol=1e-9, atol=1e-14)
     assert not np.all(np.isfinite(a_np.se_z))
+
+
+def test_reduced_and_batched_analysis_equal_the_direct_one(cart):
+    """fit_batch reduces each Jacobian in its program to the (p, p) factor of reduce_jacobian and analyses
+    the whole batch in NumPy at once: that must equal analysing each full Jacobian, for well-determined
+    and rank-deficient elements, and a non-finite element gets NaN without touching the others."""
+    from identification.parameters import make_spec
+    from identification.uncertainty import analyse, reduce_jacobian
+
+    spec, _, _ = make_spec(cart, {"m1": 1.2, "m2": 0.4, "k": 18.0, "b": 0.25}, {"l": 0.8, "g": 9.81}, "auto", None)
+    rng = np.random.default_rng(5)
+    B, m = 4, 300
+    z = np.stack([np.concatenate([spec.to_z({"m1": 1.2 + 0.1 * i, "m2": 0.4, "k": 18.0, "b": 0.25}),
+                                  rng.normal(size=4)]) for i in range(B)])
+    J = rng.normal(size=(B, m, 8)) * np.logspace(0, 2, 8)[None, None, :]
+    J[1, :, 3] = J[1, :, 1] - 2.0 * J[1, :, 0]                   # element 1: one undetermined direction
+    cost = 0.5 * 1e-6 * m * (1.0 + np.arange(B))
+    R = np.asarray(jax.vmap(lambda j: reduce_jacobian(j, spec.n_free))(jnp.asarray(J)))
+    assert R.shape == (B, 4, 4)
+    batched = analyse(spec, z, None, R, cost, m, False, 1e-7, xp=np, n_z=8)
+    for i in range(B):
+        ref = analyse(spec, z[i], None, J[i], cost[i], m, False, 1e-7, xp=np)
+        assert bool(batched.identifiable[i]) == bool(ref.identifiable) == (i != 1)
+        np.testing.assert_allclose(batched.singular_values[i], ref.singular_values, rtol=1e-10,
+                                   atol=1e-12 * ref.singular_values[0])
+        np.testing.assert_array_equal(np.isinf(batched.se_z[i]), np.isinf(ref.se_z))
+        fin = np.isfinite(ref.se_z)
+        np.testing.assert_allclose(batched.se_z[i][fin], ref.se_z[fin], rtol=1e-9)
+        np.testing.assert_allclose(batched.sigma2[i], ref.sigma2, rtol=1e-14)
+    bad = J.copy()
+    bad[2, 5, 1] = np.nan
+    Rb = np.asarray(jax.vmap(lambda j: reduce_jacobian(j, spec.n_free))(jnp.asarray(bad)))
+    with_bad = analyse(spec, z, None, Rb, cost, m, False, 1e-7, xp=np, n_z=8)
+    assert np.all(np.isnan(with_bad.se_z[2])) and not bool(with_bad.identifiable[2])
+    for i in (0, 1, 3):
+        np.testing.assert_array_equal(with_bad.se_z[i], batched.se_z[i])

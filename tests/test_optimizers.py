@@ -231,3 +231,29 @@ def test_lm_final_unevaluated_step_reaches_the_scipy_optimum():
     r_at_end = fun(with_cut.z)
     assert float(jnp.linalg.norm(with_cut.state.r - r_at_end)) <= 1e-6 * float(jnp.linalg.norm(r_at_end))
     assert float(jnp.linalg.norm(with_cut.state.r - r_at_end)) > 0.0
+
+
+# ---------------------------------------------------------------------- the LM linear solver
+def test_lm_jnp_linear_solver_matches_lapack():
+    """linear_solver='jnp' (what fit_batch uses: no LAPACK call) takes the same steps as LAPACK's
+    Cholesky, on a problem with more than 4 unknowns (where the Cholesky is used at all): a noise-free
+    exponential-sum fit whose optimum is the generating parameters."""
+    t = jnp.linspace(0.0, 3.0, 60)
+    true = jnp.array([1.0, 0.5, -0.7, 2.0, 0.3, 1.3])
+
+    def model(z):
+        a, k = z[:3], z[3:]
+        return jnp.sum(a[:, None] * jnp.exp(-k[:, None] * t[None, :]), axis=0)
+
+    y = model(true)
+    fun = lambda z: model(z) - y
+    z0 = jnp.array([0.8, 0.7, -0.5, 1.7, 0.4, 1.1])
+    outs = {s: jax.jit(lambda z, s=s: minimize(levenberg_marquardt(linear_solver=s), fun, z, max_iter=200))(z0)
+            for s in ("lapack", "jnp")}
+    for out in outs.values():
+        assert bool(out.converged), REASONS[int(out.reason)]
+        np.testing.assert_allclose(np.asarray(out.z), np.asarray(true), rtol=1e-8)
+    assert int(outs["jnp"].iterations) == int(outs["lapack"].iterations)
+    np.testing.assert_allclose(np.asarray(outs["jnp"].z), np.asarray(outs["lapack"].z), rtol=1e-12)
+    with pytest.raises(ValueError, match="linear_solver must be 'lapack' or 'jnp'"):
+        levenberg_marquardt(linear_solver="qr")

@@ -83,3 +83,19 @@ def test_shared_subexpressions_are_not_merged_across_different_operations():
     assert c["integer_pow"] == 2
     # x·y once (shared with y·x), x·x and y·y of the dot, 2·x; the product with the structural 0 folds
     assert c["mul"] == 4, c
+
+
+def test_custom_jvp_calls_are_rebound():
+    """custom_jvp functions (here jaxlag.fastmath's sin, which the fast-trig rules put into scalarized
+    vector fields, whose Jacobians are scalarized again) stay custom_jvp_call equations; the scalarizer
+    evaluates them by the original primitive with its bind parameters (the rule's functions). Checked
+    against NumPy, and the custom derivative must survive (d/dx of sin(x)·x = cos(x)·x + sin(x))."""
+    from jaxlag import fastmath
+
+    f = lambda x: fastmath.sin(x) * x
+    assert "custom_jvp_call" in str(jax.make_jaxpr(f)(jnp.array([0.3, 1.1])))     # nested in its jit
+    x = np.array([0.3, 1.1, -2.0])
+    g = scalarize(f)
+    np.testing.assert_allclose(np.asarray(g(jnp.asarray(x))), np.sin(x) * x, rtol=1e-15, atol=1e-16)
+    d = jax.vmap(jax.grad(lambda v: g(v[None])[0]))(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(d), np.cos(x) * x + np.sin(x), rtol=1e-14)

@@ -177,3 +177,27 @@ def test_simulate_uses_the_custom_path_without_retrace(cart_case):
     jax.block_until_ready(g(20.0, jnp.array([0.1, 0.2])))
     jax.block_until_ready(g(21.0, jnp.array([0.2, 0.1])))
     assert len(traces) == 1
+
+
+def test_constant_jacobian_entries_silverbox_matches_finite_differences():
+    """The silverbox's acceleration is affine in 'offset' (∂a/∂offset a constant): the scalarized field
+    Jacobian then has an output that is a folded constant, not an expression. The derivatives through
+    the custom path must match central differences for all five parameters at once."""
+    from jaxlag.models.silverbox import silverbox
+
+    sbox = silverbox()
+    ts = jnp.linspace(0.0, 0.02, 21)
+    u = jnp.asarray(np.sin(np.linspace(0.0, 3.0, 21)))[:, None]
+
+    def loss(p):
+        tr = jaxlag.simulate_core(sbox, p, jnp.array([0.01]), jnp.zeros(1), ts, jaxlag.Signal(ts, u), substeps=2)
+        return tr.q[:, 0]
+
+    p = {k: jnp.asarray(float(v) * 1.1 + 0.1) for k, v in sbox.defaults.items()}
+    J = jax.jacfwd(loss)(p)
+    for k in p:
+        # relative steps; the offset's is relative to the force it adds to (gain·u ~ 1e5)
+        eps = 1e-6 * (abs(float(p[k])) if k != "offset" else float(p["gain"]))
+        fd = (loss({**p, k: p[k] + eps}) - loss({**p, k: p[k] - eps})) / (2 * eps)
+        np.testing.assert_allclose(np.asarray(J[k]), np.asarray(fd), rtol=1e-5, atol=1e-9 * float(jnp.max(jnp.abs(fd))),
+                                   err_msg=k)

@@ -498,3 +498,36 @@ def test_integer_initial_state_is_accepted(cart, good):
     ref = jaxlag.simulate(**{**good, "q0": np.array([0.0, 1.0]), "qd0": np.zeros(2)})
     traj = jaxlag.simulate(**{**good, "q0": [0, 1], "qd0": [0, 0]})
     np.testing.assert_array_equal(np.asarray(traj.q), np.asarray(ref.q))
+
+
+def test_given_stage_inputs_equal_computed_ones(cart, forced):
+    """simulate_core(stage_inputs=...) with the table of jaxlag.simulate.stage_inputs is the same run."""
+    from jaxlag.simulate import simulate_core, stage_inputs
+
+    ts = jnp.asarray(forced["ts"][:101])
+    sig = jaxlag.Signal(ts, jnp.asarray(forced["u"][:101]))
+    y0 = forced["y0"]
+    args = (cart, forced["p"], jnp.asarray(y0[:2]), jnp.asarray(y0[2:]), ts, sig)
+    U = stage_inputs(cart, ts, sig, 2)
+    assert U.shape == (100, 2 * 3 * 2)
+    a = simulate_core(*args, substeps=2)
+    b = simulate_core(*args, substeps=2, stage_inputs=U)
+    np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+    np.testing.assert_array_equal(np.asarray(a.qd), np.asarray(b.qd))
+
+
+def test_fit_residual_does_not_interpolate_inputs(cart):
+    """identification's residual gets the stage inputs from outside (they depend on the data only), so
+    the function the optimizer iterates holds no interpolation search (a while loop per evaluation)."""
+    import identification as idf
+    from identification.fit import prepare
+    from identification.residuals import make_residual
+
+    e = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=50.0, noise=0.0, seed=0)
+    for shooting, segments in (("single", None), ("multiple", 3)):
+        problem, _, fixed_v, data, z0 = prepare(
+            cart, [e], guess=None, fixed={"l": 0.8, "g": 9.81}, positive="auto", bounds=None, shooting=shooting,
+            segments=segments, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0)
+        fun = make_residual(problem, data, {k: jnp.asarray(v) for k, v in fixed_v.items()})
+        text = str(jax.make_jaxpr(fun)(z0))
+        assert "while" not in text and "searchsorted" not in text, shooting
