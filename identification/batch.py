@@ -7,11 +7,11 @@ Contract
 * ``batch`` — a list of equal-shape :class:`~identification.Experiment` objects;
 * ``guess`` — a dict of scalars (shared start) or of arrays of shape ``(B,)`` (one start per element);
 * the same options as :func:`identification.fit` (single experiment per element);
-* ``chunk`` (default 8) — elements are fitted ``chunk`` at a time under ``vmap``, the chunks one
+* ``chunk`` (default 4) — elements are fitted ``chunk`` at a time under ``vmap``, the chunks one
   after another (``lax.map``); ``0`` vmaps each part of the batch at once. A lock-step batch runs until
   its slowest element converges, and its per-step working set (tangent trajectories, stage Jacobians:
-  tens of MB) leaves the cache: measured on 2 cores (B = 128, 1000 samples, 8 unknowns, one thread),
-  102–112 fits/s for chunks of 4–8, 87 for 16, 60 for 32;
+  tens of MB) leaves the cache: measured on 2 cores (B = 512, 1000 samples, 8 unknowns, 2 worker
+  threads) 318, 322–333, 291–298, 208 and 170 fits/s for chunks of 2, 4, 8, 16 and 32;
 * ``workers`` (default: the usable cores) — on one device the batch is cut into that many equal parts
   (at most one per chunk), fitted concurrently by the same compiled program from a pool of threads
   (XLA:CPU runs one program on one core). Measured, B = 1024 on 2 cores: 233–258 fits/s against
@@ -124,7 +124,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
               estimate_initial_state: bool | None = None, max_iter: int | None = None,
               options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
               identifiability_rtol: float = 1e-7, shard: bool | None = None,
-              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 8,
+              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 4,
               workers: int | None = None) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring.
 

@@ -110,8 +110,8 @@ def test_batch_equals_loop_of_fit(batch_fit, loop_fits):
 
 def test_chunking_and_one_vmap_agree(cart, noisy_batch, batch_fit):
     """Chunks with a remainder (5 elements, chunks of 3) and one vmap of the batch (chunk=0, autodiff
-    sensitivities) give the default (chunks of 8, variational) results."""
-    assert batch_fit.settings["chunk"] == 8 and batch_fit.settings["sensitivity"] == "variational"
+    sensitivities) give the default (chunks of 4, variational) results."""
+    assert batch_fit.settings["chunk"] == 4 and batch_fit.settings["sensitivity"] == "variational"
     for kw, n in (({"chunk": 3, "workers": 2}, 5), ({"chunk": 0, "workers": 1}, B)):
         res = idf.fit_batch(cart, noisy_batch[:n], guess=GUESS, fixed=FIXED, **kw)
         assert res.settings["chunk"] == kw["chunk"]
@@ -139,9 +139,10 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
         cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single",
         segments=None, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0,
         sensitivity="variational", host=True)
-    prog = compiled_fit(problem, "lm", tuple(sorted(batch_fit.settings["options"].items())), 100, True, False, True,
-                        8, 1)
-    stack = lambda a: jax.numpy.asarray(np.stack([a] * B))
+    settings = batch_fit.settings
+    prog = compiled_fit(problem, "lm", tuple(sorted(settings["options"].items())), 100, True, False, True,
+                        settings["chunk"], 1)
+    stack = lambda a: jax.numpy.asarray(np.stack([a] * (B // settings["workers"])))
     compiled, seconds = compile_cached(prog, stack(z0), jax.tree_util.tree_map(stack, data),
                                        {k: jax.numpy.asarray(v) for k, v in fixed_v.items()})
     assert seconds < 1.0, "expected the program fit_batch compiled for this batch (cached)"
@@ -213,7 +214,7 @@ def test_two_devices_equal_single_device(batch_fit, two_device_run):
     got = json.loads(line[-1][len("RESULT"):])
     assert got["device_count"] == 2
     assert got["devices"] == 2
-    assert got["chunk"] == 8                # each device fits its shard in chunks (shard_map of lax.map)
+    assert got["chunk"] == 4                # each device fits its shard in chunks (shard_map of lax.map)
     assert jax.device_count() == 1 and batch_fit.settings["devices"] == 1
     assert got["n"] == len(DEVICE_SEEDS)
     for i in range(len(DEVICE_SEEDS)):
