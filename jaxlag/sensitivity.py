@@ -190,13 +190,15 @@ def _sensitivity_matrices(A, Bm, ns: int, P: int, y0_live: bool, L: int, dtype):
     keys = [("A", r, c) for r in range(ns) for c in range(ns) if not isinstance(A[r][c], float)]
     keys += [("B", r, p) for r in range(ns) for p in range(P) if not isinstance(Bm[r][p], float)]
     src = {"A": A, "B": Bm}
-    seq = tuple(src[k][r][c] for k, r, c in keys)
+    # one (L, entries) array in and one (L, ns·Q) array out: under vmap, scan moves the batch axis of
+    # every sequence, and 32 separate ones were 32 copies each way (~20 % of a batched evaluation)
+    seq = jnp.stack([jnp.broadcast_to(src[k][r][c], (L,)) for k, r, c in keys], axis=-1) if keys else None
     S0 = tuple(jnp.asarray(1.0 if (q >= P and q - P == r) else 0.0, dtype) for r in range(ns) for q in range(Q))
 
     def body(S, x):
         e = {"A": [list(row) for row in A], "B": [list(row) for row in Bm]}
-        for (k, r, c), v in zip(keys, x, strict=True):
-            e[k][r][c] = v
+        for i, (k, r, c) in enumerate(keys):
+            e[k][r][c] = x[i]
         new = []
         for r in range(ns):
             for q in range(Q):
@@ -205,10 +207,10 @@ def _sensitivity_matrices(A, Bm, ns: int, P: int, y0_live: bool, L: int, dtype):
                     acc = _plus(acc, _mul(e["A"][r][c], S[c * Q + q]))
                 new.append(jnp.asarray(acc, dtype) if isinstance(acc, float) else acc)
         new = tuple(new)
-        return new, new
+        return new, jnp.stack(new)
 
     _, out = jax.lax.scan(body, S0, seq, length=L)
-    return jnp.stack(out, axis=-1).reshape(-1, ns, Q)
+    return out.reshape(-1, ns, Q)
 
 
 def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
@@ -293,10 +295,16 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         u_sl = jnp.stack([U3[j] for j in _SLOT])                                  # (4, m, L)
         th_list = tuple(theta[i] for i in range(P))
         jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, P, m, dtype), in_axes=(0, 0, None, 0))
-        rows = jax.lax.map(lambda a: jac(a[0], tuple(a[1]), th_list, tuple(a[2])),
-                           (t_st.reshape(4, L), y_sl, u_sl))
-        Fj = [list(dys) for dys, _ in rows]            # Fj[r][c]: (4, L), one row per stage
-        Gj = [list(dths) for _, dths in rows]
+        n_rows = ns - n2
+
+        def stage_jac(a):
+            rows = jac(a[0], tuple(a[1]), th_list, tuple(a[2]))
+            # one stacked output: under vmap every separate loop output is moved (copied) on its own
+            return jnp.stack([jnp.broadcast_to(e, (L,)) for dys, dths in rows for e in (*dys, *dths)])
+
+        ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))      # (4, n_rows·(ns+P), L)
+        Fj = [[ent[:, r * (ns + P) + c_] for c_ in range(ns)] for r in range(n_rows)]    # Fj[r][c]: (4, L)
+        Gj = [[ent[:, r * (ns + P) + ns + p_] for p_ in range(P)] for r in range(n_rows)]
         rows0 = [[1.0 if c_ == r + n2 else 0.0 for c_ in range(ns)] for r in range(n2)]
 
         def F_(st):
