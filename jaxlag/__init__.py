@@ -62,9 +62,11 @@ def _set_flags(flags: str) -> None:
 def _add_xla_cpu_options() -> bool:
     """Merge :data:`XLA_CPU_BACKEND_OPTIONS` into ``XLA_FLAGS``; ``True`` when they are in effect,
     ``False`` when opted out, too late (the backend had started), or when several CPU devices are
-    requested: sharded fit_batch programs hang in XLA's runtime with hoisted loops (measured at
-    B >= 16 on 2 devices), so the options are then taken out of ``XLA_FLAGS`` (also when inherited
-    from a parent process) and multi-device runs keep the thunk loops."""
+    requested. Then the options are taken out of ``XLA_FLAGS`` (also when inherited from a parent
+    process) and multi-device runs keep the thunk loops: sharded programs that hold vmapped LAPACK
+    calls hung with hoisted loops (measured at B >= 16 on 2 devices; the cause, found later, is the
+    LAPACK kernels' batch splitting, which blocks XLA's thread pool while two programs run at once).
+    identification.fit_batch no longer holds such calls, but user programs may."""
     from jax._src import xla_bridge
 
     flags = _os.environ.get("XLA_FLAGS", "")
@@ -121,13 +123,14 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
 
 def use_cpu_devices(n: int | None = None) -> int:
     """Expose ``n`` CPU devices to JAX (default: the cores this process may use), so that
-    :func:`identification.fit_batch` shards its batch over them. Measured on 2 cores: fit_batch at
-    B = 256 ran 1.8x faster on 2 devices than on 1 (one XLA CPU device runs a batched loop on one
-    core). Call it right after the imports, before any JAX computation; returns the device count.
+    :func:`identification.fit_batch` shards its batch over them. On one machine this is not needed
+    for speed: fit_batch already runs one worker thread per core on a single device, with the loop
+    option (see ``benchmarks/README.md`` for the two configurations measured side by side). Call it
+    right after the imports, before any JAX computation; returns the device count.
 
-    With ``n > 1`` it also takes :data:`XLA_CPU_BACKEND_OPTIONS` back out of ``XLA_FLAGS`` (XLA's
-    runtime hangs sharded programs with hoisted loops), so single-trajectory loops run at the slower
-    thunk speed in that process.
+    With ``n > 1`` it also takes :data:`XLA_CPU_BACKEND_OPTIONS` back out of ``XLA_FLAGS`` (sharded
+    programs with vmapped LAPACK calls hung with hoisted loops; see ``_add_xla_cpu_options``), so
+    loops run at the slower thunk speed in that process.
 
     It sets ``jax_num_cpu_devices``, a process-wide JAX setting, so it is opt-in. Once JAX's backend is
     initialised the count can no longer change: a different request then raises ``RuntimeError``.
@@ -148,7 +151,7 @@ def use_cpu_devices(n: int | None = None) -> int:
                                f"computation (or set XLA_FLAGS=--xla_force_host_platform_device_count={want})")
         return have
     if want > 1:
-        _remove_xla_cpu_options()       # see _add_xla_cpu_options: hoisted loops hang sharded programs
+        _remove_xla_cpu_options()       # see _add_xla_cpu_options (sharded LAPACK + hoisted loops hung)
     _jax.config.update("jax_num_cpu_devices", want)
     return want
 
