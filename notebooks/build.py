@@ -807,8 +807,8 @@ A 95 % confidence interval makes a frequentist promise: **if the experiment were
 the interval would contain the true value in 95 % of the repetitions.** One fit (notebook 02) cannot test
 that; a thousand can. `identification.fit_batch` runs independent fits of many equal-shape experiments
 as *one* program — the single-experiment fit under `jax.vmap` — so the thousand fits cost one compilation
-and run together. `jaxlag.use_cpu_devices()` (called first thing) gives JAX one CPU device per core, and
-`fit_batch` then shards the batch across them (measured 1.8× on 2 cores).
+and run together. It uses every core by itself: the batch is cut into one part per core, each fitted
+by the same compiled program from its own thread (one XLA:CPU program runs on one core).
 
 The Monte-Carlo study: the same cart-and-pendulum ($m_1 = 1$ kg, $m_2 = 0.5$ kg, $k = 20$ N/m,
 $b = 0.3$ N s/m), 1000 short experiments (4 s at 50 Hz, the model's multisine push on the cart) that
@@ -834,8 +834,6 @@ from scipy import stats
 import identification as idf
 import jaxlag
 
-n_dev = jaxlag.use_cpu_devices()   # one JAX CPU device per core, before any JAX work: fit_batch shards over them
-print(f"{n_dev} JAX CPU device(s)")
 plt.rcParams.update({"figure.dpi": 100, "axes.grid": True, "grid.alpha": 0.3})
 cart = jaxlag.models.cart_pendulum()
 truth = cart.defaults
@@ -1030,8 +1028,9 @@ uses fewer repeats and smaller batches than the full benchmark.
 """),
     md(r"""
 **What to take away.** `fit_batch` turns a Monte-Carlo study — a thousand complete nonlinear
-identifications with uncertainty analysis — into one call of about a minute on two cores, most of it
-spent running rather than compiling. The estimates scatter as the reported standard errors predict, and
+identifications with uncertainty analysis — into one call of a few seconds on two cores (measured when
+this notebook was built: about 5 s of compilation, paid once per experiment shape, and about 1 s of
+running). The estimates scatter as the reported standard errors predict, and
 the 95 % intervals contain the truth about 95 % of the time: the uncertainty that `identification`
 reports can be taken at face value for experiments like this one.
 """),
