@@ -205,11 +205,24 @@ def _residual_jit_impl(system, t, q, qd, qdd, u, params):
     return jax.vmap(res, in_axes=(0, 0, 0, 0, 0, None))(t, q, qd, qdd, u, params)
 
 
+def _standard_errors(J, sigma2: float, rtol: float = 1e-10) -> np.ndarray:
+    """Gauss–Newton standard errors ``sqrt(diag(σ² (JᵀJ)⁻¹))`` from the SVD of ``J`` (never a
+    pseudo-inverse of the normal matrix): a parameter that takes part in a direction with
+    ``σ_i / σ_max ≤ rtol`` is not determined by the data and gets ``inf``; a non-finite ``J`` gives NaN."""
+    if not np.all(np.isfinite(J)):
+        return np.full(J.shape[1], np.nan)
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
+    good = S > rtol * max(S[0], 1e-300)
+    var = sigma2 * np.sum((Vt.T[:, good] / S[good]) ** 2, axis=1)
+    undetermined = np.any(np.abs(Vt.T[:, ~good]) > 1e-6, axis=1)
+    return np.where(undetermined, np.inf, np.sqrt(var))
+
+
 def _predict_jit_impl(system, t, q, qd, qdd, params):
     req, _, bmap = _per_sample(system)
     R = jax.vmap(req, in_axes=(0, 0, 0, 0, None))(t, q, qd, qdd, params)
     B = jax.vmap(bmap, in_axes=(0, 0, 0, None))(t, q, qd, params)          # (N, n, m)
-    return jax.vmap(lambda B_, r_: jnp.linalg.pinv(B_) @ r_)(B, R)
+    return jax.vmap(lambda B_, r_: jnp.linalg.lstsq(B_, r_)[0])(B, R)        # least squares: û = argmin ‖B û − τ‖
 
 
 _required_jit = jax.jit(_required_jit_impl, static_argnums=0)
@@ -350,11 +363,7 @@ def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None
     cost = 0.5 * float(r @ r)
     dof = max(r.size - len(free), 1)
     sigma2 = 2 * cost / dof
-    try:
-        cov = sigma2 * np.linalg.pinv(Jp.T @ Jp)
-        se = np.sqrt(np.maximum(np.diagonal(cov), 0.0))
-    except np.linalg.LinAlgError:
-        se = np.full(len(free), np.nan)
+    se = _standard_errors(Jp, sigma2)
     R = r.reshape(N, system.n) / w[None, :]
     params = {**fixed_v, **{k: float(result_p[i]) for i, k in enumerate(free)}}
     return EquationErrorResult(

@@ -224,9 +224,10 @@ def _node_guesses(a, n: int, nodes: np.ndarray, window: int = 7) -> np.ndarray:
     scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
     scale[scale == 0] = 1.0
     Vs = V / scale[:, None, :]
-    pinv = np.linalg.pinv(Vs)                                          # (nodes, deg+1, w)
+    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
     for j, k in enumerate(idx):
-        coef = np.einsum("nkw,nw->nk", pinv, y[rows, j]) / scale      # (nodes, deg+1)
+        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
+        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
         x[:, k] = coef[:, -1]                                          # value at the node
         if k < n and (k + n) not in idx:
             x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node

@@ -334,3 +334,29 @@ def test_multiarm_single_pendulum_multiple_shooting_warm_started():
     assert np.all(rms < 0.015)
     omega2 = ma.identifiable({**fixed, **oe.params}, 1)["omega0^2 = m1 g a1/(I1+m1 a1^2) [1/s^2]"]
     assert omega2 == pytest.approx(64.05, abs=0.05)
+
+
+def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
+    """The equation-error standard errors come from the SVD of J (no pseudo-inverse): equal to
+    σ²(JᵀJ)⁻¹ by numpy.linalg.inv on a well-posed J, infinite for parameters in a column dependence.
+    The IPOPT node guesses (batched QR least squares) equal numpy.polyfit at every node."""
+    from identification.equation_error import _standard_errors
+    from identification.ipopt import _node_guesses
+    from identification.residuals import initial_state_guess
+
+    rng = np.random.default_rng(7)
+    J = rng.normal(size=(200, 3)) * np.array([1.0, 10.0, 0.1])
+    np.testing.assert_allclose(_standard_errors(J, 0.3), np.sqrt(np.diag(0.3 * np.linalg.inv(J.T @ J))),
+                               rtol=1e-10)
+    Jd = np.column_stack([J, J[:, 0] - 2.0 * J[:, 1]])
+    se = _standard_errors(Jd, 0.3)
+    assert np.all(np.isinf(se[[0, 1, 3]])) and np.isfinite(se[2])
+    assert np.all(np.isnan(_standard_errors(np.where(np.eye(200, 3) > 0, np.nan, J), 0.3)))
+
+    t = np.cumsum(rng.uniform(0.008, 0.012, 60))
+    y = np.stack([np.sin(3 * t), np.cos(2 * t)], axis=1) + 1e-3 * rng.normal(size=(60, 2))
+    a = {"t": t, "y": y, "obs_index": np.array([0, 1])}
+    nodes = np.array([0, 1, 17, 58, 59])
+    got = _node_guesses(a, 2, nodes)
+    for i, at in enumerate(nodes):
+        np.testing.assert_allclose(got[i], initial_state_guess(a, 2, int(at)), rtol=1e-9, atol=1e-12)
