@@ -55,9 +55,17 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .experiment import Experiment
-from .fit import DEFAULT_MAX_ITER, _check_method, _intervals, _t975, compile_cached, compiled_fit, prepare
+from .fit import (
+    DEFAULT_MAX_ITER,
+    _check_method,
+    _intervals,
+    _t975,
+    compile_cached,
+    compiled_fit,
+    host_analysis,
+    prepare,
+)
 from .optimizers import REASONS
-from .uncertainty import analyse
 
 __all__ = ["fit_batch", "BatchFitResult"]
 
@@ -209,10 +217,9 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     raw = jax.tree_util.tree_map(lambda a: a[:B], raw)
     spec = problem.spec
     z = raw["z"]
-    analysis = analyse(spec, z, None, raw["R"], raw["cost"], problem.n_data, known_noise,
-                       float(identifiability_rtol), xp=np, n_z=z.shape[1])
+    an = host_analysis(problem, raw, known_noise, float(identifiability_rtol))["analysis"]
     timings["run_s"] += time.perf_counter() - t0       # the run time includes the batch's analysis
-    se_z = analysis.se_z
+    se_z = an["se_z"]
     dpdz = np.asarray(spec.dp_dz(z[:, :spec.n_free]))
     n_data = problem.n_data
     q = _t975(n_data - z.shape[1])
@@ -224,5 +231,5 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
                 "sensitivity": sensitivity, "chunk": int(chunk), "workers": n_parts}
     return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
                           converged=raw["converged"].astype(bool), status=raw["reason"],
-                          identifiable=np.asarray(analysis.identifiable, dtype=bool), free=spec.free,
+                          identifiable=np.asarray(an["identifiable"], dtype=bool), free=spec.free,
                           settings=settings, timings=timings)

@@ -248,10 +248,10 @@ def _ms_to_ss(problem: Problem, z):
 
 
 def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish: bool, progress: bool,
-           z0, data, fixed, batched: bool = False):
-    """Trace-level fit: optimisation and polish. Returns a dict of arrays, with the final ``r`` and
-    ``J`` for :func:`host_analysis` or, ``batched``, only the reduced factor of
-    :func:`~identification.uncertainty.reduce_jacobian` (analysed over the batch on the host)."""
+           z0, data, fixed):
+    """Trace-level fit: optimisation and polish. Returns a dict of arrays, with the reduced ``(p, p)``
+    factor of the final Jacobian (:func:`~identification.uncertainty.reduce_jacobian`), which
+    :func:`host_analysis` analyses in NumPy (for a batch, all elements at once)."""
     opt = _optimizer(method, options, problem.residual_size())
     out: dict[str, Any] = {}
     multiple = any(e.n_segments > 1 for e in problem.experiments)
@@ -282,10 +282,7 @@ def _solve(problem: Problem, method: str, options: tuple, max_iter: int, polish:
     else:
         r, J = residual_and_jacobian(fun, z)
     cost = 0.5 * jnp.sum(r * r)
-    if batched:
-        out["R"] = reduce_jacobian(J, problem.spec.n_free)
-    else:
-        out["r"], out["J"] = r, J       # analysed on the host (host_analysis)
+    out["R"] = reduce_jacobian(J, problem.spec.n_free)     # analysed on the host (host_analysis)
     sims, x0s = [], []
     off_z, off_r = problem.spec.n_free, 0
     for e, d, size in zip(problem.experiments, data, problem.nuisance_sizes(), strict=True):
@@ -325,18 +322,18 @@ def compiled_fit(problem: Problem, method: str, options: tuple, max_iter: int, p
                  batched: bool, chunk: int = 0, devices: int = 1):
     """The jitted program for one problem structure (cached: no retrace for new data).
 
-    A single fit's program ends at the optimum's ``r`` and ``J``; :func:`host_analysis` does the
-    uncertainty and identifiability analysis in NumPy (measured: 0.25 s less XLA compile, and the
-    SVD of one Jacobian takes well under a millisecond on the host). A batched program ends at each
-    element's reduced ``(p, p)`` factor (:func:`~identification.uncertainty.reduce_jacobian`, no LAPACK
-    call), analysed over the whole batch on the host.
+    The program ends at the optimum's reduced ``(p, p)`` Jacobian factor
+    (:func:`~identification.uncertainty.reduce_jacobian`, no LAPACK call); :func:`host_analysis` does
+    the uncertainty and identifiability analysis in NumPy, for one fit or a whole batch at once
+    (measured: 0.25 s less XLA compile than analysing in the program; the reduced factor instead of
+    ``r`` and ``J`` saved 0.16 ms of a 7.6 ms fit).
 
     ``batched``: the fit over a leading batch axis, ``vmap``-ed in chunks of ``chunk`` elements run one
     after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``);
     ``devices > 1``: the same on every device's shard of the batch (``shard_map``).
     """
     def run(z0, data, fixed):
-        return _solve(problem, method, options, max_iter, polish, progress, z0, data, fixed, batched=batched)
+        return _solve(problem, method, options, max_iter, polish, progress, z0, data, fixed)
 
     if not batched:
         return jax.jit(run)
@@ -381,12 +378,12 @@ def _quality(y, ysim, names):
 
 
 def host_analysis(problem: Problem, raw, known_noise: bool, rtol: float):
-    """``raw`` with the analysis of its final ``r``, ``J`` (:func:`identification.uncertainty.analyse`
-    in NumPy) in place of them."""
+    """``raw`` with the analysis (:func:`identification.uncertainty.analyse` in NumPy) of its reduced
+    factor ``R`` in place of it; ``raw`` may hold one fit or a batch (leading axis)."""
     raw = dict(raw)
-    r, J = np.asarray(raw.pop("r")), np.asarray(raw.pop("J"))
-    raw["analysis"] = analyse(problem.spec, np.asarray(raw["z"]), r, J, np.asarray(raw["cost"]), problem.n_data,
-                              known_noise, rtol, xp=np)._asdict()
+    R, z = np.asarray(raw.pop("R")), np.asarray(raw["z"])
+    raw["analysis"] = analyse(problem.spec, z, None, R, np.asarray(raw["cost"]), problem.n_data, known_noise, rtol,
+                              xp=np, n_z=z.shape[-1])._asdict()
     return raw
 
 

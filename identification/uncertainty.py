@@ -4,10 +4,9 @@ Contract
 --------
 :func:`analyse` is a pure JAX function (vmappable) of the solution ``z``, the residual ``r`` and the
 Jacobian ``J = ∂r/∂z``; with ``xp=numpy`` the same code runs on the host, for one fit or a whole
-batch (leading axes). ``fit`` analyses its optimum there (a NumPy SVD of one Jacobian costs well
-under a millisecond, while compiling it into the fit program cost 0.25 s); ``fit_batch`` reduces
-each element's Jacobian in its program to the ``(p, p)`` factor of :func:`reduce_jacobian` (pure
-``jax.numpy``, no LAPACK call) and analyses all factors at once on the host:
+batch (leading axes). ``fit`` and ``fit_batch`` reduce the Jacobian in their programs to the
+``(p, p)`` factor of :func:`reduce_jacobian` (pure ``jax.numpy``, no LAPACK call) and analyse it, or
+all of a batch's factors at once, on the host (compiling the analysis into the program cost 0.25 s):
 
 * Nuisance columns (initial states) are projected out: ``J⊥ = (I - P_n) J_p`` with ``P_n`` the
   orthogonal projector on the nuisance columns (QR), so ``J⊥ᵀJ⊥`` is the Schur complement and its
@@ -50,8 +49,8 @@ def reduce_jacobian(J, p: int):
     QR decomposition of ``[J_n | J_p]`` (nuisance columns first). ``analyse(..., R⊥, n_z=J.shape[1])``
     equals ``analyse(..., J)``: ``J⊥ = Q₂R⊥`` with orthonormal ``Q₂``, so the projection, singular values
     and right-singular vectors are those of ``R⊥``. Pure ``jax.numpy`` with no LAPACK call
-    (:func:`jaxlag.linalg.qr_r`), so ``fit_batch`` reduces each element's ``(m, n_z)`` Jacobian in its
-    program and analyses ``(B, p, p)`` factors on the host."""
+    (:func:`jaxlag.linalg.qr_r`), so the fit programs reduce their ``(m, n_z)`` Jacobians and the host
+    analyses ``(p, p)`` (or ``(B, p, p)``) factors."""
     R = qr_r(jnp.concatenate([J[:, p:], J[:, :p]], axis=1))
     return R[R.shape[0] - p:, R.shape[1] - p:]
 

@@ -81,7 +81,7 @@ def _strict_trace(cart, experiments, batched=False, **kw):
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
 
     def run(z0, data, fixed):
-        return _solve(problem, "lm", (), 100, True, False, z0, data, fixed, batched=batched)
+        return _solve(problem, "lm", (), 100, True, False, z0, data, fixed)
 
     if batched:
         run = jax.vmap(run, in_axes=(0, 0, None))
