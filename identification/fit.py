@@ -492,7 +492,12 @@ _COMPILED_MAX = 64
 #: depends only on the parameters out of the integrator's time loop (54 loop-carried scalars for the
 #: cart-pendulum), which costs compile time and buys nothing at run time here. Measured on the
 #: benchmark fit (2 cores, interleaved): XLA compile 2.0 -> 1.65 s, run time unchanged (25.9 / 24.9 ms).
-COMPILER_OPTIONS: dict[str, Any] = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion"}
+#: XLA:CPU's legacy (non-MLIR) fusion emitters: measured in one process, both orders, the benchmark fit
+#: compiles in 1.43-1.55 against 1.90-2.01 s of XLA time with the same run time (7.25-7.53 against
+#: 7.03-7.87 ms), and fit_batch at B = 256 compiles in 2.1 against 5.3 s and runs at 333 against
+#: 311 fits/s. (Two sessions ago, before the loop option, they ran the fit 30 % slower.)
+COMPILER_OPTIONS: dict[str, Any] = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion",
+                                    "xla_cpu_use_fusion_emitters": False}
 
 
 def run_compiled(prog, *args):
