@@ -63,10 +63,9 @@ def load_average() -> list[float] | None:
 
 
 def machine_info() -> dict[str, Any]:
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count()
+    import jaxlag
+
+    affinity = jaxlag.usable_cores()
     mem = None
     with contextlib.suppress(OSError, ValueError, IndexError):
         with open("/proc/meminfo") as fh:

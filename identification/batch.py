@@ -42,7 +42,6 @@ the same code then shards over all global devices (each process should pass the 
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -53,6 +52,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+import jaxlag
 
 from .experiment import Experiment
 from .fit import (
@@ -111,13 +112,6 @@ class BatchFitResult:
             iqr = np.subtract(*np.percentile(v, [75, 25]))
             lines.append(f"{k:>8}: median {np.median(v):.6g}, spread (IQR) {iqr:.3g}")
         return "\n".join(lines)
-
-
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:                  # not on Linux
-        return os.cpu_count() or 1
 
 
 def _mesh_put(tree, n_dev):
@@ -194,7 +188,7 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     prog = compiled_fit(problem, method, opts, max_iter, bool(polish), False, True, int(chunk), nd)
     # one part per device (sharded) or per worker thread on one device, all of one shape (padded with
     # copies of element 0, dropped afterwards), so that one compiled program serves every part
-    n_parts = 1 if use_shard else max(1, min(int(workers or _usable_cores()), -(-B // max(int(chunk), 1))))
+    n_parts = 1 if use_shard else max(1, min(int(workers or jaxlag.usable_cores()), -(-B // max(int(chunk), 1))))
     size = -(-B // (nd * n_parts)) * nd
     pad = size * n_parts - B
     if pad:

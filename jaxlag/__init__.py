@@ -121,6 +121,14 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
     _jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return d
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity set; ``os.cpu_count()`` where that is unknown)."""
+    try:
+        return len(_os.sched_getaffinity(0))
+    except AttributeError:                  # not on Linux
+        return _os.cpu_count() or 1
+
+
 def use_cpu_devices(n: int | None = None) -> int:
     """Expose ``n`` CPU devices to JAX (default: the cores this process may use), so that
     :func:`identification.fit_batch` shards its batch over them. On one machine this is not needed
@@ -135,12 +143,9 @@ def use_cpu_devices(n: int | None = None) -> int:
     It sets ``jax_num_cpu_devices``, a process-wide JAX setting, so it is opt-in. Once JAX's backend is
     initialised the count can no longer change: a different request then raises ``RuntimeError``.
     """
-    import os
-
     from jax._src import xla_bridge
 
-    want = int(n) if n is not None else len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-        else (os.cpu_count() or 1)
+    want = int(n) if n is not None else usable_cores()
     if want < 1:
         raise ValueError(f"use_cpu_devices needs n >= 1, got {n!r}")
     if xla_bridge.backends_are_initialized():
@@ -157,5 +162,6 @@ def use_cpu_devices(n: int | None = None) -> int:
 
 
 __all__ = ["LagrangianSystem", "PointForce", "Signal", "multisine", "simulate", "simulate_core", "Trajectory",
-           "RESULTS", "SOLVERS", "energy_balance", "EnergyBalance", "models", "spd_solve", "enable_compilation_cache",
+           "RESULTS", "SOLVERS", "energy_balance", "EnergyBalance", "models", "spd_solve", "usable_cores",
+           "enable_compilation_cache",
            "use_cpu_devices", "XLA_CPU_BACKEND_OPTIONS", "XLA_CPU_OPTIONS_ACTIVE", "__version__"]

@@ -151,7 +151,7 @@ def _stages(rhs, params, t, y, h, u):
     return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), jnp.stack([y, y2, y3, y4])
 
 
-def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, P: int, m: int, dtype):
+def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, dtype):
     """``jac(t, ys, ths, us) -> [(∂f_r/∂y_c for c), (∂f_r/∂θ_p for p)] for each output row r`` at one
     point, with the state, parameters and inputs given as separate scalars and every entry returned as
     its own scalar (rows ``r`` are the accelerations ``f[n2:]`` of a second-order system, else all of
@@ -294,7 +294,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         U3 = jnp.transpose(U.reshape(L, 3, m), (1, 2, 0))                       # (3, m, L)
         u_sl = jnp.stack([U3[j] for j in _SLOT])                                  # (4, m, L)
         th_list = tuple(theta[i] for i in range(P))
-        jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, P, m, dtype), in_axes=(0, 0, None, 0))
+        jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, dtype), in_axes=(0, 0, None, 0))
         n_rows = ns - n2
 
         def stage_jac(a):
