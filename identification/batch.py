@@ -45,7 +45,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import jax
@@ -172,7 +172,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         probs.append(problem)
         z0s.append(z0)
         datas.append(data)
-    problem = probs[0]
+    # the step Jacobians' fused layout: the vmapped program runs faster with it (see jaxlag.sensitivity)
+    problem = replace(probs[0], step_jacobians="fused")
     # stack on the host: jnp.stack of B device arrays compiles a B-operand concatenation (measured
     # 3.2 s of XLA compile for B = 1000)
     z0 = np.stack(z0s)

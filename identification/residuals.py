@@ -57,6 +57,7 @@ class Problem:
     continuity_weight: float = 10.0
     fast_math: bool = False
     sensitivity: str = "variational"     # how the RK4 path is differentiated (see jaxlag.simulate_core)
+    step_jacobians: str = "loop"         # their layout: "fused" in fit_batch's vmapped program
 
     @property
     def n_state(self) -> int:
@@ -116,7 +117,8 @@ def state_trajectory(problem: Problem, params, x0, d, U=None):
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
     tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
                        substeps=problem.substeps, fast_math=problem.fast_math,
-                       sensitivity=problem.sensitivity, stage_inputs=U)
+                       sensitivity=problem.sensitivity, stage_inputs=U,
+                       step_jacobians=problem.step_jacobians)
     return jnp.concatenate([tr.q, tr.qd], axis=1)
 
 
@@ -152,7 +154,8 @@ def _segments(problem: Problem, e: ExperimentLayout, d, params, starts, U=None):
         sig = jaxlag.Signal(ts_, us_, kind=problem.input_kind)
         tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts_, sig, solver=problem.solver,
                            substeps=problem.substeps, fast_math=problem.fast_math,
-                           sensitivity=problem.sensitivity, stage_inputs=U_)
+                           sensitivity=problem.sensitivity, stage_inputs=U_,
+                           step_jacobians=problem.step_jacobians)
         return jnp.concatenate([tr.q, tr.qd], axis=1)
 
     X = jax.vmap(one)(starts, ts, us, U)

@@ -37,6 +37,7 @@ Array([0.2, 0.6], dtype=float64)
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
@@ -151,14 +152,18 @@ def qr_r(A):
         raise ValueError(f"qr_r expects a matrix of shape (m, n) with m >= n; got {A.shape}")
     m, n = A.shape
     rows = jnp.arange(m)
-    for k in range(n):
-        x = jnp.where(rows >= k, A[:, k], 0.0)
+
+    def reflect(k, A):
+        x = jnp.where(rows >= k, jax.lax.dynamic_index_in_dim(A, k, axis=1, keepdims=False), 0.0)
         norm = jnp.sqrt(jnp.sum(x * x))
         alpha = jnp.where(x[k] < 0, norm, -norm)          # reflect x onto alpha·e_k, no cancellation
         v = x.at[k].add(-alpha)
         vv = jnp.sum(v * v)
         scale = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
-        A = A - (scale * v)[:, None] * jnp.sum(v[:, None] * A, axis=0)[None, :]
+        return A - (scale * v)[:, None] * jnp.sum(v[:, None] * A, axis=0)[None, :]
+
+    # one loop over the columns: unrolled, its n copies were 7n kernels to compile (~0.15 s for n = 8)
+    A = jax.lax.fori_loop(0, n, reflect, A)
     return jnp.triu(A[:n])
 
 

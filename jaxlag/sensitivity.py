@@ -73,7 +73,7 @@ def _matvec(A, x):
 
 
 # Small matrices as nested lists whose entries are Python floats (structural constants, folded here)
-# or arrays over the stage points: the chain rule becomes fused element-wise arithmetic.
+# or arrays over the stage points: the fused chain rule becomes element-wise arithmetic.
 def _mul(a, b):
     if isinstance(a, float) and isinstance(b, float):
         return a * b
@@ -115,10 +115,61 @@ def _axpy(s, X, Y=None):
     return sx if Y is None else _add(sx, Y)
 
 
-def _stack(X, L, dtype):
-    """Nested list -> array ``(L, rows, cols)``."""
-    rows = [jnp.stack([jnp.broadcast_to(jnp.asarray(e, dtype), (L,)) for e in row], axis=-1) for row in X]
-    return jnp.stack(rows, axis=-2)
+_STAGE_COEF = ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0))      # (c_j, weight) of RK4 stages 2-4
+
+
+def _step_jacobians(KF, h, ns: int, n2: int, fused: bool = False):
+    """The RK4 step Jacobians ``[A_l | B_l] = ∂y_{l+1}/∂(y_l, θ)`` ``(L, ns, ns+P)`` from the field
+    Jacobians ``KF`` ``(4, n_rows, ns+P, L)`` (stage, output row, ``[∂f/∂y | ∂f/∂θ]`` column, point;
+    the rows are ``f[n2:]``, the first ``n2`` rows of a second-order system being ``[0 I | 0]``) and the
+    step sizes ``h`` ``(L,)``, by the chain rule through the stages:
+    ``K₁ = [F₁|G₁]``, ``K_j = F_j (E + c_j h K_{j-1}) + [0|G_j]``, ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``,
+    ``E = [I|0]``.
+
+    ``fused=False``: one ``lax.scan`` over the three later stages, carrying ``K`` and the weighted sum as
+    ``(ns, ns+P, L)`` arrays; the loop boundary materialises each stage's ``K``. ``fused=True``: one
+    unrolled expression per entry (structural zeros and ones folded), which XLA fuses into a single
+    kernel that recomputes the shared chain for every entry: about 30 fused computations of ~120
+    operations for the cart-pendulum. Measured on the benchmark fit (interleaved, one process): the
+    loop compiles 0.3–0.4 s faster and runs as fast for one trajectory, while under a ``vmap`` of 4
+    its ``(4, ns, ns+P, L)`` carries leave the cache and a residual + Jacobian evaluation is 13 %
+    slower, so batched fits use ``fused=True``."""
+    n_rows, C, L = KF.shape[1], KF.shape[2], KF.shape[3]
+    if fused:
+        P = C - ns
+        dtype = KF.dtype
+        F_ = lambda st: ([[1.0 if c == r + n2 else 0.0 for c in range(ns)] for r in range(n2)]
+                         + [[KF[st, r, c] for c in range(ns)] for r in range(n_rows)])
+        G_ = lambda st: [[0.0] * P for _ in range(n2)] + [[KF[st, r, ns + p] for p in range(P)] for r in range(n_rows)]
+        eye = [[1.0 if r == c else 0.0 for c in range(ns)] for r in range(ns)]
+        KA, KB = F_(0), G_(0)
+        tA, tB = KA, KB
+        for j, (c, w) in enumerate(_STAGE_COEF, start=1):
+            Fs = F_(j)
+            KA = _mm(Fs, _axpy(c * h, KA, eye))
+            KB = _add(_mm(Fs, _axpy(c * h, KB)), G_(j))
+            tA, tB = _axpy(w, KA, tA), _axpy(w, KB, tB)
+        A, Bm = _axpy(h / 6.0, tA, eye), _axpy(h / 6.0, tB)
+        # one stack of all entries (nested stacks of rows were 10 % slower under vmap)
+        flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (L,)) for r in range(ns) for e in (*A[r], *Bm[r])]
+        return jnp.stack(flat, axis=-1).reshape(L, ns, C)
+
+    E = jnp.eye(ns, C, dtype=KF.dtype)[:, :, None]                       # [I | 0]
+    hb = h[None, None, :]
+
+    def body(carry, x):
+        K, T = carry
+        Fr, c, w = x
+        M = E + (c * hb) * K                                             # (ns, C, L)
+        new = sum(Fr[:, k, None, :] * M[None, k] for k in range(ns))     # F_j rows · M, unrolled
+        new = new + jnp.concatenate([jnp.zeros((n_rows, ns, L), KF.dtype), Fr[:, ns:]], axis=1)
+        K = jnp.concatenate([M[n2:ns], new]) if n2 else new              # rows [0 I | 0] · M = M[n2:]
+        return (K, T + w * K), None
+
+    K1 = jnp.concatenate([jnp.broadcast_to(E[n2:ns], (n2, C, L)), KF[0]]) if n2 else KF[0]
+    coef = jnp.asarray(_STAGE_COEF, KF.dtype)
+    (_, T), _ = jax.lax.scan(body, (K1, K1), (KF[1:], coef[:, 0], coef[:, 1]))
+    return jnp.transpose(E + (hb / 6.0) * T, (2, 0, 1))
 
 
 def linear_recurrence(A, c, x0):
@@ -179,41 +230,31 @@ def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, dtype):
     return scalarize(jac)
 
 
-def _sensitivity_matrices(A, Bm, ns: int, P: int, y0_live: bool, L: int, dtype):
+def _sensitivity_matrices(AB, ns: int, P: int, y0_live: bool, L: int, dtype):
     """``S`` ``(L, ns, Q)`` from ``S_{l+1} = A_l S_l + [B_l | 0]``, ``S_0 = [0 | I]`` (the identity block
-    only when the initial state carries a tangent; ``Q = P (+ ns)``). ``A``, ``Bm``: nested lists of
-    entries, each an array over the ``L`` steps or a Python float (a structural constant, folded).
+    only when the initial state carries a tangent; ``Q = P (+ ns)``); ``AB = [A | B]`` ``(L, ns, ns+P)``.
 
-    One ``lax.scan`` whose carry is the ``ns·Q`` entries as separate scalars: the body is scalar
-    arithmetic, fused into one loop (and, under ``vmap``, vectorised over the batch)."""
+    One ``lax.scan`` carrying ``S_l`` as one ``(ns, Q)`` array, its body one fused kernel (the carry as
+    ``ns·Q`` separate scalars was ``ns·Q`` kernels: 33 for the cart-pendulum, 0.2 s of XLA compile for
+    the benchmark fit, with no faster run, alone or under ``vmap``). It takes one
+    ``(L, ns·(ns+P))`` array and gives one ``(L, ns·Q)`` array: under ``vmap``, scan moves the batch axis
+    of every sequence, and 32 separate ones were 32 copies each way (~20 % of a batched evaluation)."""
     Q = P + (ns if y0_live else 0)
-    keys = [("A", r, c) for r in range(ns) for c in range(ns) if not isinstance(A[r][c], float)]
-    keys += [("B", r, p) for r in range(ns) for p in range(P) if not isinstance(Bm[r][p], float)]
-    src = {"A": A, "B": Bm}
-    # one (L, entries) array in and one (L, ns·Q) array out: under vmap, scan moves the batch axis of
-    # every sequence, and 32 separate ones were 32 copies each way (~20 % of a batched evaluation)
-    seq = jnp.stack([jnp.broadcast_to(src[k][r][c], (L,)) for k, r, c in keys], axis=-1) if keys else None
-    S0 = tuple(jnp.asarray(1.0 if (q >= P and q - P == r) else 0.0, dtype) for r in range(ns) for q in range(Q))
+    C = ns + P
+    S0 = jnp.eye(ns, Q, P, dtype=dtype)                                  # [0 | I]
 
     def body(S, x):
-        e = {"A": [list(row) for row in A], "B": [list(row) for row in Bm]}
-        for i, (k, r, c) in enumerate(keys):
-            e[k][r][c] = x[i]
-        new = []
-        for r in range(ns):
-            for q in range(Q):
-                acc = e["B"][r][q] if q < P else 0.0
-                for c in range(ns):
-                    acc = _plus(acc, _mul(e["A"][r][c], S[c * Q + q]))
-                new.append(jnp.asarray(acc, dtype) if isinstance(acc, float) else acc)
-        new = tuple(new)
-        return new, jnp.stack(new)
+        x = x.reshape(ns, C)
+        new = sum(x[:, c, None] * S[c][None, :] for c in range(ns))     # A_l S_l, unrolled
+        if P:
+            new = new + jnp.pad(x[:, ns:], ((0, 0), (0, Q - P)))         # + [B_l | 0]
+        return new, new
 
-    _, out = jax.lax.scan(body, S0, seq, length=L)
+    _, out = jax.lax.scan(body, S0, AB.reshape(L, ns * C), length=L)
     return out.reshape(-1, ns, Q)
 
 
-def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
+def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_jacobians: str = "loop"):
     """``path(params, y0, t0s, t1s, U) -> ys`` for ``y' = rhs(t, y, params, u)`` with ``substeps`` RK4
     steps per interval and a custom forward-mode derivative (see the module docstring).
 
@@ -221,7 +262,14 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
     jaxlag passes its fast-trig variant, which vectorises over the stage points. ``second_order=n``
     declares the first-order form of a second-order system, ``f = (y[n:], a(t, y))``: only ``∂a`` is
     then formed, by reverse mode (``n`` adjoints; measured 1.5–2× cheaper than ``2n`` tangents).
+
+    ``step_jacobians``: ``"loop"`` (default) or ``"fused"``, how the chain rule through the stages is
+    laid out (see :func:`_step_jacobians`): ``"fused"`` runs faster under a ``vmap`` of several
+    trajectories and compiles slower.
     """
+    if step_jacobians not in ("loop", "fused"):
+        raise ValueError(f"step_jacobians must be 'loop' or 'fused', got {step_jacobians!r}")
+    fused = step_jacobians == "fused"
     substeps = int(substeps)
     jac_rhs = rhs if jac_rhs is None else jac_rhs
     n2 = int(second_order)
@@ -303,27 +351,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
             return jnp.stack([jnp.broadcast_to(e, (L,)) for dys, dths in rows for e in (*dys, *dths)])
 
         ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))      # (4, n_rows·(ns+P), L)
-        Fj = [[ent[:, r * (ns + P) + c_] for c_ in range(ns)] for r in range(n_rows)]    # Fj[r][c]: (4, L)
-        Gj = [[ent[:, r * (ns + P) + ns + p_] for p_ in range(P)] for r in range(n_rows)]
-        rows0 = [[1.0 if c_ == r + n2 else 0.0 for c_ in range(ns)] for r in range(n2)]
-
-        def F_(st):
-            return rows0 + [[Fj[r][c_][st] for c_ in range(ns)] for r in range(len(Fj))]
-
-        def G_(st):
-            return [[0.0] * P for _ in range(n2)] + [[Gj[r][p_][st] for p_ in range(P)] for r in range(len(Gj))]
-
-        # chain rule through the stages: K_j = F_j (E + a_j h K_{j-1}) + [0 | G_j], E = [I | 0]
-        eye = [[1.0 if r == c_ else 0.0 for c_ in range(ns)] for r in range(ns)]
-        KA, KB = F_(0), G_(0)
-        tA, tB = KA, KB
-        for j, (a, w) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
-            Fs = F_(j)
-            KA = _mm(Fs, _axpy(a * h_sub, KA, eye))
-            KB = _add(_mm(Fs, _axpy(a * h_sub, KB)), G_(j))
-            tA, tB = _axpy(w, KA, tA), _axpy(w, KB, tB)
-        A = _axpy(h_sub / 6.0, tA, eye)                              # ns x ns entries over the L substeps
-        Bm = _axpy(h_sub / 6.0, tB)                                  # ns x P
+        AB = _step_jacobians(ent.reshape(4, n_rows, ns + P, L), h_sub, ns, n2, fused)     # (L, ns, ns+P): [A | B]
 
         # the sensitivity matrix S_l = ∂y_l/∂(θ, y0) by S_{l+1} = A_l S_l + [B_l | 0], S_0 = [0 | I]: it
         # depends on the primals only, so under jacfwd (a vmap over tangent directions) it is formed once,
@@ -332,7 +360,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
         Q = P + (ns if y0_live else 0)
         xs = jnp.zeros((n_int, ns), dtype)
         if Q:
-            S = _sensitivity_matrices(A, Bm, ns, P, y0_live, L, dtype)          # (L, ns, Q)
+            S = _sensitivity_matrices(AB, ns, P, y0_live, L, dtype)          # (L, ns, Q)
             dz = []
             if P:
                 dtheta, _ = ravel_pytree([dleaves[i] for i in live])
@@ -360,7 +388,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0):
 
             extra = jax.vmap(data_term)(y_start, t0s, t1s, U, *[d for _, d in data])
             cvec = jnp.zeros((n_int, substeps, ns), dtype).at[:, -1].add(extra)
-            xd = linear_recurrence(_stack(A, L, dtype), cvec.reshape(-1, ns), jnp.zeros_like(y0))
+            xd = linear_recurrence(AB[:, :, :ns], cvec.reshape(-1, ns), jnp.zeros_like(y0))
             xs = xs + xd.reshape(n_int, substeps, ns)[:, -1]
         return ys, xs
 

@@ -187,13 +187,13 @@ def scalar_canonical_field(system, fast_math: bool = False):
 
 
 @lru_cache(maxsize=128)
-def rk4_path(system, substeps: int, scalar: bool, fast_math: bool):
+def rk4_path(system, substeps: int, scalar: bool, fast_math: bool, step_jacobians: str = "loop"):
     """:func:`jaxlag.sensitivity.rk4_path` for one system and substep count (cached, so every trace
     shares one custom-derivative function). Its Jacobians use the fast-trig vector field (≤ 1 ulp,
     vectorised over all stage points) and the second-order structure of ``system.rhs``."""
     rhs = scalar_rhs(system, fast_math) if scalar else system.rhs
     jac = scalar_rhs(system, True) if scalar else system.rhs
-    return _sens.rk4_path(rhs, substeps, jac_rhs=jac, second_order=system.n)
+    return _sens.rk4_path(rhs, substeps, jac_rhs=jac, second_order=system.n, step_jacobians=step_jacobians)
 
 
 def stage_inputs(system, ts, inputs=None, substeps: int = 1):
@@ -212,7 +212,8 @@ _stage_inputs = stage_inputs
 
 def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
                   atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
-                  fast_math: bool = False, sensitivity: str = "variational", stage_inputs=None) -> Trajectory:
+                  fast_math: bool = False, sensitivity: str = "variational", stage_inputs=None,
+                  step_jacobians: str = "loop") -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code.
 
     ``sensitivity`` (``rk4`` only) chooses how the trajectory is differentiated: ``"variational"``
@@ -221,6 +222,10 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
     JAX differentiating the ``lax.scan`` — faster for large ``vmap`` batches, where the loop's kernels
     are already amortised over the batch and the variational form's extra memory traffic dominates
     (measured ~3× at B = 256). Both give the same derivatives to round-off.
+
+    ``step_jacobians`` (``"variational"`` only): ``"loop"`` or ``"fused"``, the layout of the RK4 step
+    Jacobians (:func:`jaxlag.sensitivity.rk4_path`); ``"fused"`` for code that ``vmap``-s this over
+    several trajectories (``identification.fit_batch``), ``"loop"`` compiles faster.
 
     ``stage_inputs``: the table of :func:`stage_inputs` for these ``ts`` and ``inputs`` (fixed-step
     solvers), when the caller has it already.
@@ -242,7 +247,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
 
     if solver == "rk4":
         if sensitivity == "variational":
-            ys = rk4_path(system, substeps, scalar, fast_math)(params, y0, *intervals, U)
+            ys = rk4_path(system, substeps, scalar, fast_math, step_jacobians)(params, y0, *intervals, U)
         else:
             field = lambda t, y, u: rhs(t, y, params, u)
 

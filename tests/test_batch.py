@@ -131,6 +131,7 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     """Vmapped LAPACK kernels split their batch over XLA's thread pool and block a pool thread, so two
     batched programs running at once (worker threads, devices) deadlock. The batched fit must have none:
     its LM solves and Jacobian reductions are jax.numpy (jaxlag.linalg)."""
+    import dataclasses
     import re
 
     from identification.fit import compile_cached, compiled_fit, prepare
@@ -139,6 +140,7 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
         cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single",
         segments=None, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0,
         sensitivity="variational", host=True)
+    problem = dataclasses.replace(problem, step_jacobians="fused")     # as fit_batch builds it
     settings = batch_fit.settings
     prog = compiled_fit(problem, "lm", tuple(sorted(settings["options"].items())), 100, True, False, True,
                         settings["chunk"], 1)

@@ -54,10 +54,15 @@ def _rel(a, b):
     return float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
 
 
-@pytest.mark.parametrize("substeps", [1, 3])
-def test_primal_bitwise_and_jacobian_matches_scan_differentiation(cart_case, substeps):
+LAYOUTS = ("loop", "fused")       # the two layouts of the RK4 step Jacobians (jaxlag.sensitivity._step_jacobians)
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize(("substeps", "second_order"), [(1, 2), (3, 2), (1, 0)])
+def test_primal_bitwise_and_jacobian_matches_scan_differentiation(cart_case, substeps, second_order, layout):
+    """``second_order=2``: the cart-pendulum's structure, as jaxlag declares it; 0: every row formed."""
     c = cart_case
-    custom = c["make"](rk4_path(c["rhs"], substeps), substeps)
+    custom = c["make"](rk4_path(c["rhs"], substeps, second_order=second_order, step_jacobians=layout), substeps)
     ref = c["make"](lambda *a: plain_scan(c["rhs"], substeps, *a), substeps)
     th, y0 = c["theta"], c["y0"]
     assert np.array_equal(np.asarray(jax.jit(custom)(th, y0)), np.asarray(jax.jit(ref)(th, y0)))
@@ -95,12 +100,13 @@ def test_reverse_mode_equals_forward_mode_and_differences(cart_case):
     assert abs(float(g_rev[1][2]) - float(fd)) <= 1e-7 * abs(float(fd))
 
 
-def test_data_tangents_inputs_and_times(cart_case):
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_data_tangents_inputs_and_times(cart_case, layout):
     """Derivatives with respect to the input samples and the sample times (rare, but exact)."""
     c = cart_case
     rhs, ts, y0 = c["rhs"], c["ts"], c["y0"]
     params = jaxlag.models.cart_pendulum().defaults
-    path = rk4_path(rhs, 2)
+    path = rk4_path(rhs, 2, second_order=2, step_jacobians=layout)
 
     def through(fn, scale, shift):
         t = ts * (1.0 + shift)
@@ -115,9 +121,11 @@ def test_data_tangents_inputs_and_times(cart_case):
         assert float(jnp.max(jnp.abs(Jc))) > 1e-3          # non-vacuous: the data do matter
 
 
-def test_analytic_discrete_derivative_of_linear_ode():
-    """y' = -a y: RK4 gives y_N = R(-a h)^N exactly, R(z) = 1 + z + z²/2 + z³/6 + z⁴/24."""
-    path = rk4_path(lambda t, y, p, u: -p["a"] * y, 1)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_analytic_discrete_derivative_of_linear_ode(layout):
+    """y' = -a y: RK4 gives y_N = R(-a h)^N exactly, R(z) = 1 + z + z²/2 + z³/6 + z⁴/24 (a first-order
+    system: every row of the step Jacobian comes from the field Jacobian)."""
+    path = rk4_path(lambda t, y, p, u: -p["a"] * y, 1, step_jacobians=layout)
     N, h, a = 50, 0.1, 1.7
     ts = jnp.arange(N + 1) * h
     yN = lambda a_: path({"a": a_}, jnp.ones(1), ts[:-1], ts[1:], jnp.zeros((N, 0)))[-1, 0]
@@ -133,10 +141,11 @@ def test_analytic_discrete_derivative_of_linear_ode():
     assert abs(float(jax.hessian(yN)(a)) - exact2) <= 1e-12 * abs(exact2)
 
 
-def test_vmap_over_initial_states_double_pendulum():
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_vmap_over_initial_states_double_pendulum(layout):
     dp = jaxlag.models.double_pendulum()
     rhs = scalar_rhs(dp, False)
-    path = rk4_path(rhs, 1)
+    path = rk4_path(rhs, 1, second_order=2, step_jacobians=layout)
     ts = jnp.linspace(0.0, 1.0, 101)
     U = jnp.zeros((100, 3 * dp.n_inputs))          # unforced
     y0s = jnp.array([[0.3, -0.2, 0.0, 0.1], [1.0, 0.5, -0.3, 0.0], [2.0, 2.5, 0.0, 0.0]])
@@ -145,6 +154,11 @@ def test_vmap_over_initial_states_double_pendulum():
     for i in range(3):
         Jr = jax.jacfwd(lambda y0: plain_scan(rhs, 1, dp.defaults, y0, ts[:-1], ts[1:], U))(y0s[i])
         assert _rel(Jb[i], Jr) <= 1e-11
+
+
+def test_step_jacobians_layout_is_checked():
+    with pytest.raises(ValueError, match="step_jacobians must be 'loop' or 'fused'"):
+        rk4_path(lambda t, y, p, u: y, 1, step_jacobians="unrolled")
 
 
 def test_linear_recurrence_against_loop():
