@@ -254,11 +254,17 @@ def _value_grad_precond(fun, z):
 
 def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", precondition: bool = True,
                      gtol: float = 1e-12, xtol: float = 1e-13, armijo: float = 1e-4,
-                     max_backtracks: int = 30, patience: int = 3) -> Optimizer:
+                     max_backtracks: int = 30, patience: int = 3, stationary: float = 1e-4) -> Optimizer:
     """Preconditioned steepest descent with Barzilai–Borwein steps and Armijo backtracking.
 
     The Jacobi preconditioner ``D = diag(JᵀJ)`` is taken at the starting point and kept fixed, so the
     iteration is plain gradient descent in rescaled coordinates.
+
+    When no backtracked step lowers the cost beyond its roundoff, the fit has converged (reason 2) if
+    the point is near-stationary: the scaled gradient ``max|g|/√D / √(2·cost)`` (the cosine between the
+    residual and a scaled Jacobian column, as LM's gtol test) is below ``stationary``. The cost of a
+    simulated residual is only determined to about ``1e-12`` relative (the simulation's own rounding),
+    so near the optimum of a noisy problem this is how gradient descent ends; elsewhere it is reason 7.
     """
     if line_search not in ("armijo", "fixed"):
         raise ValueError(f"line_search must be 'armijo' or 'fixed', got {line_search!r}")
@@ -311,7 +317,7 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
 
             alpha, cost_a, _ = jax.lax.while_loop(cond, body, (alpha0, _cost(fun(s.z + alpha0 * d)), 0))
             moved = acceptable(alpha, cost_a)
-            reason = jnp.where((reason == 0) & ~moved, 7, reason)
+            reason = jnp.where((reason == 0) & ~moved, jnp.where(gscaled <= stationary, 2, 7), reason)
         else:
             alpha = s.alpha
             moved = jnp.asarray(True)

@@ -129,6 +129,17 @@ def test_noise_free_recovery_gd(cart, clean):
     assert_recovered(res, 1e-8)
 
 
+def test_gd_on_noisy_data_converges_to_the_lm_optimum(cart, noisy, noisy_fit):
+    """Near the optimum of a noisy problem the simulated cost is only determined to ~1e-12 relative, so
+    the line search finds no lower cost: at a near-stationary point that is convergence (reason 2), and
+    the point is the least-squares optimum (LM's) to the issue's 1e-6."""
+    res = idf.fit(cart, noisy, guess=GUESS, fixed=FIXED, method="gd")
+    assert res.converged, res.message
+    err = max(abs(res.params[k] / noisy_fit.params[k] - 1.0) for k in FREE)
+    assert err <= 1e-6, err
+    assert res.cost <= noisy_fit.cost * (1.0 + 1e-9)
+
+
 def test_noise_free_recovery_adam(cart, clean):
     res = idf.fit(cart, clean, guess=GUESS, fixed=FIXED, method="adam", options=ADAM_OPTIONS, max_iter=ADAM_ITER)
     # Adam's relative-step test never fires with a decaying-but-finite learning rate, so it runs to
