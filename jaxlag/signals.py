@@ -48,13 +48,17 @@ class Signal:
         if kind not in _KINDS:
             raise ValueError(f"Signal kind must be one of {_KINDS}, got {kind!r}")
         self.kind = kind
+        if _is_concrete(ts) and _is_concrete(values):      # eager: validate; under a trace: trust the caller
+            # on host copies, before the transfer (validating device arrays cost two device-to-host copies)
+            ts, values = np.asarray(ts, dtype=np.float64), np.asarray(values, dtype=np.float64)
+            if values.ndim == 1:
+                values = values[:, None]
+            _validate(ts, values)
         ts = jnp.asarray(ts, dtype=jnp.float64)
         values = jnp.asarray(values, dtype=jnp.float64)
         if values.ndim == 1:
             values = values[:, None]
         self.ts, self.values = ts, values
-        if _is_concrete(ts) and _is_concrete(values):      # eager: validate; under a trace: trust the caller
-            _validate(np.asarray(ts), np.asarray(values))
 
     @property
     def n_inputs(self) -> int:

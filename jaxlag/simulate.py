@@ -140,9 +140,10 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
         raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    ts_ = ts if isinstance(ts, jax.core.Tracer) else jnp.asarray(ts, dtype=jnp.float64)
+    # concrete arrays stay on the host until the jitted call (validation reads them there)
+    ts_ = ts if isinstance(ts, jax.core.Tracer) else np.asarray(ts, dtype=np.float64)
     if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):
-        arr = inputs if isinstance(inputs, jax.core.Tracer) else jnp.asarray(inputs, dtype=jnp.float64)
+        arr = inputs if isinstance(inputs, jax.core.Tracer) else np.asarray(inputs, dtype=np.float64)
         if arr.ndim == 1 and system.n_inputs == 1:
             arr = arr[:, None]
         inputs = Signal(ts_, arr)
@@ -151,9 +152,9 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
         _validate(system, params, q0, qd0, ts_, inputs)
     sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
     fn = None if sig is not None or inputs is None else inputs
+    as_f64 = lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64)   # jit transfers it
     traj = _simulate_jit(system, solver, int(substeps), float(rtol), float(atol), int(max_substeps), loop,
-                         int(iterations), bool(fast_math), fn, params, jnp.asarray(q0, jnp.float64),
-                         jnp.asarray(qd0, jnp.float64), ts_, sig)
+                         int(iterations), bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
     if not traced and int(traj.status) != 0:
         msg = f"simulate: {traj.message}"
         if throw:

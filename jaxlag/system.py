@@ -326,7 +326,8 @@ class LagrangianSystem:
 
         from .linalg import is_positive_definite
 
-        M = np.asarray(_mass_matrix_jit(self, jnp.asarray(q0, dtype=jnp.float64), jnp.asarray(qd0, dtype=jnp.float64),
+        # host arrays go to the jitted function as they are (its C++ dispatch transfers them)
+        M = np.asarray(_mass_matrix_jit(self, np.asarray(q0, dtype=np.float64), np.asarray(qd0, dtype=np.float64),
                                         params))
         ok, cond = is_positive_definite(M)
         if not ok:
