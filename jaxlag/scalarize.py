@@ -308,6 +308,23 @@ def _fast_cos(x, **_):
 FAST_TRIG = {"sin": _fast_sin, "cos": _fast_cos}
 
 
+def _dead_code_removed(closed):
+    """``closed`` without the equations whose results nothing uses (and that have no effects). The
+    scalar translation of an autodiff program keeps every primal it computed on the way: for the
+    cart-pendulum's vector field, the Lagrangian's value and the like were 56 of 160 equations, traced
+    again at every replay and lowered at every site."""
+    jaxpr = closed.jaxpr
+    live = {v for v in jaxpr.outvars if not isinstance(v, jcore.Literal)}
+    kept = []
+    for eqn in reversed(jaxpr.eqns):
+        if eqn.effects or any(v in live for v in eqn.outvars if not isinstance(v, jcore.DropVar)):
+            kept.append(eqn)
+            live.update(v for v in eqn.invars if not isinstance(v, jcore.Literal))
+    if len(kept) == len(jaxpr.eqns):
+        return closed
+    return jcore.ClosedJaxpr(jaxpr.replace(eqns=kept[::-1]), closed.consts)
+
+
 def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, simplify: bool = True) -> Callable:
     """Return a function equal to ``fun`` whose program is scalar element-wise arithmetic.
 
@@ -333,7 +350,7 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
             outs = _eval(closed.jaxpr, closed.consts, [_obj(x) for x in fl], _Builder(rules, simplify))
             return [_arr(o, s.dtype) for o, s in zip(outs, leaves, strict=True)]
 
-        program = jax.make_jaxpr(scalar_program)(*flat)
+        program = _dead_code_removed(jax.make_jaxpr(scalar_program)(*flat))
         return program, out_tree
 
     def wrapped(*args):

@@ -99,3 +99,26 @@ def test_custom_jvp_calls_are_rebound():
     np.testing.assert_allclose(np.asarray(g(jnp.asarray(x))), np.sin(x) * x, rtol=1e-15, atol=1e-16)
     d = jax.vmap(jax.grad(lambda v: g(v[None])[0]))(jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(d), np.cos(x) * x + np.sin(x), rtol=1e-14)
+
+
+def test_no_dead_equations_in_the_scalarized_program(cart):
+    """The scalar translation of an autodiff program keeps primals that nothing uses (the Lagrangian's
+    value inside its own derivatives); they are removed, so every equation of the replayed program feeds
+    an output. A dead sin, computed and dropped by hand, must go too, with the result unchanged."""
+    def f(x):
+        _ = jnp.sin(x) * 3.0                     # dead
+        return x * 2.0 + jnp.cos(x)
+
+    g = scalarize(f)
+    x = jnp.array([0.3, -1.2])
+    np.testing.assert_array_equal(np.asarray(g(x)), np.asarray(f(x)))
+    names = [e.primitive.name for e in jax.make_jaxpr(g)(x).jaxpr.eqns]
+    assert "sin" not in names and "cos" in names
+
+    rhs = scalarize(cart.rhs)
+    params = dict(cart.defaults)
+    jaxpr = jax.make_jaxpr(rhs)(0.0, jnp.array([0.1, 0.2, 0.3, 0.4]), params, jnp.array([0.5, -0.2])).jaxpr
+    used = {v for e in jaxpr.eqns for v in e.invars if not isinstance(v, jax.extend.core.Literal)}
+    used |= set(jaxpr.outvars)
+    dead = [e.primitive.name for e in jaxpr.eqns if not any(v in used for v in e.outvars)]
+    assert not dead, dead
