@@ -58,7 +58,7 @@ from jax.sharding import Mesh, PartitionSpec
 from .experiment import Experiment
 from .optimizers import REASONS, LMState, adam, gradient_descent, levenberg_marquardt, minimize, residual_and_jacobian
 from .parameters import ParameterSpec, make_spec
-from .residuals import ExperimentLayout, Problem, initial_state_guess, make_residual, segment_layout
+from .residuals import ExperimentLayout, Problem, initial_state_guesses, make_residual, segment_layout
 from .uncertainty import analyse, reduce_jacobian
 
 __all__ = ["fit", "FitResult", "METHODS", "prepare"]
@@ -210,15 +210,11 @@ def prepare(system, experiments: list[Experiment], *, guess, fixed, positive, bo
         if x0_known:
             d["x0"] = a["x0"]
         arrays.append(d)
-        starts = []
         first = 1 if x0_known else 0
-        for s in range(first, n_seg):
-            at = min(s * L, e.n_samples - 1) if n_seg > 1 else 0
-            if s == 0 and known:
-                starts.append(a["x0"])
-            else:
-                starts.append(initial_state_guess(a, system.n, at))
-        z_nuis.extend(starts)
+        segs = range(first, n_seg)
+        # every segment's start from the data at once (one batched least squares)
+        guesses = initial_state_guesses(a, system.n, [min(s * L, e.n_samples - 1) if n_seg > 1 else 0 for s in segs])
+        z_nuis.extend(a["x0"] if (s == 0 and known) else g for s, g in zip(segs, guesses, strict=True))
     problem = Problem(system, spec, tuple(layouts), solver, int(substeps), kinds.pop(),
                       float(continuity_weight), bool(fast_math), _sensitivity(sensitivity))
     z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])

@@ -97,6 +97,7 @@ from jaxlag.signals import as_input_fn
 
 from .experiment import Experiment
 from .fit import FitResult, package, prepare
+from .residuals import initial_state_guesses
 from .uncertainty import analyse
 
 __all__ = ["fit_ipopt", "CONVERGED_STATUSES", "build_interval_map", "clear_cache", "cache_info", "JIT_OPTIONS"]
@@ -201,37 +202,6 @@ def _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol):
         opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v
     opts.update(nlpsol_options or {})
     return opts
-
-
-def _node_guesses(a, n: int, nodes: np.ndarray, window: int = 7) -> np.ndarray:
-    """:func:`identification.residuals.initial_state_guess` at every index of ``nodes``, vectorised.
-
-    The same local quadratic fit (window ``min(window, N)`` samples, the same placement at the ends,
-    columns scaled as ``numpy.polyfit`` does) solved for all nodes at once; ``(len(nodes), 2n)``.
-    """
-    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
-    N = t.shape[0]
-    nodes = np.asarray(nodes, dtype=int)
-    x = np.zeros((nodes.size, 2 * n))
-    if nodes.size == 0:
-        return x
-    w = min(window, N)
-    deg = min(2, w - 1)
-    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
-    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
-    tt = t[rows] - t[nodes][:, None]
-    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
-    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
-    scale[scale == 0] = 1.0
-    Vs = V / scale[:, None, :]
-    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
-    for j, k in enumerate(idx):
-        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
-        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
-        x[:, k] = coef[:, -1]                                          # value at the node
-        if k < n and (k + n) not in idx:
-            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
-    return x
 
 
 @dataclasses.dataclass
@@ -489,7 +459,7 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         else:
             x0_guess = z0[off_z:off_z + ns]
             off_z += ns
-        w0.append(np.concatenate([x0_guess, _node_guesses(a, n, b[1:]).ravel()]))
+        w0.append(np.concatenate([x0_guess, initial_state_guesses(a, n, b[1:]).ravel()]))
         lo = np.full((S + 1) * ns, -np.inf)
         hi = np.full((S + 1) * ns, np.inf)
         if lay.x0_known:

@@ -34,7 +34,7 @@ from jaxlag.simulate import simulate_core, stage_inputs
 from .parameters import ParameterSpec
 
 __all__ = ["Problem", "ExperimentLayout", "make_residual", "state_trajectory", "initial_state_guess",
-           "segment_layout"]
+           "initial_state_guesses", "segment_layout"]
 
 
 @dataclass(frozen=True)
@@ -212,21 +212,37 @@ def make_residual(problem: Problem, data, fixed):
     return fun
 
 
-def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
-    """Guess ``(q, qd)`` at sample ``at`` from the data: a local quadratic fit of each observed
-    position (value and slope), observed velocities directly, and 0 for unobserved components."""
-    t, y, idx = arrays["t"], arrays["y"], arrays["obs_index"]
+def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
+    """Guesses of ``(q, qd)`` at the sample indices ``nodes`` from the data, ``(len(nodes), 2n)``: at each, a
+    local quadratic fit of every observed position (value and slope) over ``min(window, N)`` samples
+    (shifted inwards at the ends), observed velocities by the same fit's value, and 0 for unobserved
+    components. The least-squares fits (columns scaled as ``numpy.polyfit`` does) are solved for all
+    nodes at once by a batched QR."""
+    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
     N = t.shape[0]
-    lo = max(0, min(at - window // 2, N - window))
-    hi = min(N, lo + window)
-    x = np.zeros(2 * n)
+    nodes = np.asarray(nodes, dtype=int)
+    x = np.zeros((nodes.size, 2 * n))
+    if nodes.size == 0:
+        return x
+    w = min(window, N)
+    deg = min(2, w - 1)
+    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
+    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
+    tt = t[rows] - t[nodes][:, None]
+    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
+    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
+    scale[scale == 0] = 1.0
+    Vs = V / scale[:, None, :]
+    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
     for j, k in enumerate(idx):
-        tt = t[lo:hi] - t[at]
-        coef = np.polyfit(tt, y[lo:hi, j], deg=min(2, hi - lo - 1))
-        if k < n:
-            x[k] = np.polyval(coef, 0.0)
-            if (k + n) not in idx:
-                x[k + n] = np.polyval(np.polyder(coef), 0.0)
-        else:
-            x[k] = np.polyval(coef, 0.0)
+        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
+        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
+        x[:, k] = coef[:, -1]                                          # value at the node
+        if k < n and (k + n) not in idx:
+            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
     return x
+
+
+def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
+    """:func:`initial_state_guesses` at one sample index ``at``: ``(2n,)``."""
+    return initial_state_guesses(arrays, n, [at], window)[0]

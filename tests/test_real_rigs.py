@@ -339,10 +339,10 @@ def test_multiarm_single_pendulum_multiple_shooting_warm_started():
 def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
     """The equation-error standard errors come from the SVD of J (no pseudo-inverse): equal to
     σ²(JᵀJ)⁻¹ by numpy.linalg.inv on a well-posed J, infinite for parameters in a column dependence.
-    The IPOPT node guesses (batched QR least squares) equal numpy.polyfit at every node."""
+    The initial-state guesses (batched QR least squares, also IPOPT's node guesses) equal numpy.polyfit
+    at every node."""
     from identification.equation_error import _standard_errors
-    from identification.ipopt import _node_guesses
-    from identification.residuals import initial_state_guess
+    from identification.residuals import initial_state_guess, initial_state_guesses
 
     rng = np.random.default_rng(7)
     J = rng.normal(size=(200, 3)) * np.array([1.0, 10.0, 0.1])
@@ -357,6 +357,11 @@ def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
     y = np.stack([np.sin(3 * t), np.cos(2 * t)], axis=1) + 1e-3 * rng.normal(size=(60, 2))
     a = {"t": t, "y": y, "obs_index": np.array([0, 1])}
     nodes = np.array([0, 1, 17, 58, 59])
-    got = _node_guesses(a, 2, nodes)
+    got = initial_state_guesses(a, 2, nodes)
     for i, at in enumerate(nodes):
-        np.testing.assert_allclose(got[i], initial_state_guess(a, 2, int(at)), rtol=1e-9, atol=1e-12)
+        lo = max(0, min(at - 3, 60 - 7))                     # the 7-sample window, shifted in at the ends
+        tt = t[lo:lo + 7] - t[at]
+        ref = [np.polyval(np.polyfit(tt, y[lo:lo + 7, j], 2), 0.0) for j in (0, 1)]
+        ref += [np.polyval(np.polyder(np.polyfit(tt, y[lo:lo + 7, j], 2)), 0.0) for j in (0, 1)]
+        np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(initial_state_guess(a, 2, int(at)), got[i])
