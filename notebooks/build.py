@@ -1029,7 +1029,7 @@ uses fewer repeats and smaller batches than the full benchmark.
     md(r"""
 **What to take away.** `fit_batch` turns a Monte-Carlo study — a thousand complete nonlinear
 identifications with uncertainty analysis — into one call of a few seconds on two cores (measured when
-this notebook was built: about 5 s of compilation, paid once per experiment shape, and about 1 s of
+this notebook was built: about 2.6 s of compilation, paid once per experiment shape, and about 0.8 s of
 running). The estimates scatter as the reported standard errors predict, and
 the 95 % intervals contain the truth about 95 % of the time: the uncertainty that `identification`
 reports can be taken at face value for experiments like this one.
