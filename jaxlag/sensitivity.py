@@ -16,9 +16,11 @@ round-off — computed in another order:
    outputs, scalarized: every entry is one array over the points;
 3. the RK4 step Jacobian ``[A | B] = ∂y_{k+1}/∂(y_k, θ)`` from the stage Jacobians by the chain rule
    through the stages (``K₁ = [F₁|G₁]``, ``K_j = F_j (E + c_j h K_{j-1}) + [0|G_j]``,
-   ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), entry by entry;
+   ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), vectorised over the points: by a short
+   scan over the stages (``step_jacobians="loop"``, a compact program) or entry by entry in one fused
+   expression (``"fused"``, faster under ``vmap``);
 4. the sensitivity matrices ``S_k = ∂y_k/∂(θ, y0)`` from ``S_{k+1} = A_k S_k + [B_k | 0]``,
-   ``S_0 = [0 | I]``, by a ``lax.scan`` of scalar arithmetic. They depend on the primals only, so
+   ``S_0 = [0 | I]``, by a ``lax.scan`` with one small fused kernel per step. They depend on the primals only, so
    under ``jacfwd`` (a ``vmap`` over tangent directions) they are formed once; each direction is the
    contraction ``δy_k = S_k (δθ, δy0)`` (plus, for tangents of the data, a tangent recurrence).
 
