@@ -48,17 +48,16 @@ class Signal:
         if kind not in _KINDS:
             raise ValueError(f"Signal kind must be one of {_KINDS}, got {kind!r}")
         self.kind = kind
-        if _is_concrete(ts) and _is_concrete(values):      # eager: validate; under a trace: trust the caller
-            # on host copies, before the transfer (validating device arrays cost two device-to-host copies)
-            ts, values = np.asarray(ts, dtype=np.float64), np.asarray(values, dtype=np.float64)
-            if values.ndim == 1:
-                values = values[:, None]
-            _validate(ts, values)
-        ts = jnp.asarray(ts, dtype=jnp.float64)
-        values = jnp.asarray(values, dtype=jnp.float64)
+        # eager: validate host copies before the one transfer (validating device arrays cost two
+        # device-to-host copies); under a trace: trust the caller
+        concrete = _is_concrete(ts) and _is_concrete(values)
+        xp = np if concrete else jnp
+        ts, values = xp.asarray(ts, dtype=np.float64), xp.asarray(values, dtype=np.float64)
         if values.ndim == 1:
             values = values[:, None]
-        self.ts, self.values = ts, values
+        if concrete:
+            _validate(ts, values)
+        self.ts, self.values = jnp.asarray(ts), jnp.asarray(values)
 
     @property
     def n_inputs(self) -> int:
