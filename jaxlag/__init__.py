@@ -3,7 +3,8 @@
 float64: importing jaxlag switches on ``jax_enable_x64`` (``jax.config.update("jax_enable_x64",
 True)``), because identification needs double precision; set it yourself before creating arrays
 if you import jax first. Public names: :class:`LagrangianSystem`, :class:`PointForce`,
-:class:`Signal`, :func:`simulate`, :class:`Trajectory`, :func:`energy_balance`,
+:class:`Signal`, :func:`simulate`, :class:`Trajectory`, the solver objects :class:`RK4`, :class:`Dopri5`,
+:class:`ImplicitMidpoint` (:func:`as_solver`), the status enum :class:`RESULTS`, :func:`energy_balance`,
 :class:`EnergyBalance`, :mod:`jaxlag.models`.
 
 XLA: importing jaxlag also adds :data:`XLA_CPU_BACKEND_OPTIONS` to ``XLA_FLAGS`` (process-wide; the
@@ -102,7 +103,8 @@ from . import models  # noqa: E402
 from .energy import EnergyBalance, energy_balance  # noqa: E402
 from .linalg import spd_solve  # noqa: E402
 from .signals import Signal, multisine  # noqa: E402
-from .simulate import RESULTS, SOLVERS, Trajectory, simulate, simulate_core  # noqa: E402
+from .simulate import Trajectory, simulate, simulate_core  # noqa: E402
+from .solvers import RESULTS, RK4, SOLVERS, Dopri5, ImplicitMidpoint, Solver, as_solver  # noqa: E402
 from .system import LagrangianSystem, PointForce  # noqa: E402
 
 __version__ = "0.1.0"
@@ -162,6 +164,7 @@ def use_cpu_devices(n: int | None = None) -> int:
 
 
 __all__ = ["LagrangianSystem", "PointForce", "Signal", "multisine", "simulate", "simulate_core", "Trajectory",
-           "RESULTS", "SOLVERS", "energy_balance", "EnergyBalance", "models", "spd_solve", "usable_cores",
+           "RESULTS", "SOLVERS", "Solver", "RK4", "Dopri5", "ImplicitMidpoint", "as_solver",
+           "energy_balance", "EnergyBalance", "models", "spd_solve", "usable_cores",
            "enable_compilation_cache",
            "use_cpu_devices", "XLA_CPU_BACKEND_OPTIONS", "XLA_CPU_OPTIONS_ACTIVE", "__version__"]

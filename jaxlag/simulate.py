@@ -51,18 +51,9 @@ from . import integrators as _int
 from . import sensitivity as _sens
 from .scalarize import FAST_TRIG, scalarize
 from .signals import Signal, as_input_fn
+from .solvers import RESULTS, SOLVERS
 
 __all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
-
-SOLVERS = ("rk4", "dopri5", "midpoint")
-
-RESULTS = {
-    0: "successful",
-    1: "diverged: the state became non-finite; reduce the step (more substeps), check the parameters "
-       "(positive masses, stiffness) or use solver='dopri5'",
-    2: "max_substeps reached: the adaptive solver needed more steps per sample interval; raise "
-       "max_substeps or loosen rtol/atol",
-}
 
 
 class Trajectory(NamedTuple):
@@ -82,11 +73,12 @@ class Trajectory(NamedTuple):
     def message(self) -> str:
         s = np.asarray(self.status)
         if s.ndim == 0:
-            return RESULTS[int(s)]
+            return RESULTS(int(s)).message
         bad = np.flatnonzero(s != 0)
         if bad.size == 0:
-            return RESULTS[0]
-        return f"{bad.size} of {s.size} trajectories failed; first (index {bad[0]}): {RESULTS[int(s.flat[bad[0]])]}"
+            return RESULTS.successful.message
+        first = RESULTS(int(s.flat[bad[0]])).message
+        return f"{bad.size} of {s.size} trajectories failed; first (index {bad[0]}): {first}"
 
 
 def _is_traced(*xs) -> bool:

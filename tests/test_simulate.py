@@ -74,7 +74,7 @@ def forced_dopri5(cart, forced):
 
 def test_trajectory_contract(forced, forced_rk4):
     traj = forced_rk4
-    assert int(traj.status) == 0 and traj.successful and traj.message == jaxlag.RESULTS[0]
+    assert int(traj.status) == 0 and traj.successful and traj.message == jaxlag.RESULTS.successful.message
     assert traj.q.shape == (501, 2) and traj.qd.shape == (501, 2)
     np.testing.assert_array_equal(np.asarray(traj.t), forced["ts"])
     np.testing.assert_array_equal(np.asarray(traj.q[0]), Q0_A)
@@ -426,10 +426,10 @@ def test_dopri5_out_of_steps_sets_status_two(pend):
     the pendulum dopri5 tests: only the sample times differ)."""
     ts = 100.0 * PEND_TS
     tau = jaxlag.Signal(jnp.asarray(ts), jnp.asarray(PEND_TAU)[:, None])
-    with pytest.warns(RuntimeWarning, match="max_substeps"):
+    with pytest.warns(RuntimeWarning, match="max_steps reached"):
         traj = _sim(pend, pend.defaults, PEND_Y0, ts, inputs=tau, **DOPRI)
     assert int(traj.status) == 2
-    with pytest.raises(RuntimeError, match="max_substeps"):
+    with pytest.raises(RuntimeError, match="max_steps reached"):
         _sim(pend, pend.defaults, PEND_Y0, ts, inputs=tau, **DOPRI, throw=True)
 
 

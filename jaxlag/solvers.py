@@ -1,0 +1,300 @@
+"""Solver objects for :func:`jaxlag.simulate` and the simulation status enum :class:`RESULTS`.
+
+A solver object owns its options, so an option can only be given to a solver that uses it:
+
+* :class:`RK4` — classical fourth-order Runge–Kutta, ``substeps`` fixed steps per sample interval;
+* :class:`Dopri5` — adaptive Dormand–Prince 5(4), ``rtol``/``atol``, at most ``max_steps`` attempted
+  steps per sample interval, ``loop`` ``"while"`` (stops early; forward-mode differentiable) or
+  ``"scan"`` (always ``max_steps`` masked attempts; differentiable in both modes);
+* :class:`ImplicitMidpoint` — symplectic implicit midpoint rule, ``substeps`` per interval, ``iterations``
+  fixed-point sweeps per step.
+
+The objects are frozen dataclasses: immutable, hashable and compared by value, so equal objects share
+one compiled program (they are static arguments of the jitted simulation). The strings ``"rk4"``,
+``"dopri5"`` and ``"midpoint"`` (also ``"implicit_midpoint"``) remain aliases of the default objects;
+:func:`as_solver` turns a string plus the old flat keywords (``substeps``, ``rtol``, ``atol``,
+``max_substeps``, ``loop``, ``iterations``) into an object, and rejects a keyword that the chosen solver
+does not use.
+
+:class:`RESULTS` is the status of a simulation (``Trajectory.status`` holds its integer value, one per
+trajectory under ``vmap``); each member carries its remedy text as ``.message``.
+
+Example
+-------
+>>> import jaxlag
+>>> jaxlag.as_solver("dopri5", rtol=1e-6) == jaxlag.Dopri5(rtol=1e-6)
+True
+>>> jaxlag.as_solver("rk4", rtol=1e-6)
+Traceback (most recent call last):
+...
+ValueError: rtol does not apply to solver 'rk4' (fixed step); use solver=jaxlag.Dopri5(rtol=...)
+>>> jaxlag.RESULTS(2).name
+'max_steps_reached'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Any, ClassVar, Union
+
+__all__ = ["Solver", "RK4", "Dopri5", "ImplicitMidpoint", "AnySolver", "as_solver", "SOLVERS", "RESULTS"]
+
+
+def _positive_int(owner: str, name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{owner}: {name} must be a positive integer, got {value!r}")
+    if isinstance(value, numbers.Integral):
+        v = int(value)
+    elif math.isfinite(float(value)) and float(value).is_integer():
+        v = int(value)                       # 2.0 is accepted as 2 (as the flat keywords always were)
+    else:
+        raise ValueError(f"{owner}: {name} must be a positive integer, got {value!r}")
+    if v < 1:
+        raise ValueError(f"{owner}: {name} must be a positive integer, got {value!r}")
+    return v
+
+
+def _positive_float(owner: str, name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{owner}: {name} must be a positive number, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{owner}: {name} must be a positive finite number, got {value!r}")
+    return v
+
+
+class Solver:
+    """Base class of the solver objects (:class:`RK4`, :class:`Dopri5`, :class:`ImplicitMidpoint`).
+
+    Every solver has a ``name`` (its string alias), a ``fixed_step`` property and :attr:`options` (its
+    fields as a dict).
+    """
+
+    name: ClassVar[str]
+    _kind: ClassVar[str]          # a few words for error messages
+
+    @property
+    def fixed_step(self) -> bool:
+        """``True`` when the solver takes a fixed number of equal steps per sample interval."""
+        raise NotImplementedError
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The solver's options, ``{field name: value}``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def _set(self, name, value):
+        object.__setattr__(self, name, value)      # frozen dataclass: normalise once in __post_init__
+
+
+@dataclass(frozen=True)
+class RK4(Solver):
+    """Classical fourth-order Runge–Kutta with ``substeps`` equal steps per sample interval.
+
+    Args:
+        substeps: number of equal RK4 steps per sample interval (a positive integer; default 1). The
+            stage inputs are evaluated at the start, midpoint and end of every step.
+
+    Raises:
+        ValueError / TypeError: ``substeps`` is not a positive integer.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.RK4(substeps=2)
+        RK4(substeps=2)
+    """
+
+    name: ClassVar[str] = "rk4"
+    _kind: ClassVar[str] = "fixed step"
+    substeps: int = 1
+
+    def __post_init__(self):
+        self._set("substeps", _positive_int("RK4", "substeps", self.substeps))
+
+    @property
+    def fixed_step(self) -> bool:
+        """``True``: RK4 takes ``substeps`` equal steps per sample interval."""
+        return True
+
+
+@dataclass(frozen=True)
+class Dopri5(Solver):
+    """Adaptive Dormand–Prince 5(4) with steps clipped to land on every sample time.
+
+    Args:
+        rtol: relative tolerance of the local error (positive; default 1e-8).
+        atol: absolute tolerance of the local error (positive; default 1e-10). The error is measured
+            in the RMS norm scaled by ``atol + rtol·|y|``.
+        max_steps: at most this many attempted steps (accepted or rejected) per sample interval
+            (a positive integer; default 64). An interval left unfinished sets the status
+            :attr:`RESULTS.max_steps_reached`.
+        loop: ``"while"`` (default; stops as soon as the interval is done; differentiable in forward
+            mode, ``jacfwd``) or ``"scan"`` (always ``max_steps`` masked attempts; differentiable in
+            both modes, ``grad`` too).
+
+    Raises:
+        ValueError / TypeError: a tolerance that is not a positive finite number, ``max_steps`` not a
+            positive integer, or ``loop`` not ``"while"``/``"scan"``.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.Dopri5(rtol=1e-6, loop="scan").fixed_step
+        False
+    """
+
+    name: ClassVar[str] = "dopri5"
+    _kind: ClassVar[str] = "adaptive: its steps follow rtol/atol"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_steps: int = 64
+    loop: str = "while"
+
+    def __post_init__(self):
+        self._set("rtol", _positive_float("Dopri5", "rtol", self.rtol))
+        self._set("atol", _positive_float("Dopri5", "atol", self.atol))
+        self._set("max_steps", _positive_int("Dopri5", "max_steps", self.max_steps))
+        if self.loop not in ("while", "scan"):
+            raise ValueError(f"Dopri5: loop must be 'while' or 'scan', got {self.loop!r}")
+
+    @property
+    def fixed_step(self) -> bool:
+        """``False``: Dopri5 chooses its steps from the error estimate."""
+        return False
+
+
+@dataclass(frozen=True)
+class ImplicitMidpoint(Solver):
+    """Implicit midpoint rule in canonical coordinates ``(q, p)``: symplectic, second order.
+
+    Args:
+        substeps: number of equal steps per sample interval (a positive integer; default 1).
+        iterations: fixed-point sweeps that solve each implicit step (a positive integer; default 6).
+
+    Raises:
+        ValueError / TypeError: an option that is not a positive integer.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.ImplicitMidpoint(substeps=2, iterations=8).name
+        'midpoint'
+    """
+
+    name: ClassVar[str] = "midpoint"
+    _kind: ClassVar[str] = "fixed step"
+    substeps: int = 1
+    iterations: int = 6
+
+    def __post_init__(self):
+        self._set("substeps", _positive_int("ImplicitMidpoint", "substeps", self.substeps))
+        self._set("iterations", _positive_int("ImplicitMidpoint", "iterations", self.iterations))
+
+    @property
+    def fixed_step(self) -> bool:
+        """``True``: the midpoint rule takes ``substeps`` equal steps per sample interval."""
+        return True
+
+
+#: Any solver object (for annotations).
+AnySolver = Union[RK4, Dopri5, ImplicitMidpoint]  # noqa: UP007 (a runtime alias; `|` on classes also works)
+
+#: The string aliases, in documentation order (``"implicit_midpoint"`` is accepted too).
+SOLVERS = ("rk4", "dopri5", "midpoint")
+_ALIASES: dict[str, type] = {"rk4": RK4, "dopri5": Dopri5, "midpoint": ImplicitMidpoint,
+                             "implicit_midpoint": ImplicitMidpoint}
+#: old flat keyword -> field name of the solver object
+_FLAT = {"substeps": "substeps", "rtol": "rtol", "atol": "atol", "max_substeps": "max_steps", "loop": "loop",
+         "iterations": "iterations", "max_steps": "max_steps"}
+
+
+def _users(field: str) -> list[type]:
+    return [c for c in (RK4, Dopri5, ImplicitMidpoint) if field in {f.name for f in dataclasses.fields(c)}]
+
+
+def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
+    """The solver object for ``solver``: an object is returned as is; a string alias becomes that
+    solver built from the flat options in ``given``.
+
+    Args:
+        solver: a solver object (:class:`RK4`, :class:`Dopri5`, :class:`ImplicitMidpoint`) or one of the
+            aliases ``"rk4"``, ``"dopri5"``, ``"midpoint"`` (also ``"implicit_midpoint"``).
+        **given: the flat options the caller actually passed: ``substeps``, ``rtol``, ``atol``,
+            ``max_substeps`` (the old name of ``max_steps``; ``max_steps`` is accepted too), ``loop``,
+            ``iterations``. A value ``None`` means "not given" (the callers' sentinel).
+
+    Returns:
+        The solver object (hashable; equal options give equal objects).
+
+    Raises:
+        ValueError: an unknown solver string (the message lists the choices); an option that does not
+            apply to the chosen solver (named, with the object form to use); any option given beside
+            a solver object (pass options to the object); a bad option value (see the objects).
+        TypeError: ``solver`` is neither a string nor a solver object, or an unknown option name.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.as_solver("midpoint", substeps=2)
+        ImplicitMidpoint(substeps=2, iterations=6)
+        >>> s = jaxlag.RK4(substeps=3)
+        >>> jaxlag.as_solver(s) is s
+        True
+    """
+    given = {k: v for k, v in given.items() if v is not None}
+    unknown = sorted(set(given) - set(_FLAT))
+    if unknown:
+        raise TypeError(f"unknown solver option(s) {unknown}; the options are {sorted(set(_FLAT) - {'max_steps'})}")
+    if isinstance(solver, Solver):
+        if given:
+            raise ValueError(f"option(s) {sorted(given)} given beside the solver object {solver!r}; pass options "
+                             f"to the solver object, e.g. solver=jaxlag.{type(solver).__name__}(...)")
+        return solver
+    if not isinstance(solver, str):
+        raise TypeError(f"solver must be a string alias {SOLVERS} or a solver object (jaxlag.RK4, jaxlag.Dopri5, "
+                        f"jaxlag.ImplicitMidpoint); got {solver!r}")
+    cls = _ALIASES.get(solver)
+    if cls is None:
+        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS + ('implicit_midpoint',)} or pass a "
+                         f"solver object (jaxlag.RK4, jaxlag.Dopri5, jaxlag.ImplicitMidpoint)")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in given.items():
+        field = _FLAT[key]
+        if field not in fields:
+            alternatives = " or ".join(f"solver=jaxlag.{c.__name__}({field}=...)" for c in _users(field))
+            raise ValueError(f"{key} does not apply to solver {solver!r} ({cls._kind}); use {alternatives}")
+        if field in kwargs:
+            raise ValueError(f"both max_substeps and max_steps given for solver {solver!r}; give max_steps once")
+        kwargs[field] = value
+    return cls(**kwargs)
+
+
+class RESULTS(enum.IntEnum):
+    """Status of a simulation; ``Trajectory.status`` holds the integer value (an int32 array, one per
+    trajectory under ``vmap``). Each member carries its remedy text as ``.message``.
+
+    Members:
+        successful (0): every sample was reached with a finite state.
+        diverged (1): the state became non-finite (``q``/``qd`` after that point are not meaningful).
+        max_steps_reached (2): the adaptive solver ran out of steps in some sample interval.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.RESULTS(0) is jaxlag.RESULTS.successful, jaxlag.RESULTS.successful.message
+        (True, 'successful')
+    """
+
+    def __new__(cls, value: int, message: str):
+        obj = int.__new__(cls, value)
+        obj._value_ = value
+        obj.message = message
+        return obj
+
+    successful = 0, "successful"
+    diverged = 1, ("diverged: the state became non-finite; reduce the step (more substeps, e.g. "
+                   "solver=jaxlag.RK4(substeps=4)), check the parameters (positive masses, stiffness) or use "
+                   "solver=jaxlag.Dopri5()")
+    max_steps_reached = 2, ("max_steps reached: the adaptive solver needed more steps per sample interval; "
+                            "raise jaxlag.Dopri5(max_steps=...) or loosen its rtol/atol")
