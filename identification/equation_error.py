@@ -61,6 +61,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxlag.system import LagrangianSystem
+
 from .derivatives import savgol
 from .experiment import Experiment
 from .optimizers import REASONS, levenberg_marquardt, minimize
@@ -177,21 +179,104 @@ def _arrays(data):
     return tuple(jnp.asarray(a) for a in (data.t, data.q, data.qd, data.qdd, data.u))
 
 
+def _checked_arrays(system, params, data, caller: str):
+    """The eager checks shared by the three public functions below, then the data as jnp arrays."""
+    if not isinstance(system, LagrangianSystem):
+        raise TypeError(f"{caller} needs a jaxlag.LagrangianSystem as system, got {type(system).__name__}")
+    system.check_params(params, caller)
+    if not isinstance(data, EquationErrorData):
+        raise TypeError(f"{caller}: data must be an EquationErrorData (see equation_error_data), "
+                        f"got {type(data).__name__}")
+    for nm, width, names in (("q", system.n, system.coordinates), ("qd", system.n, system.coordinates),
+                             ("qdd", system.n, system.coordinates), ("u", system.n_inputs, system.inputs)):
+        got = getattr(data, nm).shape[1]
+        if got != width:
+            raise ValueError(f"{caller}: data.{nm} has {got} column(s) but system {system.name!r} has {width} "
+                             f"{names}: is this the data of another system?")
+    return _arrays(data)
+
+
 def required_forces(system, params, data: EquationErrorData) -> np.ndarray:
-    """``τ_req = M q̈ − f(u=0)`` at every sample, shape ``(N, n)``."""
-    t, q, qd, qdd, _ = _arrays(data)
+    """The generalized force the measured motion requires, ``τ_req = M q̈ − f(u = 0)``, at every sample.
+
+    Args:
+        system: the :class:`jaxlag.LagrangianSystem`.
+        params: every parameter of ``system`` by name (e.g. ``fit_equation_error(...).params``).
+        data: the samples, from :func:`equation_error_data`.
+
+    Returns:
+        ``(N, n)`` NumPy array, one column per coordinate.
+
+    Raises:
+        ValueError: ``params`` lack a parameter of the system or hold a name that is not one (a
+            :class:`jaxlag.system.ParameterError`, which names both), or the data have the wrong
+            number of columns.
+        TypeError: ``system`` or ``data`` has the wrong type.
+
+    Example:
+        >>> import numpy as np, jaxlag
+        >>> sys = jaxlag.models.duffing()
+        >>> d = EquationErrorData(np.zeros(1), [[0.5]], [[0.0]], [[2.0]], [[0.0]])
+        >>> required_forces(sys, sys.defaults, d)        # m q̈ + k1 q + k3 q³ = 2 + 0.5 + 0.0625
+        array([[2.5625]])
+    """
+    t, q, qd, qdd, _ = _checked_arrays(system, params, data, "required_forces")
     return np.asarray(_required_jit(system, t, q, qd, qdd, params))
 
 
 def equation_residuals(system, params, data: EquationErrorData) -> np.ndarray:
-    """``r = M q̈ − f(u)`` (required minus applied generalized force), shape ``(N, n)``."""
-    return np.asarray(_residual_jit(system, *_arrays(data), params))
+    """The equation-error residual ``r = M q̈ − f(u)`` (required minus applied generalized force).
+
+    Args:
+        system: the :class:`jaxlag.LagrangianSystem`.
+        params: every parameter of ``system`` by name.
+        data: the samples, from :func:`equation_error_data` (``data.u`` are the applied inputs).
+
+    Returns:
+        ``(N, n)`` NumPy array, one column per coordinate (zero where the model explains the motion).
+
+    Raises:
+        ValueError: missing or unknown parameter names (a :class:`jaxlag.system.ParameterError`), or
+            data with the wrong number of columns.
+        TypeError: ``system`` or ``data`` has the wrong type.
+
+    Example:
+        >>> import numpy as np, jaxlag
+        >>> sys = jaxlag.models.duffing()
+        >>> d = EquationErrorData(np.zeros(1), [[0.5]], [[0.0]], [[2.0]], [[2.5625]])
+        >>> equation_residuals(sys, sys.defaults, d)
+        array([[0.]])
+    """
+    return np.asarray(_residual_jit(system, *_checked_arrays(system, params, data, "equation_residuals"), params))
 
 
 def predict_inputs(system, params, data: EquationErrorData) -> np.ndarray:
-    """The inputs the model says produced the measured motion, ``û = B⁺ τ_req`` with ``B = ∂f/∂u``
-    (affine input maps; for joint torques ``û = τ_req``), shape ``(N, m)``."""
-    t, q, qd, qdd, _ = _arrays(data)
+    """The inputs the model says produced the measured motion, ``û = B⁺ τ_req`` with ``B = ∂f/∂u``.
+
+    Exact for affine input maps (for joint torques ``B = I`` and ``û = τ_req``); a least-squares
+    solution per sample otherwise.
+
+    Args:
+        system: the :class:`jaxlag.LagrangianSystem`.
+        params: every parameter of ``system`` by name.
+        data: the samples, from :func:`equation_error_data`.
+
+    Returns:
+        ``(N, m)`` NumPy array, one column per input channel.
+
+    Raises:
+        ValueError: missing or unknown parameter names (a :class:`jaxlag.system.ParameterError`), or
+            data with the wrong number of columns.
+        TypeError: ``system`` or ``data`` has the wrong type.
+
+    Example:
+        >>> import numpy as np, jaxlag
+        >>> sys = jaxlag.models.duffing()
+        >>> d = EquationErrorData(np.zeros(1), [[0.5]], [[0.0]], [[2.0]], [[0.0]])
+        >>> predict_inputs(sys, sys.defaults, d)
+        array([[2.5625]])
+    """
+    t, q, qd, qdd, _ = _checked_arrays(system, params, data, "predict_inputs")
     return np.asarray(_predict_jit(system, t, q, qd, qdd, params))
 
 
@@ -310,7 +395,7 @@ def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None
     free = spec.free
     wj = jnp.asarray(w)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    positive_names = [k for k, tr in zip(free, spec.transforms, strict=True) if tr == "log"]
+    positive_names = [k for k, tr in zip(free, spec.transforms, strict=True) if getattr(tr, "name", tr) == "log"]
 
     def r_phys(pvec):
         params = {**fixed_j, **{k: pvec[i] for i, k in enumerate(free)}}

@@ -141,7 +141,7 @@ def _validate(system, params, t, q, qd, inputs):
     if bad.size:
         i = int(bad[0]) + 1
         raise ValueError(f"traj.t must be strictly increasing; t[{i}] = {t[i]!r} <= t[{i - 1}] = {t[i - 1]!r}")
-    system.check_params(params)
+    system.check_params(params, "energy_balance")
     if isinstance(params, dict):
         for k, v in params.items():
             if not np.all(np.isfinite(np.asarray(v, dtype=float))):
@@ -178,6 +178,8 @@ def energy_balance(system, params, traj, inputs=None, *, quadrature: str = "herm
         _validate(system, params, t, q, qd, inputs)
     elif not isinstance(system, LagrangianSystem):
         raise TypeError(f"energy_balance needs a jaxlag.LagrangianSystem as system, got {type(system).__name__}")
+    else:
+        system.check_params(params, "energy_balance")     # names only: works on traced values too
     as_jnp = lambda a: a if isinstance(a, jax.core.Tracer) else jnp.asarray(a, dtype=jnp.float64)
     t, q, qd = as_jnp(t), as_jnp(q), as_jnp(qd)
     if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):

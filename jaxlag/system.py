@@ -46,7 +46,16 @@ import jax.numpy as jnp
 
 from .linalg import spd_solve
 
-__all__ = ["LagrangianSystem", "PointForce"]
+__all__ = ["LagrangianSystem", "PointForce", "ParameterError"]
+
+
+class ParameterError(ValueError, KeyError):
+    """Parameter names that do not match a system's: some are missing or some are unknown.
+
+    A ``ValueError`` (bad input); also a ``KeyError``, so that code written when a missing name raised
+    ``KeyError`` keeps working. Raised by :meth:`LagrangianSystem.check_params`."""
+
+    __str__ = Exception.__str__         # the message as written (KeyError would quote it)
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,15 +179,45 @@ class LagrangianSystem:
             return {k: float(v) for k, v in self.parameters.items()}
         return {}
 
-    def check_params(self, params) -> None:
-        """Raise a ``KeyError`` that lists the valid names if ``params`` lacks a needed name."""
+    def check_params(self, params, caller: str | None = None) -> None:
+        """Check the names in ``params`` against :attr:`parameter_names`, eagerly (names only).
+
+        Every public function that takes ``params`` (:func:`jaxlag.simulate`,
+        :func:`jaxlag.energy_balance`, ``identification.equation_error.predict_inputs``,
+        ``required_forces``, ``equation_residuals``) calls this one check before it traces anything, so a
+        typo fails at once with the same message everywhere. Only the dict keys are read, so it also
+        works when the values are tracers. A ``params`` that is not a mapping (any other pytree) is
+        not checked.
+
+        Args:
+            params: the parameter values, a mapping of name to value.
+            caller: the public function's name, used in the message (default: none).
+
+        Raises:
+            ParameterError: (a ``ValueError``, and a ``KeyError`` for code written against the earlier
+                behaviour) when a needed name is missing or a given name is not a parameter of the
+                system; the message names both lists and the system's parameters.
+
+        Example:
+            >>> import jaxlag
+            >>> pend = jaxlag.models.damped_pendulum()
+            >>> try:
+            ...     pend.check_params({"m": 1.0, "l": 1.0, "b": 0.1, "gg": 9.81}, "simulate")
+            ... except ValueError as e:
+            ...     print(str(e).split(";")[0])
+            simulate: damped_pendulum: params lack ['g'] and have unknown name(s) ['gg']
+        """
         if not isinstance(params, Mapping):
             return
-        missing = [k for k in self._parameter_names if k not in params]
-        if missing:
-            raise KeyError(
-                f"{self.name}: params lack {missing}; the system's parameters are {list(self._parameter_names)}"
-            )
+        names = self._parameter_names
+        missing = [k for k in names if k not in params]
+        unknown = [k for k in params if k not in names]
+        if missing or unknown:
+            what = " and ".join(([f"params lack {missing}"] if missing else [])
+                                + ([f"{'have' if missing else 'params have'} unknown name(s) {unknown}"]
+                                   if unknown else []))
+            where = f"{caller}: " if caller else ""
+            raise ParameterError(f"{where}{self.name}: {what}; the system's parameters are {list(names)}")
 
     # ------------------------------------------------------------------ the mechanics
     def L(self, q, qd, params):
