@@ -39,7 +39,12 @@ jax.config.update("jax_enable_x64", True)
 # compile times are cold compiles: never read (or write) JAX's persistent compilation cache
 jax.config.update("jax_enable_compilation_cache", False)
 
-RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+# the tables of each benchmark, in the order they are printed and written to benchmarks/README.md
+TABLE_ORDER = {
+    "simulate": ("throughput", "per_call", "compile", "ratios", "other_diffs", "params_traced"),
+    "fit": ("single", "batch", "batch_ratios", "jax_vs_ipopt", "ipopt_profile", "translation", "demo_cache"),
+    "grad": ("grad_times", "grad_compile", "grad_vs"),
+}
 VERSION_PACKAGES = ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax", "equinox", "casadi")
 
 
@@ -336,12 +341,23 @@ def environment() -> dict[str, Any]:
             "load_average_start": load_average()}
 
 
-def finish(doc: dict[str, Any], name: str, t_start: float, write: bool = True) -> dict[str, Any]:
-    """Stamp wall time and final load, and write ``results/<name>.json``."""
+def results_dir(quick: bool = False, out: str | None = None) -> str:
+    """Where a run writes its JSON: ``out``, or ``benchmarks/results`` under the current directory.
+
+    A quick run writes to the ``quick/`` subfolder of it, so it never overwrites a full run's records.
+    Nothing is ever written beside the installed package (site-packages).
+    """
+    base = os.path.abspath(out) if out else os.path.join(os.getcwd(), "benchmarks", "results")
+    return os.path.join(base, "quick") if quick else base
+
+
+def finish(doc: dict[str, Any], name: str, t_start: float, write: bool = True, out: str | None = None
+           ) -> dict[str, Any]:
+    """Stamp wall time and final load, and write ``<name>.json`` to :func:`results_dir` (``out``)."""
     doc["wall_s"] = time.perf_counter() - t_start
     doc["load_average_end"] = load_average()
     if write:
-        doc["path"] = write_json(os.path.join(RESULTS_DIR, f"{name}.json"), doc)
+        doc["path"] = write_json(os.path.join(results_dir(doc["quick"], out), f"{name}.json"), doc)
     return doc
 
 
@@ -368,12 +384,13 @@ def print_report(doc, name: str, table_order) -> None:
 
 
 def benchmark_parser(prog: str, description: str, quick_help: str, results_file: str):
-    """The options every benchmark script shares: --quick, --no-write, --max-load, --max-wait."""
+    """The options every benchmark script shares: --quick, --out, --no-write, --max-load, --max-wait."""
     import argparse
 
     ap = argparse.ArgumentParser(prog=prog, description=description)
-    ap.add_argument("--quick", action="store_true", help=quick_help)
-    ap.add_argument("--no-write", action="store_true", help=f"do not write benchmarks/results/{results_file}")
+    ap.add_argument("--quick", action="store_true", help=f"{quick_help}; writes quick/{results_file}")
+    ap.add_argument("--out", metavar="DIR", help="results directory (default: ./benchmarks/results)")
+    ap.add_argument("--no-write", action="store_true", help=f"do not write {results_file}")
     ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
     ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
     return ap

@@ -59,6 +59,7 @@ from identification.residuals import initial_state_guess
 
 from . import closed_form as cf
 from .common import (
+    TABLE_ORDER,
     Target,
     benchmark_parser,
     compile_jax,
@@ -361,7 +362,8 @@ def best_config(doc, B) -> tuple[str, dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------- the run
-def run(quick: bool = False, write: bool = True, settings: dict | None = None) -> dict[str, Any]:
+def run(quick: bool = False, write: bool = True, settings: dict | None = None,
+        out_dir: str | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
@@ -549,7 +551,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None) -
     doc.update(single=single, peers=peers, batch=batch, notes=notes)
     doc["targets"] = targets(doc)
     doc["tables"] = tables(doc)
-    return finish(doc, NAME, t_start, write)
+    return finish(doc, NAME, t_start, write, out_dir)
 
 
 def _naive_batch(prog, arrs, est, budget: float) -> dict[str, Any]:
@@ -809,11 +811,8 @@ def _ipopt_tables(doc) -> dict[str, str]:
     return out
 
 
-TABLE_ORDER = ("single", "batch", "batch_ratios", "jax_vs_ipopt", "ipopt_profile", "translation", "demo_cache")
-
-
 def print_report(doc) -> None:
-    _print_report(doc, "fit", TABLE_ORDER)
+    _print_report(doc, "fit", TABLE_ORDER["fit"])
 
 
 def main(argv=None) -> dict:
@@ -823,7 +822,7 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
     settings = {"batch_sizes": tuple(a.batch_sizes)} if a.batch_sizes else None
-    doc = run(quick=a.quick, write=not a.no_write, settings=settings)
+    doc = run(quick=a.quick, write=not a.no_write, settings=settings, out_dir=a.out)
     print_report(doc)
     return doc
 

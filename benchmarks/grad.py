@@ -44,6 +44,7 @@ from identification.fit import prepare
 from identification.residuals import make_residual
 
 from .common import (
+    TABLE_ORDER,
     Target,
     benchmark_parser,
     compile_jax,
@@ -117,7 +118,7 @@ def _rel_diff(a, b, batched: bool) -> float:
 
 
 def run(quick: bool = False, write: bool = True, settings: dict | None = None,
-        in_suite: bool = False) -> dict[str, Any]:
+        in_suite: bool = False, out_dir: str | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
@@ -184,7 +185,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
     doc.update(results=results, notes=notes)
     doc["targets"] = targets(doc)
     doc["tables"] = tables(doc)
-    return finish(doc, NAME, t_start, write)
+    return finish(doc, NAME, t_start, write, out_dir)
 
 
 def targets(doc) -> list[Target]:
@@ -230,11 +231,8 @@ def tables(doc) -> dict[str, str]:
     return out
 
 
-TABLE_ORDER = ("grad_times", "grad_compile", "grad_vs")
-
-
 def print_report(doc) -> None:
-    _print_report(doc, "gradient cost", TABLE_ORDER)
+    _print_report(doc, "gradient cost", TABLE_ORDER["grad"])
 
 
 def main(argv=None) -> dict:
@@ -243,7 +241,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
-    doc = run(quick=a.quick, write=not a.no_write, settings={"sizes": tuple(a.sizes)} if a.sizes else None)
+    doc = run(quick=a.quick, write=not a.no_write, settings={"sizes": tuple(a.sizes)} if a.sizes else None,
+              out_dir=a.out)
     print_report(doc)
     return doc
 

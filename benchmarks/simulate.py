@@ -52,6 +52,7 @@ import jaxlag
 
 from . import closed_form as cf
 from .common import (
+    TABLE_ORDER,
     Target,
     benchmark_parser,
     blocking,
@@ -344,7 +345,8 @@ def _maxdiff(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
 
 
-def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | None = None) -> dict[str, Any]:
+def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | None = None,
+        out_dir: str | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     sizes = tuple(sizes or (SIZES_QUICK if quick else SIZES_FULL))
@@ -495,7 +497,7 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     doc["ratios"] = ratios(results, sizes)
     doc["targets"] = targets(doc, quick)
     doc["tables"] = tables(doc)
-    return finish(doc, NAME, t_start, write)
+    return finish(doc, NAME, t_start, write, out_dir)
 
 
 def _get(results, name, B, key="seconds"):
@@ -669,7 +671,7 @@ def tables(doc) -> dict[str, str]:
 
 
 def print_report(doc) -> None:
-    _print_report(doc, "simulate", ("throughput", "per_call", "compile", "ratios", "other_diffs", "params_traced"))
+    _print_report(doc, "simulate", TABLE_ORDER["simulate"])
 
 
 def main(argv=None) -> dict:
@@ -678,7 +680,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
-    doc = run(quick=a.quick, sizes=a.sizes, write=not a.no_write)
+    doc = run(quick=a.quick, sizes=a.sizes, write=not a.no_write, out_dir=a.out)
     print_report(doc)
     return doc
 

@@ -234,23 +234,21 @@ def cmd_fit(args) -> int:
 
 # ---------------------------------------------------------------------- bench
 def cmd_bench(args) -> int:
-    import runpy
-
-    argv = ["benchmarks"] + (["--quick"] if args.quick else [])
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    if os.path.isdir(os.path.join(here, "benchmarks")) and here not in sys.path:
-        sys.path.insert(0, here)
     try:
-        import benchmarks  # noqa: F401
+        from benchmarks import suite
     except ImportError:
-        raise CLIError("the benchmarks live in the source repository; run `jaxlag bench` from a clone "
-                       "(pip install -e '.[bench]')") from None
-    old = sys.argv
-    sys.argv = argv
+        raise CLIError("the benchmarks package is not installed with jaxlag: reinstall it, "
+                       "pip install '.[bench]' from the repository") from None
+
+    err = suite.check(args)
+    if err is not None:
+        raise CLIError(err)
+    from benchmarks.docs import DocsError
+
     try:
-        runpy.run_module("benchmarks", run_name="__main__")
-    finally:
-        sys.argv = old
+        suite.run(args)
+    except DocsError as e:
+        raise CLIError(str(e)) from None
     return 0
 
 
@@ -302,9 +300,17 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--no-cache", action="store_true")
     f.set_defaults(func=cmd_fit)
 
-    b = sub.add_parser("bench", help="run the benchmark suite (from a source checkout)")
-    b.add_argument("--quick", action="store_true")
-    b.set_defaults(func=cmd_bench)
+    b = sub.add_parser("bench", help="run the benchmark suite (= python -m benchmarks); results in "
+                       "./benchmarks/results", description="Run the benchmark suite (benchmarks.suite), as "
+                       "`python -m benchmarks` does. The JSON goes to ./benchmarks/results/ under the current "
+                       "directory (--quick: its quick/ subfolder); the READMEs change only with --update-docs.")
+    try:
+        from benchmarks.suite import add_arguments  # argparse only: no JAX import here
+    except ImportError:  # cmd_bench then says how to reinstall
+        pass
+    else:
+        add_arguments(b)
+    b.set_defaults(func=cmd_bench, no_cache=True)  # compile times are cold: no persistent compilation cache
     return p
 
 
