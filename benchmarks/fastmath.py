@@ -1,7 +1,8 @@
 """Benchmark: XLA's float64 ``jnp.sin`` + ``jnp.cos`` against :func:`jaxlag.fastmath.sincos`.
 
-Run ``python benchmarks/fastmath.py [--repeats N]``. Every variant is jitted, warmed up, then timed
-``N`` times; the table reports the median in ns per element (per evaluation for the scan rows).
+Run ``python -m benchmarks.fastmath [--repeats N]`` (from the repository root, or anywhere once
+installed). Every variant is jitted, warmed up, then timed ``N`` times; the table reports the median in ns
+per element (per evaluation for the scan rows).
 
 Rows
 ----
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import jax
@@ -29,8 +29,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from jaxlag import fastmath  # noqa: E402
 from jaxlag.trace import fast_math  # noqa: E402
