@@ -43,7 +43,7 @@ from identification.equation_error import (  # noqa: E402
     predict_inputs,
     r2_score,
 )
-from jaxlag.models.dfki_double_pendulum import (  # noqa: E402
+from jaxlag.models.rigs.dfki import (  # noqa: E402
     PUBLISHED,
     RUNS,
     base_parameters,

@@ -15,7 +15,7 @@ starts one sample after the previous one ends; amplitudes decay along the record
   ``k2`` is not determined by these swings (left free it creeps to 0 and stops LM converging; the
   published value 1e-5 sits at what looks like their lower bound), so it is fixed at 0. Parameter
   sets are compared through the combinations the data determine
-  (:func:`jaxlag.models.multiarm.identifiable`).
+  (:func:`jaxlag.models.rigs.multiarm.identifiable`).
 * Fit segments: single pendulum segments 0–1 (18 s), double pendulum segments 0–7 (21 s, the larger
   swings). Validation: every other segment (shipped: double 8–15; ``--source``: 8–25).
 * Step 1, equation error on the fit segments (SG filter, 41 samples = 41 ms, degree 4; linear for one
@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 
 import identification as idf  # noqa: E402
 from identification.equation_error import equation_error_data, fit_equation_error  # noqa: E402
-from jaxlag.models.multiarm import PUBLISHED, identifiable, load_segments, multiarm  # noqa: E402
+from jaxlag.models.rigs.multiarm import PUBLISHED, identifiable, load_segments, multiarm  # noqa: E402
 from jaxlag.simulate import simulate_core  # noqa: E402
 
 CONFIG = {
@@ -211,7 +211,7 @@ def plot(system, n, segments, sets, rms, val, out: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--source", default=None, help="folder with the original *_pendulum_train.npz")
+    ap.add_argument("--source", default=None, help="folder with the original *_pendulum_train.npz (or one such file)")
     ap.add_argument("--arms", type=int, choices=(1, 2), nargs="*", default=(1, 2))
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "figures"))
     args = ap.parse_args(argv)

@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import identification as idf  # noqa: E402
 import jaxlag  # noqa: E402
 from identification.equation_error import equation_error_data, fit_equation_error  # noqa: E402
-from jaxlag.models.silverbox import DEFAULTS, FS, SPLIT, load, silverbox  # noqa: E402
+from jaxlag.models.rigs.silverbox import DEFAULTS, FS, SPLIT, load, silverbox  # noqa: E402
 
 FREE = ("a", "b", "c", "gain", "offset")
 
@@ -94,7 +94,8 @@ def plot(t, y, ysim, name, out: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--source", default=None, help="folder with SNLS80mV.csv (default: shipped data/)")
+    ap.add_argument("--source", default=None,
+                    help="a Silverbox .csv or .npz, or a folder with SNLS80mV.csv (default: shipped data/)")
     ap.add_argument("--train-samples", type=int, default=None, help="fit on the first N training samples")
     ap.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval")
     ap.add_argument("--shooting", choices=("single", "multiple"), default="single")

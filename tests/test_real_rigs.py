@@ -27,9 +27,9 @@ from identification.equation_error import (
     r2_score,
     required_forces,
 )
-from jaxlag.models import dfki_double_pendulum as dfki
-from jaxlag.models import multiarm as ma
-from jaxlag.models import silverbox as sb
+from jaxlag.models.rigs import dfki
+from jaxlag.models.rigs import multiarm as ma
+from jaxlag.models.rigs import silverbox as sb
 
 # ----------------------------------------------------------------------------------------- derivatives
 

@@ -12,21 +12,42 @@ factory                   coordinates            inputs                parameter
 ``cart_pole()``           x [m], theta [rad]     F [N]                 mc=1, mp=0.1, l=0.5, g=9.81
 ========================  =====================  ====================  ==============================
 
-Real rigs (``data/`` holds the measured records; see ``examples/`` and notebook 04):
-``dfki_double_pendulum.dfki_double_pendulum()`` (DFKI acrobot/pendubot, relative elbow angle, rotor inertia, friction,
-measured torques as inputs), ``multiarm.multiarm(n_arms)`` (MultiArm free-swinging arm chain, θ = 0 upright),
-``silverbox.silverbox()`` (Duffing oscillator of the Silverbox benchmark, mass fixed at 1).
+Real rigs (measured records in ``data/``; see ``examples/`` and notebook 04), called the same way:
 
-Keyword arguments override defaults, e.g. ``cart_pendulum(l=1.0)``.
+===================================  ==================  ===========  =========================================
+factory                              coordinates         inputs       parameters (defaults)
+===================================  ==================  ===========  =========================================
+``dfki_double_pendulum()``           q1, q2 [rad]        tau1, tau2   the authors' model_2.0 (14, see below)
+``multiarm(n_arms=2)``               theta1..N [rad]     none         the authors' published values
+``silverbox()``                      y [V]               u [V]        a=41, b=1.85e5, c=7.5e5, gain=1.95e5, offset=0
+===================================  ==================  ===========  =========================================
+
+DFKI acrobot/pendubot: relative elbow angle, rotor inertia, friction, measured torques as inputs; MultiArm:
+free-swinging arm chain, θ = 0 upright; Silverbox: Duffing oscillator of the benchmark, mass fixed at 1.
+Their loaders and published values live in :mod:`jaxlag.models.rigs` (``rigs.dfki``, ``rigs.multiarm``,
+``rigs.silverbox``); the loaders are also here: :func:`load_dfki_run`, :func:`load_dfki_parameters`,
+:func:`load_multiarm_segments`, :func:`load_silverbox` (each reads the shipped copy by default, any
+record of its kind from a path).
+
+Keyword arguments override defaults, e.g. ``cart_pendulum(l=1.0)``; a keyword that names no parameter of
+the model raises ``TypeError`` listing the valid names. :data:`REGISTRY` maps each name to its factory;
+every factory is called with keywords only (``multiarm``'s ``n_arms`` has a default), so
+``REGISTRY[name]()`` builds every model.
 """
 
-# the real-rig modules keep their module names (they also hold data loaders and published values)
-from . import dfki_double_pendulum, multiarm, silverbox  # noqa: E402
+from . import rigs
 from .cart_pendulum import cart_pendulum
 from .cart_pole import cart_pole
 from .double_pendulum import double_pendulum
 from .duffing import duffing
 from .pendulum import damped_pendulum
+from .rigs.dfki import dfki_double_pendulum
+from .rigs.dfki import load_parameters as load_dfki_parameters
+from .rigs.dfki import load_run as load_dfki_run
+from .rigs.multiarm import load_segments as load_multiarm_segments
+from .rigs.multiarm import multiarm
+from .rigs.silverbox import load as load_silverbox
+from .rigs.silverbox import silverbox
 
 REGISTRY = {
     "cart_pendulum": cart_pendulum,
@@ -34,10 +55,11 @@ REGISTRY = {
     "double_pendulum": double_pendulum,
     "duffing": duffing,
     "cart_pole": cart_pole,
-    "dfki_double_pendulum": dfki_double_pendulum.dfki_double_pendulum,
-    "multiarm": multiarm.multiarm,
-    "silverbox": silverbox.silverbox,
+    "dfki_double_pendulum": dfki_double_pendulum,
+    "multiarm": multiarm,
+    "silverbox": silverbox,
 }
 
 __all__ = ["cart_pendulum", "damped_pendulum", "double_pendulum", "duffing", "cart_pole", "dfki_double_pendulum",
-           "multiarm", "silverbox", "REGISTRY"]
+           "multiarm", "silverbox", "REGISTRY", "rigs", "load_dfki_run", "load_dfki_parameters",
+           "load_multiarm_segments", "load_silverbox"]

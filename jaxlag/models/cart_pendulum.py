@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from ..signals import multisine
 from ..system import LagrangianSystem, PointForce
+from ._common import parameters
 
 DEFAULTS = {"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3, "l": 0.8, "g": 9.81}
 UNITS = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m", "l": "m", "g": "m/s^2",
@@ -48,8 +49,23 @@ def excitation(ts, amplitude: float = 2.0):
 
 
 def cart_pendulum(**defaults) -> LagrangianSystem:
-    """The cart–spring–dashpot with a uniform rod pinned at the cart (see the module docstring)."""
-    params = {**DEFAULTS, **defaults}
+    """The cart–spring–dashpot with a uniform rod pinned at the cart (see the module docstring).
+
+    Args:
+        **defaults: parameter defaults to override, by name: ``m1, m2, k, b, l, g`` (:data:`DEFAULTS` otherwise).
+
+    Returns:
+        The :class:`~jaxlag.LagrangianSystem` (coordinates ``x, theta``, inputs ``F1, F2``).
+
+    Raises:
+        TypeError: a keyword names no parameter of the model; the message lists the valid names.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.models.cart_pendulum(l=1.0).defaults["l"]
+        1.0
+    """
+    params = parameters("cart_pendulum()", DEFAULTS, defaults)
     return LagrangianSystem(
         kinetic=kinetic,
         potential=potential,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..system import LagrangianSystem, PointForce
+from ._common import parameters
 
 DEFAULTS = {"mc": 1.0, "mp": 0.1, "l": 0.5, "g": 9.81}
 UNITS = {"mc": "kg", "mp": "kg", "l": "m", "g": "m/s^2", "x": "m", "theta": "rad", "F": "N"}
@@ -25,7 +26,22 @@ def kinetic(q, qd, p):
 
 
 def cart_pole(**defaults) -> LagrangianSystem:
-    """Cart-pole (see the module docstring)."""
+    """Cart-pole (see the module docstring).
+
+    Args:
+        **defaults: parameter defaults to override, by name: ``mc, mp, l, g`` (:data:`DEFAULTS` otherwise).
+
+    Returns:
+        The :class:`~jaxlag.LagrangianSystem` (coordinates ``x, theta``, inputs ``F``).
+
+    Raises:
+        TypeError: a keyword names no parameter of the model; the message lists the valid names.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.models.cart_pole(mp=0.2).defaults["mp"]
+        0.2
+    """
     return LagrangianSystem(
         kinetic=kinetic,
         potential=lambda q, p: p["mp"] * p["g"] * p["l"] * jnp.cos(q[1]),
@@ -34,7 +50,7 @@ def cart_pole(**defaults) -> LagrangianSystem:
                            name="F on the cart"),),
         coordinates=("x", "theta"),
         inputs=("F",),
-        parameters={**DEFAULTS, **defaults},
+        parameters=parameters("cart_pole()", DEFAULTS, defaults),
         units=UNITS,
         name="cart_pole",
         metadata={"q0": (0.0, 0.1), "qd0": (0.0, 0.0)},

@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..system import LagrangianSystem
+from ._common import parameters
 
 DEFAULTS = {"m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "g": 9.81}
 UNITS = {"m1": "kg", "m2": "kg", "l1": "m", "l2": "m", "g": "m/s^2", "theta1": "rad", "theta2": "rad",
@@ -36,13 +37,28 @@ def lagrangian(q, qd, p):
 
 
 def double_pendulum(**defaults) -> LagrangianSystem:
-    """Double pendulum with absolute angles and joint torques (see the module docstring)."""
+    """Double pendulum with absolute angles and joint torques (see the module docstring).
+
+    Args:
+        **defaults: parameter defaults to override, by name: ``m1, m2, l1, l2, g`` (:data:`DEFAULTS` otherwise).
+
+    Returns:
+        The :class:`~jaxlag.LagrangianSystem` (coordinates ``theta1, theta2``, inputs ``tau1, tau2``).
+
+    Raises:
+        TypeError: a keyword names no parameter of the model; the message lists the valid names.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.models.double_pendulum(l2=0.5).defaults["l2"]
+        0.5
+    """
     return LagrangianSystem(
         lagrangian=lagrangian,
         generalized_forces=lambda t, q, qd, p, u: jnp.stack([u[0] - u[1], u[1]]),
         coordinates=("theta1", "theta2"),
         inputs=("tau1", "tau2"),
-        parameters={**DEFAULTS, **defaults},
+        parameters=parameters("double_pendulum()", DEFAULTS, defaults),
         units=UNITS,
         name="double_pendulum",
         metadata={"q0": (0.6, -0.4), "qd0": (0.0, 0.0)},

@@ -12,13 +12,29 @@ import jax.numpy as jnp
 
 from ..signals import multisine
 from ..system import LagrangianSystem
+from ._common import parameters
 
 DEFAULTS = {"m": 1.0, "l": 1.0, "b": 0.1, "g": 9.81}
 UNITS = {"m": "kg", "l": "m", "b": "N m s/rad", "g": "m/s^2", "theta": "rad", "tau": "N m"}
 
 
 def damped_pendulum(**defaults) -> LagrangianSystem:
-    """Point-mass pendulum with joint damping ``b`` and joint torque input ``tau``."""
+    """Point-mass pendulum with joint damping ``b`` and joint torque input ``tau`` (see the module docstring).
+
+    Args:
+        **defaults: parameter defaults to override, by name: ``m, l, b, g`` (:data:`DEFAULTS` otherwise).
+
+    Returns:
+        The :class:`~jaxlag.LagrangianSystem` (coordinates ``theta``, inputs ``tau``).
+
+    Raises:
+        TypeError: a keyword names no parameter of the model; the message lists the valid names.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.models.damped_pendulum(b=0.5).defaults["b"]
+        0.5
+    """
     return LagrangianSystem(
         kinetic=lambda q, qd, p: 0.5 * p["m"] * p["l"] ** 2 * qd[0] ** 2,
         potential=lambda q, p: -p["m"] * p["g"] * p["l"] * jnp.cos(q[0]),
@@ -26,7 +42,7 @@ def damped_pendulum(**defaults) -> LagrangianSystem:
         generalized_forces=lambda t, q, qd, p, u: u,
         coordinates=("theta",),
         inputs=("tau",),
-        parameters={**DEFAULTS, **defaults},
+        parameters=parameters("damped_pendulum()", DEFAULTS, defaults),
         units=UNITS,
         name="damped_pendulum",
         metadata={"q0": (0.5,), "qd0": (0.0,), "excitation": lambda ts: multisine(ts, 1.0)[:, None]},

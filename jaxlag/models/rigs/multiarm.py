@@ -25,13 +25,15 @@ Identifiability
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from ..system import LagrangianSystem
-from ._data import data_dir
+from ...system import LagrangianSystem
+from .._common import parameters
+from .._data import data_dir
 
 #: the project's shipped copy (``data/multiarm_pendulum/``, MIT, see its LICENSE)
 DATA_DIR = data_dir("multiarm_pendulum")
@@ -65,8 +67,28 @@ def _units(n):
     return u
 
 
-def multiarm(n_arms: int = 2, **defaults) -> LagrangianSystem:
-    """Chain of ``n_arms`` arms with absolute angles (θ = 0 upright); see the module docstring."""
+def multiarm(n_arms: int = 2, **params) -> LagrangianSystem:
+    """Chain of ``n_arms`` arms with absolute angles (θ = 0 upright); see the module docstring.
+
+    Args:
+        n_arms: the number of arms (1 or 2 for the rig's published values; more repeat the second arm).
+        **params: parameter defaults to override, by name: ``m_i, a_i, I_i, k_i`` for every arm,
+            ``L_i`` for arms 1 … n−1, and ``g``.
+
+    Returns:
+        The :class:`~jaxlag.LagrangianSystem` (coordinates ``theta1 … thetaN``, no inputs).
+
+    Raises:
+        ValueError: ``n_arms < 1``.
+        TypeError: a keyword names no parameter of this chain (e.g. ``L2`` of a two-arm chain: the last
+            arm's length does not enter the dynamics); the message lists the valid names.
+
+    Example:
+        >>> import jaxlag
+        >>> s = jaxlag.models.multiarm(2, k2=0.0)
+        >>> s.coordinates, s.defaults["k2"]
+        (('theta1', 'theta2'), 0.0)
+    """
     n = int(n_arms)
     if n < 1:
         raise ValueError(f"n_arms must be at least 1, got {n_arms!r}")
@@ -76,8 +98,8 @@ def multiarm(n_arms: int = 2, **defaults) -> LagrangianSystem:
         for i in range(3, n + 1):
             base.update({f"m{i}": base["m2"], f"a{i}": base["a2"], f"I{i}": base["I2"], f"k{i}": base["k2"],
                          f"L{i - 1}": base["L1"]})
-    params = {k: float(base[k]) for k in _names(n)}
-    params.update(defaults)
+    params = parameters(f"multiarm(n_arms={n})", {k: float(base[k]) for k in _names(n)}, params,
+                        notes={f"L{n}": "the last arm's length does not enter the dynamics"})
 
     def points_and_velocities(q, qd, p):
         out = []
@@ -152,21 +174,54 @@ def identifiable(p, n_arms: int) -> dict[str, float]:
     raise ValueError("identifiable() is written out for one or two arms")
 
 
-def load_segments(n_arms: int, root=None) -> list[tuple[np.ndarray, np.ndarray]]:
+def load_segments(n_arms: int, source=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """The rig's training segments as ``[(t (N,), y (N, 2n)), ...]``; ``y`` columns θ1..θn, θ̇1..θ̇n.
 
     The segments are consecutive pieces of one record (each starts one sample after the previous
-    ends), so neighbouring segments may be joined into one experiment. By default the shipped copy in
-    ``data/multiarm_pendulum/`` is read (all 4 single-pendulum segments; double-pendulum segments
-    0–15 of 26); ``root=`` names a folder with the original ``*_pendulum_train.npz``.
+    ends), so neighbouring segments may be joined into one experiment.
+
+    Args:
+        n_arms: 1 or 2, the arm count of the record (checked against the width of ``y``).
+        source: ``None`` for the shipped copy in ``data/multiarm_pendulum/`` (all 4 single-pendulum
+            segments; double-pendulum segments 0–15 of 26); a folder holding the original
+            ``single_pendulum_train.npz`` / ``double_pendulum_train.npz``; or the path of any ``.npz`` in
+            the rig's format (``segment_<id>_t``, ``segment_<id>_y`` arrays, e.g. the original
+            ``*_pendulum_test.npz``).
+
+    Returns:
+        The segments in the order of their ids.
+
+    Raises:
+        ValueError: ``n_arms`` is not 1 or 2 with ``source=None``; the file holds no segments, or a
+            segment's ``y`` is not ``(len(t), 2 n_arms)``.
+        FileNotFoundError: no such file.
+
+    Example:
+        >>> from jaxlag.models.rigs import multiarm
+        >>> segs = multiarm.load_segments(1)
+        >>> len(segs), segs[0][1].shape
+        (4, (9167, 2))
     """
-    if n_arms not in _FILES:
-        raise ValueError(f"the rig has data for 1 or 2 arms, not {n_arms!r}")
-    if root is None:
+    if source is None:
+        if n_arms not in _FILES:
+            raise ValueError(f"the rig has data for 1 or 2 arms, not {n_arms!r}")
         path = DATA_DIR / _FILES[n_arms][0]
+    elif Path(source).is_dir():
+        if n_arms not in _FILES:
+            raise ValueError(f"the rig has data for 1 or 2 arms, not {n_arms!r}")
+        path = Path(source) / _FILES[n_arms][-1]
     else:
-        path = Path(root) / ("single_pendulum_train.npz" if n_arms == 1 else "double_pendulum_train.npz")
+        path = Path(os.fspath(source))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such MultiArm record")
     with np.load(path) as z:
         ids = sorted(k[len("segment_"):-2] for k in z.files if k.startswith("segment_") and k.endswith("_t"))
-        return [(np.asarray(z[f"segment_{i}_t"], dtype=float), np.asarray(z[f"segment_{i}_y"], dtype=float))
+        segs = [(np.asarray(z[f"segment_{i}_t"], dtype=float), np.asarray(z[f"segment_{i}_y"], dtype=float))
                 for i in ids]
+    if not segs:
+        raise ValueError(f"{path}: no segment_<id>_t / segment_<id>_y arrays (found {list(np.load(path).files)})")
+    for i, (t, y) in zip(ids, segs, strict=True):
+        if t.ndim != 1 or y.shape != (t.shape[0], 2 * n_arms):
+            raise ValueError(f"{path}: segment {i} has t of shape {t.shape} and y of shape {y.shape}; a record of "
+                             f"{n_arms} arm(s) needs y of shape (len(t), {2 * n_arms}) (θ1..θn, θ̇1..θ̇n)")
+    return segs
