@@ -197,7 +197,7 @@ def test_constant_jacobian_entries_silverbox_matches_finite_differences():
     """The silverbox's acceleration is affine in 'offset' (∂a/∂offset a constant): the scalarized field
     Jacobian then has an output that is a folded constant, not an expression. The derivatives through
     the custom path must match central differences for all five parameters at once."""
-    from jaxlag.models.silverbox import silverbox
+    from jaxlag.models import silverbox
 
     sbox = silverbox()
     ts = jnp.linspace(0.0, 0.02, 21)
