@@ -27,8 +27,18 @@ import jaxlag  # importing jaxlag switches on float64 in JAX
 
 plt.rcParams.update({"figure.dpi": 100, "axes.grid": True, "grid.alpha": 0.3})
 params = {"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3, "l": 0.8, "g": 9.81}
-units = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m", "l": "m", "g": "m/s^2",
-         "x": "m", "theta": "rad", "F1": "N", "F2": "N"}
+units = {
+    "m1": "kg",
+    "m2": "kg",
+    "k": "N/m",
+    "b": "N s/m",
+    "l": "m",
+    "g": "m/s^2",
+    "x": "m",
+    "theta": "rad",
+    "F1": "N",
+    "F2": "N",
+}
 
 
 # %% [markdown]
@@ -49,6 +59,7 @@ units = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m", "l": "m", "g": "m/s^2
 #    D = \tfrac12 b\,\dot x^2 . $$
 #
 # These three lines are the whole model. In JAX they read exactly the same:
+
 
 # %%
 def kinetic(q, qd, p):
@@ -72,6 +83,7 @@ def dissipation(q, qd, p):
 # $r(q)$ and a force $F(t, q, \dot q, u)$; jaxlag turns it into generalized forces by virtual work,
 # $Q = (\partial r/\partial q)^{\mathsf T} F$ (section 3).
 
+
 # %%
 def cart_point(q, p):
     return jnp.stack([q[0], jnp.zeros_like(q[0])])
@@ -87,11 +99,19 @@ def horizontal(channel):
 
 
 system = jaxlag.LagrangianSystem(
-    kinetic=kinetic, potential=potential, dissipation=dissipation,
-    forces=[jaxlag.PointForce(point=cart_point, force=horizontal(0), name="F1 at the cart"),
-            jaxlag.PointForce(point=tip_point, force=horizontal(1), name="F2 at the rod tip")],
-    coordinates=("x", "theta"), inputs=("F1", "F2"), parameters=params, units=units,
-    name="cart and pendulum")
+    kinetic=kinetic,
+    potential=potential,
+    dissipation=dissipation,
+    forces=[
+        jaxlag.PointForce(point=cart_point, force=horizontal(0), name="F1 at the cart"),
+        jaxlag.PointForce(point=tip_point, force=horizontal(1), name="F2 at the rod tip"),
+    ],
+    coordinates=("x", "theta"),
+    inputs=("F1", "F2"),
+    parameters=params,
+    units=units,
+    name="cart and pendulum",
+)
 system  # noqa: B018 (the notebook displays the system)
 
 # %%
@@ -106,16 +126,27 @@ ax.plot(zig, 0.035 + 0.02 * np.r_[0, (-1) ** np.arange(24), 0], "g-", label="spr
 ax.plot([-0.6, cart_xy[0] - 0.15], [-0.02, -0.02], "m-", lw=3, alpha=0.6, label="dashpot $b$")
 ax.plot([cart_xy[0], tip_xy[0]], [cart_xy[1], tip_xy[1]], "-", color="#8c564b", lw=5, label="rod $m_2$, length $l$")
 ax.plot(*G_xy, "ko", ms=6, label="centre of mass $G$")
-ax.annotate("", xy=(cart_xy[0] + 0.15, 0.13), xytext=(cart_xy[0] - 0.15, 0.13),
-            arrowprops={"arrowstyle": "-|>", "color": "C0", "lw": 2})
-ax.annotate("", xy=(tip_xy[0] + 0.3, tip_xy[1]), xytext=tip_xy,
-            arrowprops={"arrowstyle": "-|>", "color": "C3", "lw": 2})
+ax.annotate(
+    "",
+    xy=(cart_xy[0] + 0.15, 0.13),
+    xytext=(cart_xy[0] - 0.15, 0.13),
+    arrowprops={"arrowstyle": "-|>", "color": "C0", "lw": 2},
+)
+ax.annotate(
+    "", xy=(tip_xy[0] + 0.3, tip_xy[1]), xytext=tip_xy, arrowprops={"arrowstyle": "-|>", "color": "C3", "lw": 2}
+)
 ax.plot([], [], "-", color="C0", lw=2, label="$F_1$ on the cart")
 ax.plot([], [], "-", color="C3", lw=2, label="$F_2$ at the tip")
 ax.plot([cart_xy[0], cart_xy[0]], [0, -0.75], "k:", lw=1)
 ax.axvline(-0.6, color="k", lw=3)
-ax.set(xlim=(-0.7, 1.2), ylim=(-0.8, 0.22), aspect="equal", xlabel="horizontal position [m]",
-       ylabel="vertical position [m]", title=r"configuration $x = 0.25$ m, $\theta = 0.6$ rad")
+ax.set(
+    xlim=(-0.7, 1.2),
+    ylim=(-0.8, 0.22),
+    aspect="equal",
+    xlabel="horizontal position [m]",
+    ylabel="vertical position [m]",
+    title=r"configuration $x = 0.25$ m, $\theta = 0.6$ rad",
+)
 ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=9)
 plt.show()
 
@@ -168,6 +199,7 @@ plt.show()
 # $f = \partial L/\partial q - (\partial^2 L/\partial \dot q\,\partial q)\,\dot q + Q$
 # (`system.mass_matrix`, `system.forcing`). Here is the hand result, typed in for comparison:
 
+
 # %%
 def M_hand(q, p):
     c = np.cos(q[..., 1])
@@ -178,18 +210,23 @@ def M_hand(q, p):
     return M
 
 
-def Q_hand(q, qd, p, u):          # from virtual work, section 3
+def Q_hand(q, qd, p, u):  # from virtual work, section 3
     return np.stack([u[..., 0] - p["b"] * qd[..., 0] + u[..., 1], u[..., 1] * p["l"] * np.cos(q[..., 1])], axis=-1)
 
 
 def f_hand(q, qd, p, u):
     x, th, thd = q[..., 0], q[..., 1], qd[..., 1]
     Q = Q_hand(q, qd, p, u)
-    return np.stack([Q[..., 0] - p["k"] * x + p["m2"] * p["l"] / 2 * thd**2 * np.sin(th),
-                     Q[..., 1] - p["m2"] * p["g"] * p["l"] / 2 * np.sin(th)], axis=-1)
+    return np.stack(
+        [
+            Q[..., 0] - p["k"] * x + p["m2"] * p["l"] / 2 * thd**2 * np.sin(th),
+            Q[..., 1] - p["m2"] * p["g"] * p["l"] / 2 * np.sin(th),
+        ],
+        axis=-1,
+    )
 
 
-mass_matrix, forcing = jax.jit(system.mass_matrix), jax.jit(system.forcing)   # compile once, call often
+mass_matrix, forcing = jax.jit(system.mass_matrix), jax.jit(system.forcing)  # compile once, call often
 q, qd, u = np.array([0.12, 0.7]), np.array([-0.4, 1.9]), np.array([1.5, -0.8])
 print("M(q) by autodiff:\n", np.asarray(mass_matrix(q, qd, params)))
 print("M(q) by hand:\n", M_hand(q, params))
@@ -213,20 +250,24 @@ m2, l = params["m2"], params["l"]
 terms = [
     ("centripetal  m2 (l/2) θ̇² sin θ", f_auto(off), [m2 * l / 2 * thd_**2 * np.sin(th_), 0.0]),
     ("spring       -k x", f_auto(dict(off, k=params["k"])) - f_auto(off), [-params["k"] * x_, 0.0]),
-    ("gravity      -m2 g (l/2) sin θ", f_auto(dict(off, g=params["g"])) - f_auto(off),
-     [0.0, -m2 * params["g"] * l / 2 * np.sin(th_)]),
+    (
+        "gravity      -m2 g (l/2) sin θ",
+        f_auto(dict(off, g=params["g"])) - f_auto(off),
+        [0.0, -m2 * params["g"] * l / 2 * np.sin(th_)],
+    ),
     ("dashpot      -b ẋ", f_auto(dict(off, b=params["b"])) - f_auto(off), [-params["b"] * xd_, 0.0]),
     ("F1 on cart   (F1, 0)", f_auto(off, np.array([u[0], 0.0])) - f_auto(off), [u[0], 0.0]),
-    ("F2 at tip    (F2, F2 l cos θ)", f_auto(off, np.array([0.0, u[1]])) - f_auto(off),
-     [u[1], u[1] * l * np.cos(th_)]),
+    ("F2 at tip    (F2, F2 l cos θ)", f_auto(off, np.array([0.0, u[1]])) - f_auto(off), [u[1], u[1] * l * np.cos(th_)]),
 ]
 print(f"{'term':34s} {'autodiff: x row':>16s} {'θ row':>10s} {'hand: x row':>13s} {'θ row':>10s}")
 for name, auto, hand in terms:
-    auto = auto + 0.0                         # print -0.0 as 0.0
+    auto = auto + 0.0  # print -0.0 as 0.0
     print(f"{name:34s} {auto[0]:16.8f} {auto[1]:10.6f} {hand[0]:13.8f} {hand[1]:10.6f}")
 total = f_auto(params, u)
-print(f"{'sum = f (all effects on)':34s} {total[0]:16.8f} {total[1]:10.6f} "
-      f"{f_hand(q, qd, params, u)[0]:13.8f} {f_hand(q, qd, params, u)[1]:10.6f}")
+print(
+    f"{'sum = f (all effects on)':34s} {total[0]:16.8f} {total[1]:10.6f} "
+    f"{f_hand(q, qd, params, u)[0]:13.8f} {f_hand(q, qd, params, u)[1]:10.6f}"
+)
 
 # %% [markdown]
 # **At random states.** One state proves little. Draw 2000 random states, velocities, inputs *and*
@@ -308,8 +349,15 @@ def evaluate(factors):
     p = {name: value * scale(DIM[name], factors) for name, value in params.items()}
     qs, qds, us = q * scale(DIM_Q, factors), qd * scale(DIM_QD, factors), u * scale(DIM_U, factors)
     Q, J, M = gen_forces(0.0, qs, qds, p, us), tip_jacobian(qs, p), mass_matrix(qs, qds, p)
-    return {"Q_x": Q[0], "Q_theta": Q[1], "∂r_tip/∂x (horizontal)": J[0, 0], "∂r_tip/∂theta (horizontal)": J[0, 1],
-            "M_xx": M[0, 0], "M_x,theta": M[0, 1], "M_theta,theta": M[1, 1]}
+    return {
+        "Q_x": Q[0],
+        "Q_theta": Q[1],
+        "∂r_tip/∂x (horizontal)": J[0, 0],
+        "∂r_tip/∂theta (horizontal)": J[0, 1],
+        "M_xx": M[0, 0],
+        "M_x,theta": M[0, 1],
+        "M_theta,theta": M[1, 1],
+    }
 
 
 base = evaluate((1.0, 1.0, 1.0))
@@ -335,8 +383,7 @@ for name in base:
 ts = np.linspace(0.0, 10.0, 1001)
 F1 = np.asarray(jaxlag.multisine(ts, amplitude=2.0))
 inputs = np.stack([F1, np.zeros_like(F1)], axis=1)
-traj = jaxlag.simulate(system=system, params=params, q0=np.array([0.0, 0.5]), qd0=np.zeros(2), ts=ts,
-                       inputs=inputs)
+traj = jaxlag.simulate(system=system, params=params, q0=np.array([0.0, 0.5]), qd0=np.zeros(2), ts=ts, inputs=inputs)
 print(traj.message)
 
 fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
@@ -382,28 +429,39 @@ q0_e, qd0_e = np.array([0.1, 1.0]), np.zeros(2)
 p_cons, p_damp = dict(params, b=0.0), dict(params, b=1.0)
 tr_cons = jaxlag.simulate(system=system, params=p_cons, q0=q0_e, qd0=qd0_e, ts=ts)
 tr_damp = jaxlag.simulate(system=system, params=p_damp, q0=q0_e, qd0=qd0_e, ts=ts)
-balances = {"b = 0, no force": jaxlag.energy_balance(system, p_cons, tr_cons),
-            "b = 1 N s/m, no force": jaxlag.energy_balance(system, p_damp, tr_damp)}
+balances = {
+    "b = 0, no force": jaxlag.energy_balance(system, p_cons, tr_cons),
+    "b = 1 N s/m, no force": jaxlag.energy_balance(system, p_damp, tr_damp),
+}
 balances["b = 0.3 N s/m, forced by F1"] = jaxlag.energy_balance(system, params, traj, inputs=inputs)  # section 4
 
-print(f"{'motion':30s} {'E(0) [J]':>9s} {'E(T)-E(0) [J]':>14s} {'W_in(T) [J]':>12s} {'W_diss(T) [J]':>14s} "
-      f"{'max |residual| [J]':>19s}")
+print(
+    f"{'motion':30s} {'E(0) [J]':>9s} {'E(T)-E(0) [J]':>14s} {'W_in(T) [J]':>12s} {'W_diss(T) [J]':>14s} "
+    f"{'max |residual| [J]':>19s}"
+)
 for label, bal in balances.items():
-    print(f"{label:30s} {bal.energy[0]:9.6f} {bal.energy[-1] - bal.energy[0]:14.6g} {bal.input_work[-1]:12.6g} "
-          f"{bal.dissipated_work[-1]:14.6g} {np.max(np.abs(bal.residual)):19.2e}")
+    print(
+        f"{label:30s} {bal.energy[0]:9.6f} {bal.energy[-1] - bal.energy[0]:14.6g} {bal.input_work[-1]:12.6g} "
+        f"{bal.dissipated_work[-1]:14.6g} {np.max(np.abs(bal.residual)):19.2e}"
+    )
 
 damped = balances["b = 1 N s/m, no force"]
 trapezoid = jaxlag.energy_balance(system, p_damp, tr_damp, quadrature="trapezoid")
-print(f"\nb = 1, the same samples with the plain trapezoid rule (second order): max |residual| = "
-      f"{np.max(np.abs(trapezoid.residual)):.2e} J")
+print(
+    f"\nb = 1, the same samples with the plain trapezoid rule (second order): max |residual| = "
+    f"{np.max(np.abs(trapezoid.residual)):.2e} J"
+)
 
 # %%
 fig, axes = plt.subplots(2, 2, figsize=(13, 7.5))
 cons, forced = balances["b = 0, no force"], balances["b = 0.3 N s/m, forced by F1"]
 ax = axes[0, 0]
 ax.plot(ts, cons.energy - cons.energy[0], label="$E(t) - E(0)$, RK4, 10 ms steps")
-ax.set(xlabel="time $t$ [s]", ylabel="$E(t) - E(0)$ [J]",
-       title=f"$b = 0$, no force: $E(0)$ = {cons.energy[0]:.4f} J conserved")
+ax.set(
+    xlabel="time $t$ [s]",
+    ylabel="$E(t) - E(0)$ [J]",
+    title=f"$b = 0$, no force: $E(0)$ = {cons.energy[0]:.4f} J conserved",
+)
 ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
 ax = axes[0, 1]
 ax.plot(ts, damped.energy[0] - damped.energy, lw=4, alpha=0.45, label="energy lost $E(0) - E(t)$")
@@ -419,8 +477,12 @@ ax = axes[1, 1]
 for (label, bal), color in zip(balances.items(), ("C0", "C1", "C2"), strict=True):
     ax.semilogy(ts[1:], np.abs(bal.residual[1:]) + 1e-300, color=color, lw=1, label=label)
 ax.semilogy(ts[1:], np.abs(trapezoid.residual[1:]), "C1:", lw=1, label="b = 1 N s/m, trapezoid rule")
-ax.set(xlabel="time $t$ [s]", ylabel=r"$|E(t) - E(0) + W_{diss} - W_{in}|$ [J]", title="balance residual",
-       ylim=(1e-13, None))
+ax.set(
+    xlabel="time $t$ [s]",
+    ylabel=r"$|E(t) - E(0) + W_{diss} - W_{in}|$ [J]",
+    title="balance residual",
+    ylim=(1e-13, None),
+)
 for a in axes.flat:
     a.legend(loc="best", fontsize=8)
 plt.tight_layout()

@@ -36,11 +36,11 @@ import jaxlag
 
 plt.rcParams.update({"figure.dpi": 100, "axes.grid": True, "grid.alpha": 0.3})
 cart = jaxlag.models.cart_pendulum()
-truth = cart.defaults                              # m1 = 1 kg, m2 = 0.5 kg, k = 20 N/m, b = 0.3 N s/m
+truth = cart.defaults  # m1 = 1 kg, m2 = 0.5 kg, k = 20 N/m, b = 0.3 N s/m
 FIXED = {"l": truth["l"], "g": truth["g"]}
 FREE = ("m1", "m2", "k", "b")
 UNIT = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m"}
-guess = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}   # 30-40 % off
+guess = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}  # 30-40 % off
 data = idf.synthetic_experiment(cart, truth, duration=10.0, rate=50.0, noise=1e-3, seed=0)
 print(f"{data.n_samples} samples of {data.observed}; inputs {tuple(data.inputs)}")
 
@@ -73,14 +73,19 @@ for method in ("gd", "adam", "lm"):
 
 # %%
 m_data = fits["lm"].n_data
-floor = 0.5 * (m_data - 4 - 4) * 1e-3**2          # expected ½‖r‖² at the optimum: ½ (N - n_z) σ²
+floor = 0.5 * (m_data - 4 - 4) * 1e-3**2  # expected ½‖r‖² at the optimum: ½ (N - n_z) σ²
 fig, ax = plt.subplots(figsize=(8, 4.5))
 for method, res in fits.items():
     c = res.history["cost"]
     ax.plot(np.arange(1, c.size + 1), c, label=f"{method}: {res.iterations} iterations, {res.timings['run_s']:.2f} s")
 ax.axhline(floor, color="k", ls=":", label=r"noise floor $\frac{1}{2}(N - n_z)\,\sigma^2$")
-ax.set(xscale="log", yscale="log", xlabel="iteration + 1", ylabel="cost ½‖r‖² [m², rad²]",
-       title="convergence from a guess 30–40 % off")
+ax.set(
+    xscale="log",
+    yscale="log",
+    xlabel="iteration + 1",
+    ylabel="cost ½‖r‖² [m², rad²]",
+    title="convergence from a guess 30–40 % off",
+)
 ax.legend()
 plt.show()
 for method, res in fits.items():
@@ -111,8 +116,14 @@ for j, (name, unit, small) in enumerate((("x", "m", "mm"), ("theta", "rad", "mra
     axes[0, j].plot(data.t, yhat, f"C{3 * j}", label=f"fitted model {label}")
     axes[0, j].set(ylabel=f"{label} [{unit}]")
     axes[0, j].legend(loc="upper right")
-    axes[1, j].plot(data.t, 1e3 * (y - yhat), ".", ms=2, color=f"C{3 * j}",
-                    label=f"residual, RMS {1e3 * np.std(y - yhat):.3f} {small}")
+    axes[1, j].plot(
+        data.t,
+        1e3 * (y - yhat),
+        ".",
+        ms=2,
+        color=f"C{3 * j}",
+        label=f"residual, RMS {1e3 * np.std(y - yhat):.3f} {small}",
+    )
     axes[1, j].axhspan(-1, 1, color="0.85", label="± σ")
     axes[1, j].set(xlabel="time $t$ [s]", ylabel=f"residual [{small}]")
     axes[1, j].legend(loc="upper right", fontsize=9)
@@ -134,11 +145,23 @@ for i, name in enumerate(FREE):
     est, (lo, hi) = best.params[name], best.ci95[name]
     rel = 100 * (est / truth[name] - 1)
     err = [[100 * (est - lo) / truth[name]], [100 * (hi - est) / truth[name]]]
-    ax.errorbar(i, rel, yerr=err, fmt="o", capsize=6, color=f"C{i}",
-                label=f"{name} = {est:.5g} {UNIT[name]}, 95 % CI [{lo:.5g}, {hi:.5g}]")
+    ax.errorbar(
+        i,
+        rel,
+        yerr=err,
+        fmt="o",
+        capsize=6,
+        color=f"C{i}",
+        label=f"{name} = {est:.5g} {UNIT[name]}, 95 % CI [{lo:.5g}, {hi:.5g}]",
+    )
 ax.axhline(0.0, color="k", lw=1, label="truth")
-ax.set(xticks=range(4), xticklabels=[f"${n[0]}_{n[1]}$" if len(n) == 2 else f"${n}$" for n in FREE],
-       xlabel="parameter", ylabel="estimate / truth − 1 [%]", title="estimates with 95 % confidence intervals")
+ax.set(
+    xticks=range(4),
+    xticklabels=[f"${n[0]}_{n[1]}$" if len(n) == 2 else f"${n}$" for n in FREE],
+    xlabel="parameter",
+    ylabel="estimate / truth − 1 [%]",
+    title="estimates with 95 % confidence intervals",
+)
 ax.legend(fontsize=8, loc="best")
 plt.show()
 
@@ -157,9 +180,10 @@ plt.show()
 # The fit detects this from the singular values of the scaled sensitivity $\partial r/\partial\ln p$:
 
 # %%
-free = idf.synthetic_experiment(cart, truth, duration=10.0, rate=50.0, noise=1e-3, seed=1,
-                                free_response=True, q0=(0.1, 0.5), qd0=(0.0, 0.0))
-res_free = idf.fit(cart, free, guess=guess, fixed=FIXED, method="lm")   # same shapes: no recompilation
+free = idf.synthetic_experiment(
+    cart, truth, duration=10.0, rate=50.0, noise=1e-3, seed=1, free_response=True, q0=(0.1, 0.5), qd0=(0.0, 0.0)
+)
+res_free = idf.fit(cart, free, guess=guess, fixed=FIXED, method="lm")  # same shapes: no recompilation
 res_forced = fits["lm"]
 print("free response:   identifiable =", res_free.identifiable)
 print("  message:", res_free.message)
@@ -183,18 +207,31 @@ def cost_along_scale(res, exp, c):
     return 0.5 * np.sum((y - np.asarray(tr.q)) ** 2)
 
 
-cs = np.geomspace(0.7, 1 / 0.7, 31)                  # symmetric in ln c, includes c = 1
+cs = np.geomspace(0.7, 1 / 0.7, 31)  # symmetric in ln c, includes c = 1
 fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
 for res, label, color in ((res_forced, "forced response", "C0"), (res_free, "free response", "C3")):
     s = res.singular_values / res.singular_values[0]
     axes[0].semilogy(np.arange(1, 5), s, "o-", color=color, label=label)
-    axes[1].semilogy(cs, [cost_along_scale(res, data if res is res_forced else free, c) for c in cs],
-                     "o-", ms=3, color=color, label=label)
+    axes[1].semilogy(
+        cs,
+        [cost_along_scale(res, data if res is res_forced else free, c) for c in cs],
+        "o-",
+        ms=3,
+        color=color,
+        label=label,
+    )
 axes[0].axhline(res_free.settings["identifiability_rtol"], color="k", ls=":", label="identifiability threshold")
-axes[0].set(xticks=range(1, 5), xlabel="singular value index", ylabel=r"$\sigma_i / \sigma_1$ (scaled sensitivity) [–]",
-            title="singular values of ∂r/∂ln p")
-axes[1].set(xlabel=r"common scale factor $c$ on $(m_1, m_2, k, b)$ [–]",
-            ylabel="cost ½‖r‖² [m², rad²]", title="cost along $p \\to c\\,p$")
+axes[0].set(
+    xticks=range(1, 5),
+    xlabel="singular value index",
+    ylabel=r"$\sigma_i / \sigma_1$ (scaled sensitivity) [–]",
+    title="singular values of ∂r/∂ln p",
+)
+axes[1].set(
+    xlabel=r"common scale factor $c$ on $(m_1, m_2, k, b)$ [–]",
+    ylabel="cost ½‖r‖² [m², rad²]",
+    title="cost along $p \\to c\\,p$",
+)
 for a in axes:
     a.legend()
 plt.tight_layout()
@@ -227,10 +264,11 @@ plt.show()
 
 # %%
 # 20 s at 25 Hz: 501 samples like the first experiment, so single shooting reuses its compiled program
-long = idf.synthetic_experiment(cart, truth, duration=20.0, rate=25.0, noise=1e-3, seed=3,
-                                q0=(0.05, 2.5), qd0=(0.0, 0.0))
-SEGMENTS = 20                                           # of 1 s each
-far = {"m1": 0.7, "m2": 0.6, "k": 14.0, "b": 0.6}       # factors 0.7, 1.2, 0.7, 2.0
+long = idf.synthetic_experiment(
+    cart, truth, duration=20.0, rate=25.0, noise=1e-3, seed=3, q0=(0.05, 2.5), qd0=(0.0, 0.0)
+)
+SEGMENTS = 20  # of 1 s each
+far = {"m1": 0.7, "m2": 0.6, "k": 14.0, "b": 0.6}  # factors 0.7, 1.2, 0.7, 2.0
 
 
 def rel_err(res):
@@ -240,19 +278,24 @@ def rel_err(res):
 single = idf.fit(cart, long, guess=far, fixed=FIXED, shooting="single")
 multi = idf.fit(cart, long, guess=far, fixed=FIXED, shooting="multiple", segments=SEGMENTS)
 for label, res in (("single shooting", single), (f"multiple shooting, {SEGMENTS} segments", multi)):
-    print(f"--- {label}: compile {res.timings['compile_s']:.1f} s, run {res.timings['run_s']:.2f} s, "
-          f"largest relative error {rel_err(res):.1e}")
+    print(
+        f"--- {label}: compile {res.timings['compile_s']:.1f} s, run {res.timings['run_s']:.2f} s, "
+        f"largest relative error {rel_err(res):.1e}"
+    )
     print(res.summary(truth))
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.3), gridspec_kw={"width_ratios": [2, 1]})
 axes[0].plot(long.t, long.observations["theta"], ".", ms=2, color="0.5", label=r"measured $\theta$")
-axes[0].plot(long.t, single.predicted[0]["theta"], "C1", lw=1.2,
-             label=f"single shooting (error {rel_err(single):.0%})")
-axes[0].plot(long.t, multi.predicted[0]["theta"], "C0--", lw=1.2,
-             label=f"multiple shooting (error {rel_err(multi):.0e})")
-axes[0].set(xlabel="time $t$ [s]", ylabel=r"$\theta$ [rad] (the rod goes over the top)",
-            title="20 s record at 25 Hz, rod released at 2.5 rad")
+axes[0].plot(long.t, single.predicted[0]["theta"], "C1", lw=1.2, label=f"single shooting (error {rel_err(single):.0%})")
+axes[0].plot(
+    long.t, multi.predicted[0]["theta"], "C0--", lw=1.2, label=f"multiple shooting (error {rel_err(multi):.0e})"
+)
+axes[0].set(
+    xlabel="time $t$ [s]",
+    ylabel=r"$\theta$ [rad] (the rod goes over the top)",
+    title="20 s record at 25 Hz, rod released at 2.5 rad",
+)
 axes[0].legend(loc="lower left", fontsize=9)
 c = single.history["cost"]
 axes[1].plot(np.arange(c.size), c, "C1", label="single shooting")
@@ -260,8 +303,9 @@ cm = multi.history["multiple_shooting_cost"]
 axes[1].plot(np.arange(cm.size), cm, "C0", label=f"multiple shooting ({SEGMENTS} segments)")
 cp = multi.history["cost"]
 axes[1].plot(cm.size - 1 + np.arange(cp.size), cp, "C0:", lw=2, label="… then single-shooting polish")
-axes[1].axhline(0.5 * long.n_samples * 2 * 1e-6, color="k", ls=":", lw=1,
-                label=r"noise floor $\approx\frac{1}{2}N\sigma^2$")
+axes[1].axhline(
+    0.5 * long.n_samples * 2 * 1e-6, color="k", ls=":", lw=1, label=r"noise floor $\approx\frac{1}{2}N\sigma^2$"
+)
 axes[1].set(yscale="log", xlabel="iteration", ylabel="cost ½‖r‖² [m², rad²]", title="convergence")
 axes[1].legend(fontsize=8)
 plt.tight_layout()
@@ -273,9 +317,11 @@ plt.show()
 
 # %%
 rng = np.random.default_rng(0)
-guesses = [far] + [{k: truth[k] * f for k, f in zip(FREE, np.exp(rng.uniform(np.log(0.5), np.log(1.6), 4)),
-                                                      strict=True)} for _ in range(6)]
-runs = {"single": [single], "multiple": [multi]}          # guess 0 is `far`, fitted above
+guesses = [far] + [
+    {k: truth[k] * f for k, f in zip(FREE, np.exp(rng.uniform(np.log(0.5), np.log(1.6), 4)), strict=True)}
+    for _ in range(6)
+]
+runs = {"single": [single], "multiple": [multi]}  # guess 0 is `far`, fitted above
 t0 = time.perf_counter()
 for g in guesses[1:]:
     runs["single"].append(idf.fit(cart, long, guess=g, fixed=FIXED, shooting="single"))
@@ -289,12 +335,22 @@ for k, v in errors.items():
 fig, ax = plt.subplots(figsize=(8, 4))
 idx = np.arange(len(guesses))
 bars = ax.bar(idx - 0.2, errors["single"], 0.4, color="C1", label="single shooting")
-ax.bar_label(bars, labels=["conv.*" if r.converged else "max_iter" if r.status == 5 else "stuck"
-                           for r in runs["single"]], fontsize=7)
+ax.bar_label(
+    bars,
+    labels=["conv.*" if r.converged else "max_iter" if r.status == 5 else "stuck" for r in runs["single"]],
+    fontsize=7,
+)
 ax.bar(idx + 0.2, errors["multiple"], 0.4, color="C0", label=f"multiple shooting ({SEGMENTS} segments)")
 ax.axhline(tol, color="k", ls=":", label="1 % (success threshold)")
-ax.set(yscale="log", ylim=(1e-5, 1e2), xticks=idx, xticklabels=[f"guess {i}" for i in idx], xlabel="starting guess",
-       ylabel="largest relative parameter error [–]", title="basin of attraction on the 20 s record")
+ax.set(
+    yscale="log",
+    ylim=(1e-5, 1e2),
+    xticks=idx,
+    xticklabels=[f"guess {i}" for i in idx],
+    xlabel="starting guess",
+    ylabel="largest relative parameter error [–]",
+    title="basin of attraction on the 20 s record",
+)
 ax.legend(loc="upper center", ncol=3, fontsize=8)
 plt.show()
 

@@ -43,7 +43,7 @@ B = 1000
 t0 = time.perf_counter()
 batch = [idf.synthetic_experiment(cart, truth, duration=4.0, rate=50.0, noise=1e-3, seed=s) for s in range(B)]
 rng = np.random.default_rng(2024)
-factor = 1 + rng.choice([-1.0, 1.0], (B, 4)) * rng.uniform(0.3, 0.5, (B, 4))     # 30-50 % off, either side
+factor = 1 + rng.choice([-1.0, 1.0], (B, 4)) * rng.uniform(0.3, 0.5, (B, 4))  # 30-50 % off, either side
 guesses = {name: truth[name] * factor[:, i] for i, name in enumerate(FREE)}
 print(f"{B} experiments of {batch[0].n_samples} samples made in {time.perf_counter() - t0:.1f} s")
 
@@ -52,8 +52,10 @@ t0 = time.perf_counter()
 res = idf.fit_batch(cart, batch, guess=guesses, fixed=FIXED, method="lm")
 wall = time.perf_counter() - t0
 print(res.summary())
-print(f"wall time of the fit_batch call: {wall:.1f} s "
-      f"(compile {res.timings['compile_s']:.1f} s + run {res.timings['run_s']:.1f} s + host-side preparation)")
+print(
+    f"wall time of the fit_batch call: {wall:.1f} s "
+    f"(compile {res.timings['compile_s']:.1f} s + run {res.timings['run_s']:.1f} s + host-side preparation)"
+)
 reasons, counts = np.unique(res.reasons, return_counts=True)
 print("status counts:", {str(r): int(n) for r, n in zip(reasons, counts, strict=True)})
 
@@ -82,8 +84,10 @@ plt.tight_layout()
 plt.show()
 for name in FREE:
     v = res.params[name]
-    print(f"{name:>3}: mean {v.mean():.6g} (truth {truth[name]:g}), sample std {v.std(ddof=1):.3g}, "
-          f"median reported s.e. {np.median(res.stderr[name]):.3g}")
+    print(
+        f"{name:>3}: mean {v.mean():.6g} (truth {truth[name]:g}), sample std {v.std(ddof=1):.3g}, "
+        f"median reported s.e. {np.median(res.stderr[name]):.3g}"
+    )
 
 # %% [markdown]
 # ## 2. Coverage of the 95 % confidence intervals
@@ -98,8 +102,14 @@ fig, ax = plt.subplots(figsize=(7, 4))
 ax.axhspan(lo / B, hi / B, color="0.85", label=f"binomial 95 % band for n = {B}")
 ax.axhline(0.95, color="k", ls="--", label="nominal 0.95")
 ax.plot(range(4), [coverage[n] for n in FREE], "o", ms=10, color="C0", label="observed coverage")
-ax.set(xticks=range(4), xticklabels=list(FREE), xlabel="parameter", ylim=(0.90, 1.0),
-       ylabel="fraction of 95 % CIs containing the truth [–]", title="Monte-Carlo coverage of the 95 % intervals")
+ax.set(
+    xticks=range(4),
+    xticklabels=list(FREE),
+    xlabel="parameter",
+    ylim=(0.90, 1.0),
+    ylabel="fraction of 95 % CIs containing the truth [–]",
+    title="Monte-Carlo coverage of the 95 % intervals",
+)
 ax.legend(loc="lower right")
 plt.show()
 
@@ -117,16 +127,22 @@ plt.show()
 
 # %%
 host = wall - res.timings["compile_s"] - res.timings["run_s"]
-parts = {"compile (once)": res.timings["compile_s"], f"run ({B} fits)": res.timings["run_s"],
-         "host-side preparation": host}
+parts = {
+    "compile (once)": res.timings["compile_s"],
+    f"run ({B} fits)": res.timings["run_s"],
+    "host-side preparation": host,
+}
 fig, ax = plt.subplots(figsize=(8, 2.4))
 left = 0.0
 for (label, seconds), color in zip(parts.items(), ("C1", "C0", "C7"), strict=True):
     ax.barh(0, seconds, left=left, color=color, label=f"{label}: {seconds:.1f} s")
     left += seconds
-ax.set(yticks=[], xlabel="wall time [s]",
-       title=f"fit_batch of {B} experiments: {res.fits_per_second:.0f} fits/s once compiled "
-             f"({1e3 / res.fits_per_second:.1f} ms per fit)")
+ax.set(
+    yticks=[],
+    xlabel="wall time [s]",
+    title=f"fit_batch of {B} experiments: {res.fits_per_second:.0f} fits/s once compiled "
+    f"({1e3 / res.fits_per_second:.1f} ms per fit)",
+)
 ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.4), ncol=3, fontsize=9)
 plt.show()
 
@@ -164,8 +180,9 @@ def simulate_panels(doc):
         bars = {c: per_B[str(B)]["seconds"] / B for c, per_B in res.items() if per_B.get(str(B), {}).get("seconds")}
         label = "one trajectory" if B == 1 else f"a batch of {B} trajectories"
         steps = doc.get("problem", {}).get("steps")
-        panels.append((f"simulation, {label}" + (f" of {steps} RK4 steps" if steps else "")
-                       + ": seconds per trajectory", bars))
+        panels.append(
+            (f"simulation, {label}" + (f" of {steps} RK4 steps" if steps else "") + ": seconds per trajectory", bars)
+        )
     return panels
 
 
@@ -197,13 +214,16 @@ for name, extract in (("simulate", simulate_panels), ("fit", fit_panels)):
     panels += [(f"{t}\n{note}, load average {doc.get('load_average_start')}", b) for t, b in new]
 
 if not panels:
-    print("No benchmark results to plot: benchmarks/results/ has no simulate.json or fit.json yet.\n"
-          "Run `python -m benchmarks.simulate` and `python -m benchmarks.fit` from the repository root, then\n"
-          "rebuild this notebook (`python notebooks/build.py 03`). The comparison chart is skipped.")
+    print(
+        "No benchmark results to plot: benchmarks/results/ has no simulate.json or fit.json yet.\n"
+        "Run `python -m benchmarks.simulate` and `python -m benchmarks.fit` from the repository root, then\n"
+        "rebuild this notebook (`python notebooks/build.py 03`). The comparison chart is skipped."
+    )
 else:
     heights = [1.3 + 0.32 * len(b) for _, b in panels]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(10, sum(heights)), squeeze=False,
-                             gridspec_kw={"height_ratios": heights})
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(10, sum(heights)), squeeze=False, gridspec_kw={"height_ratios": heights}
+    )
     for ax, (title, bars) in zip(axes[:, 0], panels, strict=True):
         names = sorted(bars, key=bars.get)
         ours = ["C0" if ("jaxlag" in n or "identification" in n or "fit_batch" in n) else "C7" for n in names]
@@ -212,8 +232,11 @@ else:
         ax.set(xscale="log", xlabel="time [s] (log scale, lower is better)", title=title)
         ax.set_xlim(right=ax.get_xlim()[1] * 4)
         ax.tick_params(axis="y", labelsize=8)
-        ax.legend(handles=[Patch(color="C0", label="jaxlag / identification"), Patch(color="C7", label="peers")],
-                  loc="lower right", fontsize=8)
+        ax.legend(
+            handles=[Patch(color="C0", label="jaxlag / identification"), Patch(color="C7", label="peers")],
+            loc="lower right",
+            fontsize=8,
+        )
     plt.tight_layout()
     plt.show()
 

@@ -68,22 +68,34 @@ ref = dfki.PUBLISHED["model_2.0"]
 FREE = ("I1", "I2", "m1", "r2", "Ir", "b1", "b2", "cf1", "cf2")
 fixed = {k: v for k, v in ref.items() if k not in FREE}
 
+
 def dfki_data(run, window=121):
     d = dfki.load_run(run)
-    return equation_error_data(system, t=d["time"], q=np.stack([d["pos_meas1"], d["pos_meas2"]], 1),
-                               u=np.stack([d["tau_meas1"], d["tau_meas2"]], 1), window=window, order=4)
+    return equation_error_data(
+        system,
+        t=d["time"],
+        q=np.stack([d["pos_meas1"], d["pos_meas2"]], 1),
+        u=np.stack([d["tau_meas1"], d["tau_meas2"]], 1),
+        window=window,
+        order=4,
+    )
+
 
 data = {run[-6:]: dfki_data(run) for run in dfki.RUNS}
 excitation, swing_up = ["143339", "143524", "143601", "143704", "144115"], ["154220", "154548"]
 t0 = time.perf_counter()
-ee = fit_equation_error(system, [data[r] for r in excitation], guess={k: ref[k] for k in FREE}, fixed=fixed,
-                        positive=())
+ee = fit_equation_error(
+    system, [data[r] for r in excitation], guess={k: ref[k] for k in FREE}, fixed=fixed, positive=()
+)
 print(f"{ee.method} least squares on {ee.n_samples} samples in {time.perf_counter() - t0:.1f} s")
 print(ee.summary(ref, "model_2.0"))
 
 # %%
-sets = {"fitted here": ee.params, "published model_1.0": dfki.PUBLISHED["model_1.0"],
-        "published model_2.0": dfki.PUBLISHED["model_2.0"]}
+sets = {
+    "fitted here": ee.params,
+    "published model_1.0": dfki.PUBLISHED["model_1.0"],
+    "published model_2.0": dfki.PUBLISHED["model_2.0"],
+}
 print("R² of the measured torque on the swing-ups (not used for fitting), joint 1 / joint 2")
 for name, p in sets.items():
     cells = []
@@ -138,28 +150,39 @@ t, u, y = sb.load()
 a0 = sb.SPLIT["train"][0]
 tr = slice(a0, a0 + 5000)
 e_sb = equation_error_data(sbox, t=t[tr], q=y[tr, None], u=u[tr, None], window=11, order=6)
-ee_sb = fit_equation_error(sbox, e_sb, guess={"a": 40.0, "b": 1.8e5, "c": 5e5, "gain": 1.5e5, "offset": 1.0},
-                           positive=())
+ee_sb = fit_equation_error(
+    sbox, e_sb, guess={"a": 40.0, "b": 1.8e5, "c": 5e5, "gain": 1.5e5, "offset": 1.0}, positive=()
+)
 t0 = time.perf_counter()
-oe_sb = idf.fit(sbox, idf.Experiment(t=t[tr], observations={"y": y[tr]}, inputs={"u": u[tr]}),
-                guess=ee_sb.guess(), positive=("a", "b", "c", "gain"), substeps=2)
+oe_sb = idf.fit(
+    sbox,
+    idf.Experiment(t=t[tr], observations={"y": y[tr]}, inputs={"u": u[tr]}),
+    guess=ee_sb.guess(),
+    positive=("a", "b", "c", "gain"),
+    substeps=2,
+)
 print(f"output error: {oe_sb.reason} after {oe_sb.iterations} iterations ({time.perf_counter() - t0:.1f} s)")
 print(f"{'':>8}{'equation error':>16}{'output error':>14}")
 for k in ("a", "b", "c", "gain", "offset"):
     print(f"{k:>8}{ee_sb.params[k]:16.5g}{oe_sb.params[k]:14.5g}")
 
+
 def free_run(p, lo, hi):
-    yd0 = (y[lo + 2] - y[lo]) * sb.FS / 2           # central difference at the second sample
-    tr_ = jaxlag.simulate(system=sbox, params=p, q0=[y[lo + 1]], qd0=[yd0], ts=t[lo + 1:hi],
-                          inputs=u[lo + 1:hi, None], substeps=2)
-    return t[lo + 1:hi], y[lo + 1:hi], np.asarray(tr_.q[:, 0])
+    yd0 = (y[lo + 2] - y[lo]) * sb.FS / 2  # central difference at the second sample
+    tr_ = jaxlag.simulate(
+        system=sbox, params=p, q0=[y[lo + 1]], qd0=[yd0], ts=t[lo + 1 : hi], inputs=u[lo + 1 : hi, None], substeps=2
+    )
+    return t[lo + 1 : hi], y[lo + 1 : hi], np.asarray(tr_.q[:, 0])
+
 
 runs_sb = {}
 for name in ("test", "arrow"):
     tt, ym, ys = free_run(oe_sb.params, *sb.SPLIT[name])
     runs_sb[name] = (tt, ym, ys)
-    print(f"free run on {name:>5} ({len(tt)} samples): RMS error {1e3 * np.sqrt(np.mean((ys - ym) ** 2)):.3f} mV "
-          f"(signal {1e3 * np.sqrt(np.mean(ym ** 2)):.1f} mV; target ≤ 1.5 mV, README reference fit ≈ 1 mV)")
+    print(
+        f"free run on {name:>5} ({len(tt)} samples): RMS error {1e3 * np.sqrt(np.mean((ys - ym) ** 2)):.3f} mV "
+        f"(signal {1e3 * np.sqrt(np.mean(ym**2)):.1f} mV; target ≤ 1.5 mV, README reference fit ≈ 1 mV)"
+    )
 
 # %%
 fig, axes = plt.subplots(2, 2, figsize=(12, 6), gridspec_kw={"width_ratios": [1, 2]})
@@ -205,19 +228,25 @@ fig.tight_layout()
 # throw the estimate away), observing the angles and the measured angular velocities. Every segment is
 # then simulated from its first measured sample.
 
+
 # %%
 @partial(jax.jit, static_argnums=0)
 def _simulate_segments(system, params, Y0, T):
     n = system.n
     return jax.vmap(lambda y0, ts: jaxlag.simulate_core(system, params, y0[:n], y0[n:], ts).q)(Y0, T)
 
+
 def segment_rms(system, params, segs):
     # every segment simulated from its first sample (measured θ, θ̇); RMS angle error per segment and arm
     P = {k: jnp.asarray(float(v)) for k, v in params.items()}
-    Q = np.asarray(_simulate_segments(system, P, jnp.asarray(np.stack([Y[0] for _, Y in segs])),
-                                      jnp.asarray(np.stack([t for t, _ in segs]))))
-    Y = np.stack([Y[:, :system.n] for _, Y in segs])
+    Q = np.asarray(
+        _simulate_segments(
+            system, P, jnp.asarray(np.stack([Y[0] for _, Y in segs])), jnp.asarray(np.stack([t for t, _ in segs]))
+        )
+    )
+    Y = np.stack([Y[:, : system.n] for _, Y in segs])
     return np.sqrt(np.mean((Q - Y) ** 2, axis=1)), Q
+
 
 def identify_arm(n, train, fixed, free, every, substeps, windows, max_iter=60):
     system = ma.multiarm(n)
@@ -226,12 +255,23 @@ def identify_arm(n, train, fixed, free, every, substeps, windows, max_iter=60):
     ee = fit_equation_error(system, e_list, guess={k: pub[k] for k in free}, fixed=fixed, positive=free)
     T = np.concatenate([t for t, _ in train])
     Y = np.concatenate([Y for _, Y in train])
-    obs = {f"theta{i + 1}": Y[::every, i] for i in range(n)}                  # angles, σ = 1 mrad
-    obs |= {f"theta{i + 1}_dot": Y[::every, n + i] for i in range(n)}         # measured velocities, σ = 50 mrad/s
+    obs = {f"theta{i + 1}": Y[::every, i] for i in range(n)}  # angles, σ = 1 mrad
+    obs |= {f"theta{i + 1}_dot": Y[::every, n + i] for i in range(n)}  # measured velocities, σ = 50 mrad/s
     noise = {k: 5e-2 if k.endswith("_dot") else 1e-3 for k in obs}
     exp = idf.Experiment(t=T[::every], observations=obs, noise=noise)
-    oe = idf.fit(system, exp, guess=ee.guess(), fixed=fixed, shooting="multiple", segments=windows, polish=False,
-                 substeps=substeps, positive=free, max_iter=max_iter, options={"ftol": 1e-7})
+    oe = idf.fit(
+        system,
+        exp,
+        guess=ee.guess(),
+        fixed=fixed,
+        shooting="multiple",
+        segments=windows,
+        polish=False,
+        substeps=substeps,
+        positive=free,
+        max_iter=max_iter,
+        options={"ftol": 1e-7},
+    )
     return system, ee, {**fixed, **oe.params}, oe
 
 
@@ -239,10 +279,13 @@ def identify_arm(n, train, fixed, free, every, substeps, windows, max_iter=60):
 t0 = time.perf_counter()
 segs1 = ma.load_segments(1)
 pub1 = ma.PUBLISHED[1]
-s1, ee1, oe1, res1 = identify_arm(1, segs1[:2], {"m1": pub1["m1"], "a1": pub1["a1"], "g": 9.81}, ("I1", "k1"),
-                                  every=5, substeps=1, windows=8)
-rms1 = {name: segment_rms(s1, p, segs1)[0][:, 0] for name, p in
-        {"output error": oe1, "equation error": ee1.params, "published": pub1}.items()}
+s1, ee1, oe1, res1 = identify_arm(
+    1, segs1[:2], {"m1": pub1["m1"], "a1": pub1["a1"], "g": 9.81}, ("I1", "k1"), every=5, substeps=1, windows=8
+)
+rms1 = {
+    name: segment_rms(s1, p, segs1)[0][:, 0]
+    for name, p in {"output error": oe1, "equation error": ee1.params, "published": pub1}.items()
+}
 print(f"single pendulum ({time.perf_counter() - t0:.0f} s): output error {res1.reason}")
 print("RMS angle error per segment [mrad] (segments 0, 1 fitted; 2, 3 held out)")
 for name, r in rms1.items():
@@ -254,7 +297,7 @@ for name, p in {"output error": oe1, "published": pub1}.items():
 t0 = time.perf_counter()
 segs2 = ma.load_segments(2)
 pub2 = ma.PUBLISHED[2]
-free2 = ("a1", "I1", "k1", "L1", "I2")           # k2 is not determined by these swings: fixed at 0
+free2 = ("a1", "I1", "k1", "L1", "I2")  # k2 is not determined by these swings: fixed at 0
 fixed2 = {k: pub2[k] for k in ("m1", "m2", "a2")} | {"g": 9.81, "k2": 0.0}
 s2, ee2, oe2, res2 = identify_arm(2, segs2[:8], fixed2, free2, every=10, substeps=2, windows=8)
 print(f"double pendulum ({time.perf_counter() - t0:.0f} s): output error {res2.reason}")
@@ -270,7 +313,7 @@ for k in c_pub:
 
 # %%
 fig, axes = plt.subplots(2, 2, figsize=(12, 6.5))
-k = 2                                              # a held-out single-pendulum segment
+k = 2  # a held-out single-pendulum segment
 t_, Y_ = segs1[k]
 for name, p, ls in (("output error", oe1, "-"), ("published", pub1, ":")):
     q = segment_rms(s1, p, [segs1[k]])[1][0]
@@ -318,9 +361,11 @@ fig.tight_layout()
 #
 # ## Summary
 
+
 # %%
 def r2s(p, r):
     return r2_score(data[r].info["u_raw"], predict_inputs(system, p, data[r]))
+
 
 def pair(values, fmt, unit=""):
     a, b = values
@@ -332,16 +377,32 @@ def free_run_rms(part):
 
 
 rows = [
-    ("DFKI swing-up 154220, R² joint 1/2", "≥ 0.85", pair(r2s(ee.params, "154220"), ".3f"),
-     pair(r2s(ref, "154220"), ".3f")),
-    ("DFKI swing-up 154548, R² joint 1/2", "≥ 0.85", pair(r2s(ee.params, "154548"), ".3f"),
-     pair(r2s(ref, "154548"), ".3f")),
+    (
+        "DFKI swing-up 154220, R² joint 1/2",
+        "≥ 0.85",
+        pair(r2s(ee.params, "154220"), ".3f"),
+        pair(r2s(ref, "154220"), ".3f"),
+    ),
+    (
+        "DFKI swing-up 154548, R² joint 1/2",
+        "≥ 0.85",
+        pair(r2s(ee.params, "154548"), ".3f"),
+        pair(r2s(ref, "154548"), ".3f"),
+    ),
     ("Silverbox test, free-run RMS", "≤ 1.5 mV", free_run_rms("test"), "≈ 1 mV (README)"),
     ("Silverbox arrow, free-run RMS", "≤ 1.5 mV", free_run_rms("arrow"), "-"),
-    ("MultiArm single, held-out RMS", "-", f"{1e3 * rms1['output error'][2:].mean():.1f} mrad",
-     f"{1e3 * rms1['published'][2:].mean():.1f} mrad"),
-    ("MultiArm double, held-out RMS arm 1/2", "-", pair(1e3 * rms2["output error"][8:].mean(0), ".1f", " mrad"),
-     pair(1e3 * rms2["published"][8:].mean(0), ".1f", " mrad")),
+    (
+        "MultiArm single, held-out RMS",
+        "-",
+        f"{1e3 * rms1['output error'][2:].mean():.1f} mrad",
+        f"{1e3 * rms1['published'][2:].mean():.1f} mrad",
+    ),
+    (
+        "MultiArm double, held-out RMS arm 1/2",
+        "-",
+        pair(1e3 * rms2["output error"][8:].mean(0), ".1f", " mrad"),
+        pair(1e3 * rms2["published"][8:].mean(0), ".1f", " mrad"),
+    ),
 ]
 print(f"{'figure':<40}{'target':>10}{'identified here':>22}{'published parameters':>24}")
 for r in rows:

@@ -55,8 +55,9 @@ def build(name: str, out: Path | None = None, execute: bool = True, timeout_s: f
     """
     nb, out = notebook(name), Path(out or HERE / f"{name}.ipynb")
     if execute:
-        DeadlineClient(nb, timeout_s, kernel_name=KERNEL["name"], record_timing=False,
-                       resources={"metadata": {"path": str(HERE)}}).execute()
+        DeadlineClient(
+            nb, timeout_s, kernel_name=KERNEL["name"], record_timing=False, resources={"metadata": {"path": str(HERE)}}
+        ).execute()
     nbformat.validate(nb)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".ipynb.tmp")
     try:
