@@ -11,10 +11,9 @@ Rows
 * ``array n=1``: one call on a 1-element array: dispatch overhead dominates and both are equal.
 * ``scan n=1 x4096``: a ``lax.scan`` of 4096 dependent steps, each evaluating sin and cos of one
   scalar, the pattern inside an integrator (latency of a scalar evaluation, no dispatch).
-* ``fast_math(jnp) n=16384``: :func:`jaxlag.trace.fast_math` applied to the ``jnp`` version, which must
-  cost the same as calling ``fastmath`` directly.
-* ``--simulate``: whole :func:`jaxlag.simulate` runs of the double pendulum (RK4, 2000 steps) with its
-  Lagrangian and with ``fast_math`` of it, for one trajectory and for a ``vmap`` over 64.
+* ``--simulate``: whole :func:`jaxlag.simulate` runs of the double pendulum (RK4, 2000 steps) with
+  ``fast_math=False`` and ``fast_math=True`` (the scalarizer's ``FAST_TRIG`` rules), for one
+  trajectory and for a ``vmap`` over 64.
 """
 
 from __future__ import annotations
@@ -31,7 +30,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxlag import fastmath  # noqa: E402
-from jaxlag.trace import fast_math  # noqa: E402
 
 SCAN_STEPS = 4096
 
@@ -71,25 +69,20 @@ def median_seconds(fns, arg, repeats: int, warmup: int = 20, blocks: int = 10) -
 
 def _simulation_rows(repeats: int):
     """Whole simulations: double pendulum, RK4, 2000 steps, one trajectory and a vmap of 64."""
-    import dataclasses
-    import importlib
+    from jaxlag import models, simulate
 
-    from jaxlag import simulate
+    system = models.double_pendulum()
+    params, ts = system.defaults, jnp.linspace(0.0, 2.0, 2001)
 
-    module = importlib.import_module("jaxlag.models.double_pendulum")  # (the package re-exports a
-    ref = module.double_pendulum()  # function of the same name)
-    fast = dataclasses.replace(ref, lagrangian=fast_math(module.lagrangian))
-    params, ts = ref.defaults, jnp.linspace(0.0, 2.0, 2001)
-
-    def one(system):
-        return lambda q0: simulate(system, params, q0, jnp.zeros(2), ts).q
+    def one(fast):
+        return lambda q0: simulate(system, params, q0, jnp.zeros(2), ts, fast_math=fast).q
 
     q0 = jnp.array([0.6, -0.4])
     batch = q0 + 0.01 * jnp.arange(64.0)[:, None]
     steps = ts.size - 1
     return [
-        ("simulate 1 trajectory (per step)", one(ref), one(fast), q0, steps),
-        ("simulate vmap 64 (per step and trajectory)", jax.vmap(one(ref)), jax.vmap(one(fast)), batch,
+        ("simulate 1 trajectory (per step)", one(False), one(True), q0, steps),
+        ("simulate vmap 64 (per step and trajectory)", jax.vmap(one(False)), jax.vmap(one(True)), batch,
          steps * 64),
     ], max(5, repeats // 50)
 
@@ -98,7 +91,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=500)
     parser.add_argument("--simulate", action="store_true",
-                        help="also time whole jaxlag simulations with and without fast_math")
+                        help="also time whole jaxlag simulations with fast_math=False and True")
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -110,7 +103,6 @@ def main(argv=None) -> None:
         ("array n=16384", jnp_sincos, fastmath.sincos, big, big.size),
         ("array n=1", jnp_sincos, fastmath.sincos, one, one.size),
         ("scan n=1 x4096", _scan_version(jnp_sincos), _scan_version(fastmath.sincos), scalar, SCAN_STEPS),
-        ("fast_math(jnp) n=16384", jnp_sincos, fast_math(jnp_sincos), big, big.size),
     ]
     # correctness guard: the fast path must agree with XLA to an ulp
     s_ref, c_ref = jax.jit(jnp_sincos)(big)
@@ -127,7 +119,7 @@ def main(argv=None) -> None:
         print(f"| {name} | {t_ref:.2f} | {t_fast:.2f} | {t_ref / t_fast:.2f}x |", flush=True)
     if args.simulate:
         sim_rows, reps = _simulation_rows(args.repeats)
-        print("\n| simulation (double pendulum, RK4) | L (ns) | fast_math(L) (ns) | speed-up |")
+        print("\n| simulation (double pendulum, RK4) | fast_math=False (ns) | fast_math=True (ns) | speed-up |")
         print("| --- | ---: | ---: | ---: |")
         for name, ref, fast, x, n in sim_rows:
             t_ref, t_fast = (t / n * 1e9 for t in median_seconds([ref, fast], x, reps, warmup=2, blocks=5))

@@ -14,19 +14,17 @@ Translation
 -----------
 :func:`translate` traces ``fun`` with :func:`jax.make_jaxpr` and re-evaluates the jaxpr with every array
 value held as a NumPy *object array of scalars* (``casadi.SX`` scalars, or plain Python numbers for
-constants), like :mod:`jaxlag.scalarize` does with JAX scalars:
+constants), with the interpreter that :mod:`jaxlag.scalarize` uses too (:mod:`jaxlag._jaxpr`; its
+``README.md`` gives the invariants). :data:`SUPPORTED` is its one list of primitives:
 
-* element-wise primitives become CasADi scalar operations: arithmetic (``add sub mul div neg
-  integer_pow pow square sqrt rsqrt exp log log1p expm1``), trigonometric and hyperbolic functions and
-  their inverses, ``atan2 abs sign max min rem floor ceil erf logistic clamp``, comparisons and
-  ``and``/``or``/``not`` (0/1 expressions), ``select_n`` (``casadi.if_else``), ``convert_element_type``
-  and ``copy``;
-* structural primitives (``slice squeeze reshape broadcast_in_dim expand_dims transpose concatenate
-  pad rev split stack unstack iota``) are index bookkeeping on the object arrays, ``dot_general`` and
-  ``reduce_sum``/``reduce_max``/``reduce_min``/``reduce_prod`` explicit sums, products and ``fmax``/``fmin``;
+* element-wise primitives become CasADi scalar operations (comparisons and ``and``/``or``/``not``/``xor``
+  as 0/1 expressions, ``select_n`` as ``casadi.if_else``);
+* structural primitives (``slice``, ``reshape``, ``broadcast_in_dim``, ``concatenate``, ``pad``, ...) are
+  index bookkeeping on the object arrays, ``dot_general`` and ``reduce_*`` explicit sums, products and
+  ``fmax``/``fmin``;
 * pure data movement with constant indices (``gather``, ``dynamic_slice``, ``dynamic_update_slice``,
   ``scatter``) is resolved by running the primitive on element ids;
-* nested ``jit``/``pjit``/``closed_call``/``remat`` bodies are inlined, and for ``custom_jvp_call`` /
+* nested ``jit``/``closed_call``/``checkpoint`` bodies are inlined, and for ``custom_jvp_call`` /
   ``custom_vjp_call`` the primal body is translated (CasADi then differentiates the primal
   expression; a custom rule that is not the derivative of its primal is not reproduced);
 * an equation whose inputs are all constants is evaluated by JAX itself (any primitive);
@@ -86,287 +84,20 @@ from collections.abc import Callable, Mapping, Sequence
 import casadi as ca
 import jax
 import numpy as np
-from jax.extend import core as jcore
 
-from .objarray import find_subjaxpr, structural
+from ._jaxpr import SUPPORTED as _SUPPORTED
+from ._jaxpr.casadi import CasadiTarget, UnsupportedPrimitiveError, const_objects, operand
+from ._jaxpr.core import evaluate
 
 __all__ = ["CasadiModel", "translate", "export_c", "UnsupportedPrimitiveError", "SUPPORTED", "sx_elements",
            "sx_scalar", "to_sx", "jit_directory", "jit_options", "with_jit_directory", "build_jit"]
 
 
-class UnsupportedPrimitiveError(NotImplementedError):
-    """A jaxpr primitive that the CasADi translation does not handle."""
+SUPPORTED = _SUPPORTED
+"""Names of the jaxpr primitives the translation handles (any primitive works on constants); the one list
+of :mod:`jaxlag._jaxpr`, shared with the scalarizer."""
 
-    def __init__(self, message: str, primitive: str, function: str):
-        super().__init__(message)
-        self.primitive = primitive
-        self.function = function
-
-
-# ---------------------------------------------------------------------- element-wise rules
-def _trunc(x):
-    return ca.if_else(x >= 0, ca.floor(x), ca.ceil(x))
-
-
-_UNARY: dict[str, Callable] = {
-    "neg": lambda x: -x,
-    "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos, "atan": ca.atan,
-    "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh, "asinh": ca.asinh, "acosh": ca.acosh, "atanh": ca.atanh,
-    "exp": ca.exp, "log": ca.log, "log1p": ca.log1p, "expm1": ca.expm1, "sqrt": ca.sqrt,
-    "rsqrt": lambda x: 1.0 / ca.sqrt(x),
-    "cbrt": lambda x: ca.sign(x) * ca.power(ca.fabs(x), 1.0 / 3.0),
-    "exp2": lambda x: ca.exp(x * np.log(2.0)),
-    "square": lambda x: x * x,
-    "abs": ca.fabs, "sign": ca.sign, "floor": ca.floor, "ceil": ca.ceil,
-    "erf": ca.erf, "erf_inv": ca.erfinv,
-    "logistic": lambda x: 1.0 / (1.0 + ca.exp(-x)),
-    "copy": lambda x: x, "copy_p": lambda x: x,
-}
-
-_BINARY: dict[str, Callable] = {
-    "add": lambda a, b: a + b, "add_any": lambda a, b: a + b, "sub": lambda a, b: a - b,
-    "mul": lambda a, b: a * b, "div": lambda a, b: a / b, "pow": ca.power, "atan2": ca.atan2,
-    "max": ca.fmax, "min": ca.fmin, "rem": ca.fmod,
-    "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b,
-    "le": lambda a, b: a <= b, "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b,
-}
-
-_LOGICAL = {"and": ca.logic_and, "or": ca.logic_or, "not": ca.logic_not}
-
-_ELEMENTWISE = (set(_UNARY) | set(_BINARY) | set(_LOGICAL)
-                | {"integer_pow", "select_n", "convert_element_type", "clamp"})
-
-_STRUCTURAL = {"slice", "squeeze", "reshape", "broadcast_in_dim", "expand_dims", "transpose", "concatenate",
-               "pad", "rev", "split", "stack", "unstack", "iota", "dot_general", "reduce_sum", "reduce_max",
-               "reduce_min", "reduce_prod"}
-
-_MOVEMENT = {"gather": (0,), "dynamic_slice": (0,), "dynamic_update_slice": (0, 1), "scatter": (0, 2)}
-
-_CALLS = ("pjit", "jit", "closed_call", "core_call", "remat", "checkpoint", "custom_jvp_call",
-          "custom_vjp_call", "custom_vjp_call_jaxpr")
-
-SUPPORTED = frozenset(_ELEMENTWISE | _STRUCTURAL | set(_MOVEMENT) | set(_CALLS))
-"""Names of the jaxpr primitives the translation handles (any primitive works on constants)."""
-
-
-def _is_sym(x) -> bool:
-    return isinstance(x, ca.SX)
-
-
-def _num(x):
-    """A Python number from a NumPy scalar/0-d array."""
-    return np.asarray(x).item()
-
-
-def _const_obj(x) -> np.ndarray:
-    """Object array of Python numbers from any array-like constant."""
-    arr = np.asarray(x)
-    out = np.empty(arr.shape, dtype=object)
-    for idx in np.ndindex(*arr.shape):
-        out[idx] = arr[idx].item()
-    return out
-
-
-def _all_const(a: np.ndarray) -> bool:
-    return not any(_is_sym(e) for e in a.ravel())
-
-
-def _f(x):
-    """An operand for a CasADi operation: SX as is, numbers as floats."""
-    return x if _is_sym(x) else float(x)
-
-
-def _location(eqn) -> str:
-    """``file:line (function)`` of an equation's user frame, or ``""`` (private JAX API, best effort)."""
-    try:
-        from jax._src import source_info_util
-
-        return source_info_util.summarize(eqn.source_info).strip()
-    except Exception:  # pragma: no cover - the location is a courtesy
-        return ""
-
-
-class _Context:
-    def __init__(self, label: str):
-        self.label = label
-        self.path: list[str] = []
-        self.calls: list = []           # the call equations enclosing the current one
-
-    def unsupported(self, eqn, why: str = "") -> UnsupportedPrimitiveError:
-        name = eqn.primitive.name
-        inside = f" (inside {' > '.join(self.path)})" if self.path else ""
-        where = next((loc for loc in (_location(e) for e in [eqn, *reversed(self.calls)]) if loc), "")
-        where = f" at {where}" if where else ""
-        msg = (f"primitive '{name}' in {self.label}{inside}{where} is not supported by the CasADi translation"
-               f"{why}; rewrite it with supported operations (e.g. jnp.where instead of lax.cond, an explicit "
-               "sum instead of cumsum); see jaxlag.casadi.SUPPORTED")
-        return UnsupportedPrimitiveError(msg, name, self.label)
-
-
-def _scalar_op(eqn, xs, in_dtypes, out_dtype, ctx):
-    """Apply the element-wise primitive of ``eqn`` to scalars ``xs`` (at least one symbolic)."""
-    name, params = eqn.primitive.name, eqn.params
-    out_int = np.issubdtype(out_dtype, np.integer)
-    if name == "select_n":
-        pred, cases = xs[0], xs[1:]
-        if not _is_sym(pred):
-            return cases[int(pred)]
-        if len(cases) == 2:
-            return ca.if_else(pred, _f(cases[1]), _f(cases[0]))
-        res = _f(cases[-1])
-        for i in range(len(cases) - 2, -1, -1):
-            res = ca.if_else(pred == i, _f(cases[i]), res)
-        return res
-    if name == "convert_element_type":
-        x = xs[0]
-        new = np.dtype(params["new_dtype"])
-        if new == np.bool_:
-            return x != 0
-        if np.issubdtype(new, np.integer) and not np.issubdtype(in_dtypes[0], np.integer) \
-                and in_dtypes[0] != np.bool_:
-            return _trunc(x)
-        if np.issubdtype(new, np.complexfloating):
-            raise ctx.unsupported(eqn, " (complex numbers)")
-        return x
-    if name == "integer_pow":
-        y = int(params["y"])
-        x = xs[0]
-        if y == 0:
-            return ca.SX(1.0)
-        if y == 1:
-            return x
-        if y == 2:
-            return x * x
-        if y == -1:
-            return 1.0 / x
-        return ca.constpow(x, float(y))
-    if name == "clamp":
-        lo, x, hi = (_f(v) for v in xs)
-        return ca.fmin(ca.fmax(x, lo), hi)
-    if name in _LOGICAL:
-        if out_dtype != np.bool_:
-            raise ctx.unsupported(eqn, " (bitwise operations on integers)")
-        return _LOGICAL[name](*[_f(v) for v in xs])
-    if name in _UNARY:
-        return _UNARY[name](_f(xs[0]))
-    if name in _BINARY:
-        a, b = _f(xs[0]), _f(xs[1])
-        if out_int and name == "div":
-            return _trunc(a / b)
-        return _BINARY[name](a, b)
-    raise ctx.unsupported(eqn)  # pragma: no cover - guarded by _ELEMENTWISE
-
-
-def _elementwise(eqn, ins, ctx):
-    out_aval = eqn.outvars[0].aval
-    shape = tuple(out_aval.shape)
-    in_dtypes = [np.dtype(v.aval.dtype) for v in eqn.invars]
-    out_dtype = np.dtype(out_aval.dtype)
-    arrs = [np.broadcast_to(a, shape) for a in ins]
-    out = np.empty(shape, dtype=object)
-    for idx in np.ndindex(*shape):
-        xs = [a[idx] for a in arrs]
-        if any(_is_sym(x) for x in xs):
-            out[idx] = _scalar_op(eqn, xs, in_dtypes, out_dtype, ctx)
-        else:   # a constant element of a partly symbolic array: JAX's own semantics
-            vals = [np.asarray(x, dtype=dt) for x, dt in zip(xs, in_dtypes, strict=True)]
-            out[idx] = _num(eqn.primitive.bind(*vals, **eqn.params))
-    return [out]
-
-
-# ---------------------------------------------------------------------- structural rules
-def _add(a, b):
-    return a + b
-
-
-def _fmax(a, b):
-    if _is_sym(a) or _is_sym(b):
-        return ca.fmax(_f(a), _f(b))
-    return max(a, b)
-
-
-def _fmin(a, b):
-    if _is_sym(a) or _is_sym(b):
-        return ca.fmin(_f(a), _f(b))
-    return min(a, b)
-
-
-def _structural(eqn, ins):
-    return structural(eqn.primitive.name, ins, eqn.params, add=_add, fmax=_fmax, fmin=_fmin)
-
-
-def _movement(eqn, ins):
-    """Data movement with constant indices: run the primitive on element ids (exact in float64)."""
-    data_pos = _MOVEMENT[eqn.primitive.name]
-    if eqn.primitive.name == "scatter" and eqn.params.get("update_jaxpr") is not None:
-        return None
-    if any(not _all_const(a) for i, a in enumerate(ins) if i not in data_pos):
-        return None
-    if any(not np.issubdtype(np.dtype(eqn.invars[i].aval.dtype), np.floating) for i in data_pos):
-        return None
-    pool, args, offset = [], [], 0
-    for i, a in enumerate(ins):
-        if i in data_pos:
-            ids = np.arange(offset, offset + a.size, dtype=np.float64).reshape(a.shape)
-            offset += a.size
-            pool.extend(a.ravel())
-            args.append(ids)
-        else:
-            args.append(np.asarray(a.tolist() if a.ndim else a[()], dtype=eqn.invars[i].aval.dtype))
-    res = np.asarray(eqn.primitive.bind(*args, **eqn.params))
-    out = np.empty(res.shape, dtype=object)
-    for idx in np.ndindex(*res.shape):
-        v = float(res[idx])
-        k = int(v) if np.isfinite(v) and v == int(v) and 0 <= v < offset else None
-        out[idx] = pool[k] if k is not None else v          # not an id: a fill value
-    return [out]
-
-
-def _eval(jaxpr, consts, args, ctx: _Context):
-    env: dict = {}
-
-    def read(v):
-        if isinstance(v, jcore.Literal):
-            return _const_obj(v.val)
-        return env[v]
-
-    for v, c in zip(jaxpr.constvars, consts, strict=True):
-        env[v] = _const_obj(c)
-    for v, a in zip(jaxpr.invars, args, strict=True):
-        env[v] = a
-    for eqn in jaxpr.eqns:
-        name = eqn.primitive.name
-        ins = [read(v) for v in eqn.invars]
-        outs = None
-        if all(_all_const(a) for a in ins):
-            # constants only: let JAX evaluate it (any primitive, exact semantics)
-            vals = [np.asarray(a.tolist() if a.ndim else a[()], dtype=v.aval.dtype)
-                    for a, v in zip(ins, eqn.invars, strict=True)]
-            res = eqn.primitive.bind(*vals, **eqn.params)
-            res = res if eqn.primitive.multiple_results else [res]
-            outs = [_const_obj(r) for r in res]
-        elif name in _ELEMENTWISE:
-            outs = _elementwise(eqn, ins, ctx)
-        elif name in _CALLS and find_subjaxpr(eqn.params) is not None:
-            sub, sub_consts = find_subjaxpr(eqn.params)
-            label = eqn.params.get("name", name)
-            ctx.path.append(f"{name} {label!r}" if label != name else name)
-            ctx.calls.append(eqn)
-            try:
-                outs = _eval(sub, sub_consts, ins, ctx)
-            finally:
-                ctx.path.pop()
-                ctx.calls.pop()
-        elif name in _STRUCTURAL:
-            outs = _structural(eqn, ins)
-        elif name in _MOVEMENT:
-            outs = _movement(eqn, ins)
-        if outs is None:
-            raise ctx.unsupported(eqn)
-        for v, o in zip(eqn.outvars, outs, strict=True):
-            if not isinstance(v, jcore.DropVar):
-                env[v] = o
-    return [read(v) for v in jaxpr.outvars]
+_f = operand
 
 
 # ---------------------------------------------------------------------- public translation
@@ -425,8 +156,8 @@ def translate(fun: Callable, *args, label: str | None = None):
     avals = [_aval(x) for x in flat]
     closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
                                        return_shape=True)(*avals)
-    ins = [x if isinstance(x, np.ndarray) and x.dtype == object else _const_obj(x) for x in flat]
-    outs = _eval(closed.jaxpr, closed.consts, ins, _Context(label))
+    ins = [x if isinstance(x, np.ndarray) and x.dtype == object else const_objects(x) for x in flat]
+    outs = evaluate(closed.jaxpr, closed.consts, ins, CasadiTarget(label))
     _, out_tree = jax.tree_util.tree_flatten(out_shape)
     return jax.tree_util.tree_unflatten(out_tree, outs)
 

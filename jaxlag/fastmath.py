@@ -12,11 +12,12 @@ Performance (measured on this project's 2-core x86 machines; ``benchmarks/fastma
 ------------------------------------------------------------------------------------------
 * Large arrays: ``sincos`` about 5 ns per element against about 30 ns for ``jnp.sin`` + ``jnp.cos``
   (5-6x); ``sin`` alone about 3 ns against 15 ns.
-* Whole simulations (:func:`jaxlag.trace.fast_math` on a double pendulum Lagrangian, RK4, 2000
-  steps): 1.7x faster for a ``vmap``-ed batch of 64 trajectories, but about 1.5x *slower* for a
-  single trajectory, where every ``sin`` is a scalar: the ~30 ns latency of this dependent chain
-  and the extra XLA fusions it creates cost more than XLA's scalar routine. Compilation takes about
-  3x longer. Use it for batched work.
+* Whole simulations (``jaxlag.simulate(..., fast_math=True)``, whose scalarized vector field calls
+  these functions through ``jaxlag.scalarize.FAST_TRIG``): faster for ``vmap``-ed batches, but
+  *slower* for a single trajectory, where every ``sin`` is a scalar: the ~30 ns latency of this
+  dependent chain and the extra XLA fusions it creates cost more than XLA's scalar routine
+  (measured when the fast functions were applied to the Lagrangian, double pendulum, RK4, 2000
+  steps: 1.7x faster for 64 trajectories, 1.5x slower for one). Use it for batched work.
 
 Algorithm
 ---------
@@ -55,7 +56,9 @@ Accuracy (float64)
 dtypes
 ------
 Only float64 takes the fast path. Any other dtype (float32, float16, bfloat16, complex, integer
-inputs) is passed to ``jnp.sin``/``jnp.cos`` unchanged, so the functions are drop-in replacements.
+inputs) is passed to ``jnp.sin``/``jnp.cos`` unchanged, so the functions are drop-in replacements;
+an explicit ``accuracy=`` request (as in :func:`jax.lax.sin`) goes to ``jax.lax.sin``/``cos``. This is
+the one guard of the fast path; the scalarizer's fast-trig rules defer to it.
 Float64 requires ``jax_enable_x64`` (which importing :mod:`jaxlag` switches on).
 
 Derivatives
@@ -235,16 +238,31 @@ def _is_f64(x) -> bool:
     return np.dtype(x.dtype) == np.float64
 
 
-def sin(x):
-    """Fast float64 ``sin``; other dtypes go to :func:`jax.numpy.sin`. See the module docstring."""
-    x = jnp.asarray(x)
-    return _sin64_jit(x) if _is_f64(x) else jnp.sin(x)
+def _fast(x, accuracy) -> bool:
+    """The one guard of the fast path: float64 and no explicit ``accuracy`` request."""
+    return accuracy is None and _is_f64(x)
 
 
-def cos(x):
-    """Fast float64 ``cos``; other dtypes go to :func:`jax.numpy.cos`. See the module docstring."""
+def sin(x, accuracy=None):
+    """Fast float64 ``sin``; other dtypes go to :func:`jax.numpy.sin`. See the module docstring.
+
+    ``accuracy`` (as in :func:`jax.lax.sin`): when given, ``jax.lax.sin(x, accuracy=accuracy)`` is used.
+    """
     x = jnp.asarray(x)
-    return _cos64_jit(x) if _is_f64(x) else jnp.cos(x)
+    if _fast(x, accuracy):
+        return _sin64_jit(x)
+    return jnp.sin(x) if accuracy is None else jax.lax.sin(x, accuracy=accuracy)
+
+
+def cos(x, accuracy=None):
+    """Fast float64 ``cos``; other dtypes go to :func:`jax.numpy.cos`. See the module docstring.
+
+    ``accuracy`` (as in :func:`jax.lax.cos`): when given, ``jax.lax.cos(x, accuracy=accuracy)`` is used.
+    """
+    x = jnp.asarray(x)
+    if _fast(x, accuracy):
+        return _cos64_jit(x)
+    return jnp.cos(x) if accuracy is None else jax.lax.cos(x, accuracy=accuracy)
 
 
 def sincos(x):

@@ -1,4 +1,5 @@
-"""Tests of jaxlag.fastmath (fast float64 sin/cos) and jaxlag.trace (jaxpr rewriting, fast_math)."""
+"""Tests of jaxlag.fastmath (fast float64 sin/cos) and of the fast-trig rules of the scalarizer
+(``jaxlag.scalarize.FAST_TRIG``, the path of ``jaxlag.simulate(..., fast_math=True)``)."""
 
 import jax
 
@@ -9,13 +10,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxlag import fastmath  # noqa: E402
-from jaxlag.trace import (  # noqa: E402
-    bind_default,
-    eval_jaxpr_with,
-    fast_math,
-    inline_rules,
-    primitive_names,
-)
+from jaxlag._jaxpr import primitive_names  # noqa: E402
+from jaxlag.scalarize import FAST_TRIG, scalarize  # noqa: E402
 
 mpmath = pytest.importorskip("mpmath")
 
@@ -163,7 +159,7 @@ def test_sincos_derivatives():
 
 
 # --------------------------------------------------------------------------------------------------
-# the interpreter and fast_math
+# the fast-trig rules of the scalarizer
 # --------------------------------------------------------------------------------------------------
 def _no_trig(closed):
     return not primitive_names(closed) & {"sin", "cos"}
@@ -174,154 +170,71 @@ def _inner(x):
     return jnp.sin(x) * jnp.cos(2.0 * x)
 
 
-@jax.custom_jvp
-def _user_cj(x, n):
-    return jnp.sin(x) * n
-
-
-@_user_cj.defjvp
-def _user_cj_jvp(primals, tangents):
-    (x, n), (tx, _) = primals, tangents
-    return _user_cj(x, n), jnp.cos(x) * n * tx
-
-
-@jax.custom_vjp
-def _user_cv(x):
-    return jnp.cos(x)
-
-
-_user_cv.defvjp(lambda x: (jnp.cos(x), jnp.sin(x)), lambda s, ct: (-s * ct,))
-
-
-def _f_nested(x):
+def _f(x):
+    """sin/cos at top level, in a nested jit and in a checkpoint; a product that feeds both."""
     y = _inner(x)
-    y = jax.nn.softplus(y) + jnp.sinc(y) + jax.nn.relu(y) + _user_cj(y, 3)
-    y = jax.lax.cond(x[0] > 0, jnp.sin, jnp.cos, y)
     y = jax.checkpoint(lambda z: jnp.sin(z) * z)(y)
-
-    def body(c, xx):
-        return c * 0.5 + jnp.sin(xx), jnp.cos(c) * xx
-
-    c, ys = jax.lax.scan(body, 0.0, y)
-    z = jax.lax.fori_loop(0, 3, lambda i, v: jnp.cos(v) + i, c)
-    return c + ys.sum() + z + jnp.sum(jnp.cos(x) ** 2)
-
-
-def _f_while(x):
-    def body(s):
-        return s[0] + 1, jnp.sin(s[1]) + 0.1 * jnp.cos(s[1])
-
-    return jax.lax.while_loop(lambda s: s[0] < 4, body, (0, x))[1].sum()
+    return jnp.stack([jnp.sum(jnp.cos(x) ** 2 * y), jnp.sin(y[0] * x[1]) + jnp.cos(x[2])])
 
 
 _X = jnp.array([0.3, 1.2, -2.0])
 
 
-def _close(a, b, rtol, atol=0.0):
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
-        np.testing.assert_allclose(x, y, rtol=rtol, atol=atol)
+def test_fast_trig_values_derivatives_and_no_slow_trig():
+    """scalarize(f, FAST_TRIG) equals f to an ulp-level tolerance, and so do its first and second
+    derivatives (jacfwd, jacrev, jacfwd of jacfwd); neither the program nor its derivative programs
+    call XLA's sin/cos (the fastmath custom_jvp rules use the fast functions again)."""
+    g = scalarize(_f, FAST_TRIG)
+    assert not _no_trig(jax.make_jaxpr(_f)(_X))
+    assert _no_trig(jax.make_jaxpr(g)(_X))
+    assert _no_trig(jax.make_jaxpr(jax.jacfwd(jax.jacfwd(g)))(_X))
+    assert "custom_jvp_call" in primitive_names(jax.make_jaxpr(g)(_X))          # kept, not inlined
+
+    def suite(h):
+        return jax.jit(lambda x: (h(x), jax.jacfwd(h)(x), jax.jacrev(h)(x), jax.jacfwd(jax.jacfwd(h))(x)))
+
+    xs = [_X, -_X, 0.1 * _X, 7.0 * _X]
+    for x in xs:
+        for got, want in zip(suite(g)(x), suite(_f)(x), strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
 
 
-def test_fast_math_values_and_no_trig_primitives():
-    ff, fw = fast_math(_f_nested), fast_math(_f_while)  # values: see the next test
-    _close(fast_math(_inner)(_X), _inner(_X), 1e-15)  # eager (un-jitted) use works too
-    _close(jax.jit(fw)(_X), _f_while(_X), 1e-14)
-    assert not _no_trig(jax.make_jaxpr(_f_nested)(_X))
-    assert _no_trig(jax.make_jaxpr(ff)(_X))
-    assert _no_trig(jax.make_jaxpr(fw)(_X))
-    # the derivative programs (custom_jvp rules expanded) have no slow sin/cos either
-    assert _no_trig(jax.make_jaxpr(jax.hessian(ff))(_X))
-    # structure is kept: jit, cond, scan, checkpoint, custom_jvp are still there
-    assert {"jit", "cond", "scan", "remat2", "custom_jvp_call"} <= primitive_names(jax.make_jaxpr(ff)(_X))
-    assert "while" in primitive_names(jax.make_jaxpr(fw)(_X))
+def test_fast_trig_on_a_vector_field_under_vmap(cart):
+    """The cart-pendulum's rhs scalarized with FAST_TRIG (what ``simulate(fast_math=True)`` runs) equals
+    ``cart.rhs`` under vmap, with its Jacobian, and calls no XLA sin/cos."""
+    fast = scalarize(cart.rhs, FAST_TRIG)
+    rng = np.random.default_rng(5)
+    Y = jnp.asarray(rng.uniform(-3.0, 3.0, (16, 4)))
+    u = jnp.array([0.4, -0.1])
+
+    def both(f):
+        return jax.jit(jax.vmap(lambda y: (f(0.0, y, cart.defaults, u),
+                                           jax.jacfwd(lambda v: f(0.0, v, cart.defaults, u))(y))))
+
+    for got, want in zip(both(fast)(Y), both(cart.rhs)(Y), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+    assert _no_trig(jax.make_jaxpr(lambda y: fast(0.0, y, cart.defaults, u))(Y[0]))
 
 
-def test_fast_math_derivatives_and_vmap_match():
-    xs = jnp.stack([_X, -_X, 0.1 * _X, 3.0 * _X])
-
-    def suite(f):  # values and gradients, under jit and vmap
-        return jax.jit(jax.vmap(jax.value_and_grad(f)))
-
-    _close(suite(fast_math(_f_nested))(xs), suite(_f_nested)(xs), 1e-12, 1e-13)
-    d = jax.jit(jax.jacfwd(jax.jacfwd(fast_math(_f_while))))(_X)  # while: forward mode only
-    _close(d, jax.jit(jax.jacfwd(jax.jacfwd(_f_while)))(_X), 1e-12, 1e-13)
-
-
-def test_custom_derivative_rules_are_kept():
-    # relu'(0) = 0 and sinc's derivatives at 0 come from their custom_jvp rules, not from the body
-    fns = (jax.nn.relu, jnp.sinc, lambda x: jnp.sinc(x) * jnp.cos(x), jax.nn.softplus,
-           lambda x: _user_cj(x, 3))  # user custom_jvp with an integer argument (float0 tangent)
-
-    def d12(x, wrap):
-        out = []
-        for f in map(wrap, fns):
-            out += [jax.vmap(jax.grad(f))(x), jax.vmap(jax.grad(jax.grad(f)))(x)]
-        return out
-
-    x = jnp.array([0.0, 0.7, -1.3])
-    _close(jax.jit(d12, static_argnums=1)(x, fast_math), jax.jit(d12, static_argnums=1)(x, lambda f: f),
-           1e-14, 1e-15)
-    # custom_vjp: primal and fwd rewritten, bwd kept
-    h = lambda x: _user_cv(x).sum()  # noqa: E731
-    _close(jax.jit(jax.grad(fast_math(h)))(_X), jax.grad(h)(_X), 1e-15)
-    assert _no_trig(jax.make_jaxpr(jax.grad(fast_math(h)))(_X))
-
-
-def test_lagrangian_hessian_matches():
-    def L(q, qd, p):
-        return 0.5 * p["m"] * qd @ qd + jnp.cos(q[0]) * qd[0] * qd[1] - p["g"] * jnp.sin(q[1])
-
-    def second(L):
-        def f(q, qd, p):
-            return (jax.hessian(L, argnums=0)(q, qd, p), jax.hessian(L, argnums=1)(q, qd, p),
-                    jax.jacfwd(jax.grad(L, argnums=1), argnums=0)(q, qd, p))  # as in the EoM
-        return jax.jit(f)
-
-    q, qd, p = jnp.array([0.3, -0.7]), jnp.array([1.1, 0.4]), {"m": 2.0, "g": 9.81}
-    FL = fast_math(L)
-    for got, want in zip(second(FL)(q, qd, p), second(L)(q, qd, p), strict=True):
-        np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-300)
-    assert _no_trig(jax.make_jaxpr(jax.hessian(FL, argnums=(0, 1)))(q, qd, p))
-    # batched over states
-    Q = jnp.stack([q, -q, 2 * q])
-    vh = lambda L: jax.jit(jax.vmap(jax.hessian(L, argnums=0), (0, 0, None)))  # noqa: E731
-    np.testing.assert_allclose(vh(FL)(Q, Q, p), vh(L)(Q, Q, p), rtol=1e-15, atol=1e-300)
-
-
-def test_float32_left_alone_and_pytrees():
+def test_fast_trig_guard_is_fastmaths():
+    """One guard, fastmath's: float64 without an accuracy request is fast; float32 and an explicit
+    ``accuracy=`` are bound as written (same values as jnp/lax)."""
     x32 = _X.astype(jnp.float32)
-    f = fast_math(lambda x: jnp.sin(x) + jnp.cos(x.astype(jnp.float64)))
-    names = primitive_names(jax.make_jaxpr(f)(x32))
+    g = scalarize(lambda x: jnp.sin(x) + jnp.cos(x.astype(jnp.float64)), FAST_TRIG)
+    names = primitive_names(jax.make_jaxpr(g)(x32))
     assert "sin" in names and "cos" not in names
-
-    def k(d, tag, *, scale):
-        assert tag == "static"
-        return {"a": jnp.sin(d["q"]) * scale, "b": [jnp.cos(d["p"])]}
-
-    out = fast_math(k)({"q": _X, "p": 1.0}, "static", scale=2.0)
-    np.testing.assert_allclose(out["a"], 2.0 * jnp.sin(_X), rtol=1e-15)
-    np.testing.assert_allclose(out["b"][0], jnp.cos(1.0), rtol=1e-15)
-    g = fast_math(lambda n, x: jnp.sin(x) * sum(range(n)), static_argnums=0)
-    np.testing.assert_allclose(g(3, _X), 3 * jnp.sin(_X), rtol=1e-15)
+    np.testing.assert_allclose(g(x32), jnp.sin(x32) + jnp.cos(_X), rtol=1e-6)
+    mode = jax.lax.AccuracyMode.HIGHEST
+    h = scalarize(lambda x: jax.lax.sin(x, accuracy=mode) * jnp.cos(x), FAST_TRIG)
+    jaxpr = jax.make_jaxpr(h)(_X)
+    assert [e.params["accuracy"] for e in jaxpr.jaxpr.eqns if e.primitive.name == "sin"] == [mode] * 3
+    assert "cos" not in primitive_names(jaxpr)
+    np.testing.assert_allclose(h(_X), jnp.sin(_X) * jnp.cos(_X), rtol=1e-15)
+    np.testing.assert_array_equal(fastmath.cos(_X, accuracy=mode), jax.lax.cos(_X, accuracy=mode))
 
 
-def test_eval_jaxpr_with_generic_rules():
-    closed = jax.make_jaxpr(_f_nested)(_X)
-    want = jax.jit(_f_nested)(_X)
-    # no rules: identity
-    ident = jax.jit(lambda x: eval_jaxpr_with(closed.jaxpr, closed.consts, [x])[0])
-    np.testing.assert_array_equal(ident(_X), want)
-    np.testing.assert_array_equal(jax.jit(lambda x: eval_jaxpr_with(closed, (), [x])[0])(_X), want)
-    # a rule by name sees every top-level mul; inline_rules descends into jit / custom_jvp bodies
-    seen = []
-
-    def mul_rule(a, b, **params):
-        seen.append(1)
-        return bind_default(jax.extend.core.primitives.mul_p, a, b, **params)
-
-    out = jax.jit(lambda x: eval_jaxpr_with(closed, (), [x], inline_rules({"mul": mul_rule})))(_X)
-    np.testing.assert_allclose(out[0], want, rtol=1e-14)
-    assert len(seen) >= 5
-    inl = jax.make_jaxpr(lambda x: eval_jaxpr_with(closed, (), [x], inline_rules()))(_X)
-    names = primitive_names(inl)
-    assert "jit" not in names and "custom_jvp_call" not in names and "remat2" not in names
+def test_scalarize_rejects_rules_it_would_not_use():
+    with pytest.raises(ValueError, match=r"rules for \['cumsum'\], which are not element-wise"):
+        scalarize(jnp.cumsum, {"cumsum": lambda x, **_: x})
+    with pytest.raises(TypeError, match=r"rules for \['sin'\] are not callable"):
+        scalarize(jnp.sin, {"sin": 1.0})

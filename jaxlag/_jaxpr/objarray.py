@@ -1,15 +1,11 @@
-"""Structural jaxpr primitives on NumPy object arrays of scalars.
+"""Primitives on NumPy object arrays of scalars, shared by every target of the interpreter.
 
-Contract
---------
-Two jaxpr interpreters hold array values as NumPy object arrays whose elements are scalars: the
-scalarizer (:mod:`jaxlag.scalarize`, elements are JAX scalars) and the CasADi translation
-(:mod:`jaxlag.casadi`, elements are ``casadi.SX``). Everything that only moves elements around is the
-same for both and lives here: ``slice``, ``squeeze``, ``expand_dims``, ``reshape``, ``broadcast_in_dim``,
-``transpose``, ``concatenate``, ``pad``, ``rev``, ``split``, ``stack``/``unstack``, ``iota``, and the
-contractions ``dot_general`` and ``reduce_*`` given the element-wise ``add``/``max``/``min`` of the
-scalar type. :func:`structural` returns ``None`` for a primitive it does not handle, so the caller can
-fall back.
+Array values are held as object arrays whose elements are the target's scalars (JAX scalars for the
+scalarizer, ``casadi.SX`` or Python numbers for the CasADi translation). Everything that only moves
+elements around is the same for all targets and lives here: :func:`structural` (the primitives of
+:data:`~jaxlag._jaxpr.primitives.STRUCTURAL`, given the target's scalar ``add``/``mul``/``max``/``min``
+for the contractions) and :func:`movement` (gathers and scatters with constant indices). Both return
+``None`` for a case they do not handle, so the caller takes its fallback.
 """
 
 from __future__ import annotations
@@ -19,13 +15,8 @@ from collections.abc import Callable
 from functools import reduce
 
 import numpy as np
-from jax.extend import core as jcore
 
-__all__ = ["structural", "dot_general", "pad", "reduce_axes", "find_subjaxpr", "STRUCTURAL"]
-
-STRUCTURAL = frozenset({"slice", "squeeze", "expand_dims", "reshape", "broadcast_in_dim", "transpose", "concatenate",
-                        "pad", "rev", "split", "stack", "unstack", "iota", "dot_general", "reduce_sum", "reduce_prod",
-                        "reduce_max", "reduce_min"})
+__all__ = ["structural", "movement", "dot_general", "pad", "reduce_axes"]
 
 
 def dot_general(a, b, dimension_numbers, add: Callable = operator.add, mul: Callable = operator.mul):
@@ -114,8 +105,6 @@ def structural(name, ins, params, out_avals=None, *, add: Callable = operator.ad
                                                                  strides, strict=True))]]
     if name == "squeeze":
         return [np.squeeze(x, axis=tuple(params["dimensions"]))]
-    if name == "expand_dims":
-        return [np.expand_dims(x, tuple(params["dimensions"]))]
     if name == "reshape":
         if params.get("dimensions") not in (None, ()):
             return None
@@ -157,13 +146,41 @@ def structural(name, ins, params, out_avals=None, *, add: Callable = operator.ad
     return None
 
 
-def find_subjaxpr(params):
-    """``(jaxpr, consts)`` of a call-like primitive's body, or ``None``."""
-    for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
-        if key in params:
-            j = params[key]
-            if isinstance(j, jcore.ClosedJaxpr):
-                return j.jaxpr, j.consts
-            if isinstance(j, jcore.Jaxpr):
-                return j, ()
-    return None
+#: Operand positions that hold data (the others are indices) of the movement primitives.
+MOVEMENT_DATA = {"gather": (0,), "dynamic_slice": (0,), "dynamic_update_slice": (0, 1), "scatter": (0, 2)}
+
+
+def movement(eqn, ins, is_constant: Callable) -> list | None:
+    """Data movement with constant indices (``gather``, ``dynamic_slice``, ``dynamic_update_slice``, plain
+    ``scatter``): run the primitive on element ids (exact in float64) and pick the elements they name.
+
+    ``is_constant(element)`` tells a target's constants from its symbols. ``None`` (take the fallback)
+    when an index operand is not constant, the data are not float64, or the scatter combines values.
+    """
+    import jax
+
+    name = eqn.primitive.name
+    data_pos = MOVEMENT_DATA[name]
+    if name == "scatter" and eqn.params.get("update_jaxpr") is not None:
+        return None
+    if any(not all(is_constant(e) for e in a.ravel()) for i, a in enumerate(ins) if i not in data_pos):
+        return None
+    if any(np.dtype(eqn.invars[i].aval.dtype) != np.float64 for i in data_pos):
+        return None
+    pool, args, offset = [], [], 0
+    for i, a in enumerate(ins):
+        if i in data_pos:
+            ids = np.arange(offset, offset + a.size, dtype=np.float64).reshape(a.shape)
+            offset += a.size
+            pool.extend(a.ravel())
+            args.append(ids)
+        else:
+            args.append(np.asarray(a.tolist() if a.ndim else a[()], dtype=eqn.invars[i].aval.dtype))
+    with jax.ensure_compile_time_eval():          # concrete ids, also inside the scalarizer's trace
+        res = np.asarray(eqn.primitive.bind(*args, **eqn.params))
+    out = np.empty(res.shape, dtype=object)
+    for idx in np.ndindex(*res.shape):
+        v = float(res[idx])
+        k = int(v) if np.isfinite(v) and v == int(v) and 0 <= v < offset else None
+        out[idx] = pool[k] if k is not None else v          # not an id: a fill value
+    return [out]
