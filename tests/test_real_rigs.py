@@ -151,6 +151,136 @@ def test_shipped_data_are_there_and_shaped():
     assert segs[1][0][0] - segs[0][0][-1] == pytest.approx(0.001, abs=1e-9)
 
 
+# the 15 columns of the rig's original design_C.1 sys_id trajectory.csv files, in their order
+DFKI_CSV_COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "pos_filt1", "pos_filt2",
+                    "vel_filt1", "vel_filt2", "tau_con1", "tau_con2", "tau_fric1", "tau_fric2", "tau_meas1",
+                    "tau_meas2")
+
+
+def _write_dfki_csv(path, d, rows, header_prefix="", sep=","):
+    """A DFKI trajectory.csv in the rig's original format (as its numpy.savetxt writes it: one header
+    line, '%.18e' numbers), from the shipped arrays; filtered = measured and friction = 0, as in the
+    originals of these runs (see data/README.md)."""
+    src = {**d, **{f"pos_filt{i}": d[f"pos_meas{i}"] for i in (1, 2)},
+           **{f"vel_filt{i}": d[f"vel_meas{i}"] for i in (1, 2)},
+           **{f"tau_fric{i}": np.zeros_like(d["time"]) for i in (1, 2)}}
+    table = np.stack([src[k][:rows] for k in DFKI_CSV_COLUMNS], axis=1)
+    np.savetxt(path, table, delimiter=",", fmt="%.18e", header=sep.join(DFKI_CSV_COLUMNS), comments=header_prefix)
+
+
+def test_dfki_loader_reads_any_trajectory_csv(tmp_path):
+    """load_run takes the path of any DFKI record (original trajectory.csv or .npz), or a run key with the
+    folder of the original files; the values are the shipped ones exactly."""
+    ref = dfki.load_run("154220")
+    path = tmp_path / "trajectory.csv"
+    _write_dfki_csv(path, ref, 300)
+    with open(path) as f:
+        assert f.readline().startswith("time,pos_meas1,pos_meas2,vel_meas1,")    # no '#': the rig's header
+    got = dfki.load_run(path)
+    assert set(got) == set(DFKI_CSV_COLUMNS)
+    for k in dfki.COLUMNS:
+        np.testing.assert_array_equal(got[k], ref[k][:300])
+    assert dfki.load_run(str(path))["tau_meas2"].shape == (300,)
+    # a header written with numpy's default '# ' prefix and spaces after the commas reads the same
+    _write_dfki_csv(tmp_path / "hash.csv", ref, 10, header_prefix="# ", sep=", ")
+    np.testing.assert_array_equal(dfki.read_trajectory(tmp_path / "hash.csv")["pos_meas2"], ref["pos_meas2"][:10])
+    # the original file names in a folder, by run key (what examples/ --source does)
+    _write_dfki_csv(tmp_path / "design_C.1__sys_id__20230629__20230629-154220__trajectory.csv", ref, 40)
+    np.testing.assert_array_equal(dfki.load_run("154220", tmp_path)["vel_meas1"], ref["vel_meas1"][:40])
+    # the shipped .npz by path, and the public alias
+    np.testing.assert_array_equal(dfki.load_run(dfki.DATA_DIR / "20230629-154220.npz")["time"], ref["time"])
+    assert jaxlag.models.load_dfki_run is dfki.load_run
+    # not a DFKI record: the missing columns are named
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,pos1,pos2\n0.0,0.1,0.2\n")
+    with pytest.raises(ValueError, match=r"lacks the column\(s\) \['pos_meas1'.*found \['time', 'pos1', 'pos2'\]"):
+        dfki.load_run(bad)
+    with pytest.raises(KeyError, match="unknown run"):
+        dfki.load_run("999999")
+    with pytest.raises(FileNotFoundError):
+        dfki.load_run(tmp_path / "absent.csv")
+
+
+def test_dfki_model_parameters_yml_is_parsed_from_the_real_files(tmp_path):
+    """The shipped model_parameters.yml are the authors' files, unchanged: the parser gives every entry,
+    load_parameters the model's parameters, equal to the published values to the last bit."""
+    for name in ("model_1.0", "model_2.0"):
+        entries = dfki.read_model_parameters(dfki.DATA_DIR / dfki.PARAMETER_FILES[name])
+        assert entries == {**dfki.PUBLISHED[name], "l2": 0.3, "tl1": 10.0, "tl2": 10.0}
+        assert dfki.load_parameters(name) == dfki.PUBLISHED[name]
+        assert set(dfki.load_parameters(name)) == set(dfki.dfki_double_pendulum().parameter_names)
+    assert jaxlag.models.load_dfki_parameters() == dfki.PUBLISHED["model_2.0"]
+    # another file in the same format (comments, quotes, a document marker), by path
+    other = {**dfki.PUBLISHED["model_1.0"], "m2": 0.7}
+    text = "---\n# another design\n" + "".join(f"{k}: '{v!r}'  # quoted\n" if k == "m2" else f"{k}: {v!r}\n"
+                                               for k, v in {**other, "l2": 0.3, "tl1": 6.0, "tl2": 6.0}.items())
+    (tmp_path / "model_parameters.yml").write_text(text)
+    assert dfki.load_parameters(tmp_path / "model_parameters.yml") == other
+    assert dfki.read_model_parameters(tmp_path / "model_parameters.yml")["tl1"] == 6.0
+    # anything but a flat map of numbers is an error naming the line
+    for body, match in [("m1: 0.5\nlinks:\n  - 0.2\n", "line 2"), ("m1: 0.5\n  r1: 0.2\n", "line 2"),
+                        ("m1: heavy\n", "line 1"), ("m1: 0.5\nm1: 0.6\n", "given twice")]:
+        (tmp_path / "bad.yml").write_text(body)
+        with pytest.raises(ValueError, match=match):
+            dfki.read_model_parameters(tmp_path / "bad.yml")
+    # a file that lacks a parameter, or holds one the model does not know, is named as such
+    (tmp_path / "short.yml").write_text("".join(f"{k}: {v!r}\n" for k, v in other.items() if k != "Ir"))
+    with pytest.raises(ValueError, match=r"lacks the parameter\(s\) \['Ir'\]"):
+        dfki.load_parameters(tmp_path / "short.yml")
+    (tmp_path / "extra.yml").write_text(text + "k3: 1.0\n")
+    with pytest.raises(ValueError, match=r"entries \['k3'\]"):
+        dfki.load_parameters(tmp_path / "extra.yml")
+
+
+def test_silverbox_loader_reads_the_original_csv_and_any_npz(tmp_path):
+    t, u, y = sb.load()
+    # the shipped .npz by path: bit for bit the default (float32 read back as the decimal it stands for)
+    t2, u2, y2 = sb.load(sb.DATA_DIR / "SNLS80mV.npz")
+    assert u2.tobytes() == u.tobytes() and y2.tobytes() == y.tobytes() and t2.tobytes() == t.tobytes()
+    assert (u[0], y[0], u[1], y[1]) == (0.0057756, 0.0093978, 0.0066102, 0.012971)   # the CSV's first rows
+    # the original CSV format: quoted header, a trailing comma (empty third column), 5 significant digits
+    n = 500
+    rows = "".join(f"{a!r},{b!r},\n" for a, b in zip(u[:n].tolist(), y[:n].tolist(), strict=True))
+    (tmp_path / "SNLS80mV.csv").write_text('"V1","V2",\n' + rows)
+    for source in (tmp_path / "SNLS80mV.csv", str(tmp_path / "SNLS80mV.csv"), tmp_path):     # file, str, folder
+        tc, uc, yc = sb.load(source)
+        np.testing.assert_array_equal(uc, u[:n])
+        np.testing.assert_array_equal(yc, y[:n])
+        np.testing.assert_array_equal(tc, t[:n])
+    # an overload flag on the first data row (the source note's description) is not read as data
+    (tmp_path / "flags.csv").write_text('"V1","V2",\n' + rows.replace(",\n", ",1\n", 1))
+    np.testing.assert_array_equal(sb.load(tmp_path / "flags.csv")[2], y[:n])
+    # a float64 record, another sampling rate
+    np.savez(tmp_path / "rec.npz", V1=u[:n], V2=y[:n])
+    t3, u3, _ = sb.load(tmp_path / "rec.npz", fs=1000.0)
+    np.testing.assert_array_equal(u3, u[:n])
+    assert t3[1] == 1e-3
+    assert jaxlag.models.load_silverbox is sb.load
+    (tmp_path / "other.csv").write_text('"u","y"\n0.1,0.2\n')
+    with pytest.raises(ValueError, match=r"lacks \['V1', 'V2'\]"):
+        sb.load(tmp_path / "other.csv")
+    np.savez(tmp_path / "other.npz", u=u[:n])
+    with pytest.raises(ValueError, match=r"no array\(s\) \['V1', 'V2'\]"):
+        sb.load(tmp_path / "other.npz")
+    with pytest.raises(FileNotFoundError):
+        sb.load(tmp_path / "absent.csv")
+
+
+def test_multiarm_loader_reads_any_record_file(tmp_path):
+    segs = ma.load_segments(2)
+    np.savez(tmp_path / "double_pendulum_test.npz", dt=0.001,
+             **{f"segment_{i:02d}_{c}": segs[i][j] for i in (3, 4) for j, c in enumerate("ty")})
+    got = ma.load_segments(2, tmp_path / "double_pendulum_test.npz")
+    assert len(got) == 2
+    np.testing.assert_array_equal(got[1][1], segs[4][1])
+    assert jaxlag.models.load_multiarm_segments is ma.load_segments
+    with pytest.raises(ValueError, match=r"needs y of shape \(len\(t\), 2\)"):
+        ma.load_segments(1, tmp_path / "double_pendulum_test.npz")
+    np.savez(tmp_path / "empty.npz", dt=0.001)
+    with pytest.raises(ValueError, match="no segment"):
+        ma.load_segments(2, tmp_path / "empty.npz")
+
+
 def test_nonuniform_sample_times_are_integrated_exactly():
     """RK4 integrates each (non-uniform) sample interval on its own: the DFKI time stamps (the first
     samples of a run come 2.4–3.6 ms apart, then 2 ms) with the measured torques give the same
