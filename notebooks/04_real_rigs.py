@@ -37,9 +37,9 @@ import numpy as np
 import identification as idf
 import jaxlag
 from identification.equation_error import equation_error_data, fit_equation_error, predict_inputs, r2_score
-from jaxlag.models import dfki_double_pendulum as dfki
-from jaxlag.models import multiarm as ma
-from jaxlag.models import silverbox as sb
+from jaxlag.models.rigs import dfki
+from jaxlag.models.rigs import multiarm as ma
+from jaxlag.models.rigs import silverbox as sb
 
 T_START = time.perf_counter()
 plt.rcParams.update({"figure.dpi": 90, "axes.grid": True, "grid.alpha": 0.3})
@@ -221,9 +221,9 @@ fig.tight_layout()
 # $D = \tfrac12 k_1\dot\theta_1^2 + \tfrac12 k_2(\dot\theta_2-\dot\theta_1)^2$. A free swing determines the
 # equations only up to a common factor, so the masses (and $a_2$), and $g = 9.81$ are fixed (and the
 # elbow damping $k_2$, which these swings do not determine, at 0); the comparison with the published
-# values is made on the combinations the data determine (`jaxlag.models.multiarm.identifiable`). The
-# segments are consecutive pieces of one record, so the fit segments are joined into one experiment and
-# fitted by **multiple shooting** (`identification.fit(..., shooting="multiple", polish=False)`: windows
+# values is made on the combinations the data determine (`jaxlag.models.rigs.multiarm.identifiable`).
+# The segments are consecutive pieces of one record, so the fit segments are joined into one experiment
+# and fitted by **multiple shooting** (`identification.fit(..., shooting="multiple", polish=False)`: windows
 # of 2.3–2.7 s with estimated initial states; a single-shooting polish over 20 s of a chaotic motion would
 # throw the estimate away), observing the angles and the measured angular velocities. Every segment is
 # then simulated from its first measured sample.
