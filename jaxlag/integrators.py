@@ -15,10 +15,10 @@ Kernels
 * ``rk4`` — classical fourth-order Runge–Kutta, ``substeps`` equal steps per interval. Order 4.
 * ``dopri5`` — Dormand–Prince 5(4) with an elementary error controller
   ``h ← h·clip(0.9·err^(-1/5), 0.2, 5)``, error in the RMS norm scaled by ``atol + rtol·|y|``. Steps are
-  clipped to land exactly on each sample time. At most ``max_substeps`` attempted steps per interval;
-  an interval that is not finished reports ``MAX_STEPS``. ``loop="while"`` stops as soon as the
-  interval is done (forward-mode differentiable); ``loop="scan"`` always runs ``max_substeps`` masked
-  steps (differentiable in both modes).
+  clipped to land exactly on each sample time. At most ``max_steps`` attempted steps per interval;
+  an interval that is not finished sets ``AdaptiveCarry.exhausted`` (status
+  ``RESULTS.max_steps_reached``). ``loop="while"`` stops as soon as the interval is done (forward-mode
+  differentiable); ``loop="scan"`` always runs ``max_steps`` masked steps (differentiable in both modes).
 * ``midpoint`` — the implicit midpoint rule in canonical coordinates ``(q, p)``, ``p = ∂L/∂q̇``, with
   a fixed number of fixed-point iterations. It is symplectic for conservative systems (energy error
   bounded, not growing) and second order. Velocities are recovered from momenta by one Newton step,
@@ -34,11 +34,8 @@ import jax.numpy as jnp
 
 from .linalg import spd_solve
 
-__all__ = ["ORDER", "rk4_step", "rk4_advance", "stage_times", "dopri5_step", "dopri5_advance",
+__all__ = ["rk4_step", "rk4_advance", "stage_times", "dopri5_step", "dopri5_advance",
            "midpoint_advance", "canonical_field", "AdaptiveCarry"]
-
-ORDER = {"rk4": 4, "dopri5": 5, "midpoint": 2}
-
 
 def rk4_step(field, t, y, h, u=None):
     """One classical RK4 step of size ``h``.
@@ -130,7 +127,7 @@ class AdaptiveCarry(NamedTuple):
     h: jax.Array          # proposed next step size
     n_steps: jax.Array    # accepted steps so far
     n_rejected: jax.Array  # rejected steps so far
-    exhausted: jax.Array  # an interval ran out of max_substeps
+    exhausted: jax.Array  # an interval ran out of max_steps
 
 
 def initial_step(field, t0, y0, rtol, atol, span):
@@ -143,8 +140,8 @@ def initial_step(field, t0, y0, rtol, atol, span):
     return jnp.minimum(h0, span)
 
 
-def dopri5_advance(field, t0, t1, y, carry: AdaptiveCarry, *, rtol, atol, max_substeps, loop):
-    """Adaptive Dormand–Prince steps from ``t0`` to exactly ``t1``."""
+def dopri5_advance(field, t0, t1, y, carry: AdaptiveCarry, *, rtol, atol, max_steps, loop):
+    """Adaptive Dormand–Prince steps from ``t0`` to exactly ``t1``, at most ``max_steps`` attempts."""
 
     def attempt(state):
         t, y, h, n_acc, n_rej, count = state
@@ -166,14 +163,14 @@ def dopri5_advance(field, t0, t1, y, carry: AdaptiveCarry, *, rtol, atol, max_su
 
     init = (t0, y, carry.h, carry.n_steps, carry.n_rejected, jnp.zeros((), jnp.int32))
     if loop == "while":
-        state = jax.lax.while_loop(lambda s: (s[0] < t1) & (s[5] < max_substeps), attempt, init)
+        state = jax.lax.while_loop(lambda s: (s[0] < t1) & (s[5] < max_steps), attempt, init)
     elif loop == "scan":
         def masked(s, _):
             new = attempt(s)
             active = s[0] < t1
             return jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), new, s), None
 
-        state, _ = jax.lax.scan(masked, init, None, length=max_substeps)
+        state, _ = jax.lax.scan(masked, init, None, length=max_steps)
     else:
         raise ValueError(f"dopri5 loop must be 'while' or 'scan', got {loop!r}")
     t_end, y_end, h, n_acc, n_rej, _ = state

@@ -2,26 +2,31 @@
 
 Contract
 --------
-``simulate(system=, params=, q0=, qd0=, ts=, inputs=None, *, solver="rk4", ...)`` returns a
+``simulate(system=, params=, q0=, qd0=, ts=, inputs=None, *, solver=jaxlag.RK4(), ...)`` returns a
 :class:`Trajectory` whose ``t``, ``q`` and ``qd`` are given at exactly the requested sample times
 ``ts`` (``q[0] == q0``). The integration runs in one ``lax.scan`` over the sample intervals; every
-solver is jit-compiled once per (system, solver options, shapes), vmappable over params, initial
+solver is jit-compiled once per (system, solver object, shapes), vmappable over params, initial
 states and inputs, and differentiable in forward mode (``jacfwd``) and reverse mode (``grad``; for
-``dopri5`` pass ``loop="scan"``).
+``Dopri5`` pass ``loop="scan"``).
 
-Solvers: ``"rk4"`` (default, ``substeps`` fixed steps per interval), ``"dopri5"`` (adaptive,
-``rtol``/``atol``, at most ``max_substeps`` attempts per interval), ``"midpoint"`` (symplectic
-implicit midpoint, ``substeps`` per interval, ``iterations`` fixed-point sweeps).
+Solvers are objects that own their options (:mod:`jaxlag.solvers`): :class:`~jaxlag.RK4` (default,
+``substeps`` fixed steps per interval), :class:`~jaxlag.Dopri5` (adaptive, ``rtol``/``atol``, at most
+``max_steps`` attempts per interval, ``loop``), :class:`~jaxlag.ImplicitMidpoint` (symplectic,
+``substeps`` per interval, ``iterations`` fixed-point sweeps). The strings ``"rk4"``, ``"dopri5"`` and
+``"midpoint"`` with the flat keywords ``substeps``, ``rtol``, ``atol``, ``max_substeps``, ``loop``,
+``iterations`` still work; a keyword that the chosen solver does not use raises ``ValueError``.
 
 ``fast_math=True`` evaluates float64 sin/cos with :mod:`jaxlag.fastmath` (≤ 1 ulp, vectorisable):
 faster for batches under ``vmap``, slower for one trajectory (measured; see ``benchmarks/``).
 
 Status
 ------
-``Trajectory.status`` is an int code (see :data:`RESULTS`): ``0`` success, ``1`` the state became
-non-finite (divergence; ``q``/``qd`` after that point are not meaningful), ``2`` the adaptive solver
-ran out of steps. Called eagerly, ``simulate`` warns on a non-zero status, or raises if
-``throw=True``; under ``jit``/``vmap`` the status is returned per trajectory.
+``Trajectory.status`` is an int32 code, a value of the enum :class:`~jaxlag.RESULTS`:
+``successful`` (0), ``diverged`` (1: the state became non-finite; ``q``/``qd`` after that point are
+not meaningful), ``max_steps_reached`` (2: the adaptive solver ran out of steps). ``Trajectory.message``
+gives the member's remedy text. Called eagerly, ``simulate`` warns on a non-zero status, or raises if
+``throw=True``; under ``jit``/``vmap`` the status is returned per trajectory. Known gap: a state that
+grows huge but stays finite (a step far too large for a stiff system) still reports ``successful``.
 
 Inputs are validated eagerly (outside a trace): shapes, NaN/inf, strictly increasing ``ts``, missing
 parameter names, and a mass matrix that is not positive definite at ``q0``.
@@ -35,6 +40,10 @@ Example
 ...                        qd0=jnp.zeros(2), ts=ts)
 >>> traj.q.shape, int(traj.status)
 ((101, 2), 0)
+>>> fine = jaxlag.simulate(system=cart, params=cart.defaults, q0=jnp.array([0.1, 0.0]),
+...                        qd0=jnp.zeros(2), ts=ts, solver=jaxlag.Dopri5(rtol=1e-10, atol=1e-12))
+>>> bool(abs(fine.q[-1, 1] - traj.q[-1, 1]) < 1e-7)
+True
 """
 
 from __future__ import annotations
@@ -51,7 +60,7 @@ from . import integrators as _int
 from . import sensitivity as _sens
 from .scalarize import FAST_TRIG, scalarize
 from .signals import Signal, as_input_fn
-from .solvers import RESULTS, SOLVERS
+from .solvers import RESULTS, RK4, SOLVERS, Dopri5, ImplicitMidpoint, Solver, as_solver
 
 __all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
 
@@ -117,21 +126,58 @@ def _validate(system, params, q0, qd0, ts, inputs):
     system.check_state(q0, qd0, params)
 
 
-def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, *, solver: str = "rk4",
-             substeps: int = 1, rtol: float = 1e-8, atol: float = 1e-10, max_substeps: int = 64,
-             loop: str = "while", iterations: int = 6, fast_math: bool = False, throw: bool = False) -> Trajectory:
+def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, *,
+             solver: str | Solver = "rk4", substeps: int | None = None, rtol: float | None = None,
+             atol: float | None = None, max_substeps: int | None = None, loop: str | None = None,
+             iterations: int | None = None, fast_math: bool = False, throw: bool = False) -> Trajectory:
     """Integrate ``system`` from ``(q0, qd0)`` and return the trajectory at the times ``ts``.
 
-    ``inputs`` may be ``None`` (zero inputs), a :class:`~jaxlag.Signal`, an array of samples of shape
-    ``(len(ts), n_inputs)`` (linear interpolation on ``ts``) or a callable ``u(t)``. See the module
-    docstring for solvers, status codes and differentiability.
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        params: parameter values, a dict over ``system.parameter_names`` (scalars or arrays; traced
+            values are fine).
+        q0, qd0: initial coordinates and velocities, shape ``(n,)``.
+        ts: sample times, strictly increasing, shape ``(N,)`` with ``N >= 2``; ``ts[0]`` is the start.
+        inputs: ``None`` (zero inputs), a :class:`~jaxlag.Signal`, an array of samples of shape
+            ``(N, n_inputs)`` (linear interpolation on ``ts``; ``(N,)`` for one input) or a callable
+            ``u(t)``.
+        solver: a solver object, :class:`~jaxlag.RK4` (default), :class:`~jaxlag.Dopri5` or
+            :class:`~jaxlag.ImplicitMidpoint`, or one of the aliases ``"rk4"``, ``"dopri5"``,
+            ``"midpoint"``.
+        substeps, rtol, atol, max_substeps, loop, iterations: the solver's options as flat keywords,
+            with a string ``solver`` only (``max_substeps`` is ``Dopri5``'s ``max_steps``); ``None``
+            means the solver's default. Prefer the object form, e.g. ``solver=jaxlag.RK4(substeps=4)``.
+        fast_math: evaluate sin/cos with :mod:`jaxlag.fastmath` (faster for ``vmap`` batches).
+        throw: raise instead of warning when an eagerly run simulation fails.
+
+    Returns:
+        A :class:`Trajectory` (``t``, ``q``, ``qd`` at ``ts``; ``status`` a :class:`~jaxlag.RESULTS`
+        code; ``stats`` ``{"n_steps", "n_rejected"}`` for ``Dopri5``, ``{}`` otherwise).
+
+    Raises:
+        TypeError: a required argument is missing, or ``solver`` is neither a string nor a solver.
+        ValueError: an unknown solver, a flat option that does not apply to the chosen solver (or any
+            flat option beside a solver object), a bad option value, or bad inputs (shapes, NaN/inf,
+            ``ts`` not increasing, a mass matrix not positive definite at ``q0``).
+        KeyError: missing or unknown parameter names (listed, with the valid ones).
+        RuntimeError: with ``throw=True``, when the simulation fails (status not ``successful``).
+
+    Warns:
+        RuntimeWarning: an eagerly run simulation failed (``throw=False``).
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> osc = jaxlag.models.cart_pendulum()
+        >>> traj = jaxlag.simulate(system=osc, params=osc.defaults, q0=jnp.array([0.1, 0.0]),
+        ...                        qd0=jnp.zeros(2), ts=jnp.linspace(0.0, 1.0, 11),
+        ...                        solver=jaxlag.RK4(substeps=4))
+        >>> traj.message
+        'successful'
     """
     if system is None or params is None or q0 is None or qd0 is None or ts is None:
         raise TypeError("simulate needs system=, params=, q0=, qd0= and ts=")
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    solver = as_solver(solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop,
+                       iterations=iterations)
     # concrete arrays stay on the host until the jitted call (validation reads them there)
     ts_ = ts if isinstance(ts, jax.core.Tracer) else np.asarray(ts, dtype=np.float64)
     if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):
@@ -145,8 +191,7 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
     sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
     fn = None if sig is not None or inputs is None else inputs
     as_f64 = lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64)   # jit transfers it
-    traj = _simulate_jit(system, solver, int(substeps), float(rtol), float(atol), int(max_substeps), loop,
-                         int(iterations), bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
+    traj = _simulate_jit(system, solver, bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
     if not traced and int(traj.status) != 0:
         msg = f"simulate: {traj.message}"
         if throw:
@@ -155,12 +200,11 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
     return traj
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 5, 6, 7, 8, 9))
-def _simulate_jit(system, solver, substeps, rtol, atol, max_substeps, loop, iterations, fast_math, input_callable,
-                  params, q0, qd0, ts, signal):
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _simulate_jit(system, solver, fast_math, input_callable, params, q0, qd0, ts, signal):
+    """One compiled program per (system, solver object, fast_math, input callable) and shapes."""
     return simulate_core(system, params, q0, qd0, ts, signal if input_callable is None else input_callable,
-                         solver=solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps,
-                         loop=loop, iterations=iterations, fast_math=fast_math)
+                         solver=solver, fast_math=fast_math)
 
 
 @lru_cache(maxsize=128)
@@ -203,26 +247,52 @@ def stage_inputs(system, ts, inputs=None, substeps: int = 1):
 _stage_inputs = stage_inputs
 
 
-def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", substeps=1, rtol=1e-8,
-                  atol=1e-10, max_substeps=64, loop="while", iterations=6, scalar: bool = True,
-                  fast_math: bool = False, sensitivity: str = "variational", stage_inputs=None,
-                  step_jacobians: str = "loop") -> Trajectory:
+def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Solver = "rk4",
+                  substeps: int | None = None, rtol: float | None = None, atol: float | None = None,
+                  max_substeps: int | None = None, loop: str | None = None, iterations: int | None = None,
+                  scalar: bool = True, fast_math: bool = False, sensitivity: str = "variational",
+                  stage_inputs=None, step_jacobians: str = "loop") -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code.
 
-    ``sensitivity`` (``rk4`` only) chooses how the trajectory is differentiated: ``"variational"``
-    (default) by the discrete variational equation of :mod:`jaxlag.sensitivity`, vectorised over time —
-    measured 3–4× faster for one trajectory in forward mode and ~20× in reverse mode; ``"autodiff"`` by
-    JAX differentiating the ``lax.scan`` — faster for large ``vmap`` batches, where the loop's kernels
-    are already amortised over the batch and the variational form's extra memory traffic dominates
-    (measured ~3× at B = 256). Both give the same derivatives to round-off.
+    Args:
+        system, params, q0, qd0, ts: as for :func:`simulate` (arrays, not validated).
+        inputs: ``None``, a :class:`~jaxlag.Signal` or a callable ``u(t)`` (no raw sample arrays).
+        solver, substeps, rtol, atol, max_substeps, loop, iterations: the solver, as for
+            :func:`simulate` (an object, or a string with flat options that apply to it).
+        scalar: integrate the scalarized vector field (:func:`scalar_rhs`; default) rather than
+            ``system.rhs`` as traced.
+        fast_math: sin/cos by :mod:`jaxlag.fastmath`.
+        sensitivity: (``RK4`` only) how the trajectory is differentiated: ``"variational"`` (default) by
+            the discrete variational equation of :mod:`jaxlag.sensitivity`, vectorised over time —
+            measured 3–4× faster for one trajectory in forward mode and ~20× in reverse mode;
+            ``"autodiff"`` by JAX differentiating the ``lax.scan`` — faster for large ``vmap`` batches,
+            where the loop's kernels are already amortised over the batch and the variational form's
+            extra memory traffic dominates (measured ~3× at B = 256). Both give the same derivatives to
+            round-off.
+        stage_inputs: the table of :func:`stage_inputs` for these ``ts``, ``inputs`` and ``substeps``
+            (fixed-step solvers), when the caller has it already.
+        step_jacobians: (``"variational"`` only) ``"loop"`` or ``"fused"``, the layout of the RK4 step
+            Jacobians (:func:`jaxlag.sensitivity.rk4_path`); ``"fused"`` for code that ``vmap``-s this
+            over several trajectories (``identification.fit_batch``), ``"loop"`` compiles faster.
 
-    ``step_jacobians`` (``"variational"`` only): ``"loop"`` or ``"fused"``, the layout of the RK4 step
-    Jacobians (:func:`jaxlag.sensitivity.rk4_path`); ``"fused"`` for code that ``vmap``-s this over
-    several trajectories (``identification.fit_batch``), ``"loop"`` compiles faster.
+    Returns:
+        A :class:`Trajectory`; its ``status`` is a traced int32 :class:`~jaxlag.RESULTS` code.
 
-    ``stage_inputs``: the table of :func:`stage_inputs` for these ``ts`` and ``inputs`` (fixed-step
-    solvers), when the caller has it already.
+    Raises:
+        ValueError / TypeError: a bad solver or option (see :func:`jaxlag.as_solver`), or an unknown
+            ``sensitivity``.
+
+    Example:
+        >>> import jax, jax.numpy as jnp, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> ts = jnp.linspace(0.0, 1.0, 11)
+        >>> final = jax.jit(lambda q0: jaxlag.simulate_core(cart, cart.defaults, q0, jnp.zeros(2), ts,
+        ...                                                solver=jaxlag.RK4(substeps=2)).q[-1])
+        >>> final(jnp.array([0.1, 0.0])).shape
+        (2,)
     """
+    solver = as_solver(solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop,
+                       iterations=iterations)
     if sensitivity not in ("variational", "autodiff"):
         raise ValueError(f"sensitivity must be 'variational' or 'autodiff', got {sensitivity!r}")
     n = system.n
@@ -233,12 +303,13 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
     stats: dict[str, Any] = {}
     status = jnp.zeros((), jnp.int32)
 
-    if solver in ("rk4", "midpoint"):
+    if solver.fixed_step:
         # every stage input of a fixed-step solver is known in advance: evaluate them all at once,
         # vectorised, so the time loop does no interpolation search
+        substeps = solver.substeps
         U = _stage_inputs(system, ts, inputs, substeps) if stage_inputs is None else stage_inputs
 
-    if solver == "rk4":
+    if isinstance(solver, RK4):
         if sensitivity == "variational":
             ys = rk4_path(system, substeps, scalar, fast_math, step_jacobians)(params, y0, *intervals, U)
         else:
@@ -250,7 +321,9 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
                 return y, y
 
             _, ys = jax.lax.scan(body, y0, (*intervals, U))
-    elif solver == "dopri5":
+    elif isinstance(solver, Dopri5):
+        rtol, atol = solver.rtol, solver.atol
+
         def field(t, y, t_ref):
             return rhs(t, y, params, u_fn(t, t_ref))
 
@@ -261,16 +334,17 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
         def body(c, tt):
             y, ac = c
             y, ac = _int.dopri5_advance(field, tt[0], tt[1], y, ac, rtol=rtol, atol=atol,
-                                        max_substeps=max_substeps, loop=loop)
+                                        max_steps=solver.max_steps, loop=solver.loop)
             return (y, ac), y
 
         (_, ac), ys = jax.lax.scan(body, (y0, carry0), intervals)
         stats = {"n_steps": ac.n_steps, "n_rejected": ac.n_rejected}
-        status = jnp.where(ac.exhausted, 2, status)
-    elif solver == "midpoint":
+        status = jnp.where(ac.exhausted, int(RESULTS.max_steps_reached), status)
+    elif isinstance(solver, ImplicitMidpoint):
         cf = scalar_canonical_field(system, fast_math) if scalar else _int.canonical_field(system)
         rhs_q = lambda t, z, u: cf(t, z, params, u)
         z0 = _int.to_canonical(system, params, y0)
+        iterations = solver.iterations
 
         def body(z, xs):
             t0, t1, Ui = xs
@@ -278,10 +352,11 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver="rk4", sub
             return z, _int.from_canonical(system, params, z)
 
         _, ys = jax.lax.scan(body, z0, (*intervals, U))
-    else:
-        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+    else:                                   # a Solver subclass this function does not know
+        raise TypeError(f"simulate_core cannot run solver {solver!r}; use jaxlag.RK4, jaxlag.Dopri5 or "
+                        f"jaxlag.ImplicitMidpoint")
 
     ys = jnp.concatenate([y0[None], ys], axis=0)
     finite = jnp.all(jnp.isfinite(ys))
-    status = jnp.where(finite, status, 1)
+    status = jnp.where(finite, status, int(RESULTS.diverged))
     return Trajectory(t=ts, q=ys[:, :n], qd=ys[:, n:], status=status.astype(jnp.int32), stats=stats)

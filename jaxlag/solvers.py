@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 import numbers
 from dataclasses import dataclass
@@ -243,9 +244,9 @@ def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
         True
     """
     given = {k: v for k, v in given.items() if v is not None}
-    unknown = sorted(set(given) - set(_FLAT))
-    if unknown:
-        raise TypeError(f"unknown solver option(s) {unknown}; the options are {sorted(set(_FLAT) - {'max_steps'})}")
+    if given and not given.keys() <= _FLAT.keys():
+        raise TypeError(f"unknown solver option(s) {sorted(set(given) - set(_FLAT))}; the options are "
+                        f"{sorted(set(_FLAT) - {'max_steps'})}")
     if isinstance(solver, Solver):
         if given:
             raise ValueError(f"option(s) {sorted(given)} given beside the solver object {solver!r}; pass options "
@@ -254,13 +255,24 @@ def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
     if not isinstance(solver, str):
         raise TypeError(f"solver must be a string alias {SOLVERS} or a solver object (jaxlag.RK4, jaxlag.Dopri5, "
                         f"jaxlag.ImplicitMidpoint); got {solver!r}")
+    if not given:
+        return _from_string_cached(solver, ())
+    try:
+        key = tuple(sorted((k, type(v), v) for k, v in given.items()))
+        hash(key)
+    except TypeError:                       # an unhashable option value: build (and reject) it uncached
+        return _from_string(solver, tuple(given.items()))
+    return _from_string_cached(solver, key)
+
+
+def _from_string(solver: str, items) -> AnySolver:
     cls = _ALIASES.get(solver)
     if cls is None:
         raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS + ('implicit_midpoint',)} or pass a "
                          f"solver object (jaxlag.RK4, jaxlag.Dopri5, jaxlag.ImplicitMidpoint)")
     fields = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
-    for key, value in given.items():
+    for key, value in ((item[0], item[-1]) for item in items):
         field = _FLAT[key]
         if field not in fields:
             alternatives = " or ".join(f"solver=jaxlag.{c.__name__}({field}=...)" for c in _users(field))
@@ -269,6 +281,13 @@ def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
             raise ValueError(f"both max_substeps and max_steps given for solver {solver!r}; give max_steps once")
         kwargs[field] = value
     return cls(**kwargs)
+
+
+@functools.lru_cache(maxsize=256)
+def _from_string_cached(solver: str, key) -> AnySolver:
+    """:func:`_from_string` memoised (``simulate`` calls :func:`as_solver` once per call);
+    the key holds each value's type, so ``substeps=True`` is not taken for ``substeps=1``."""
+    return _from_string(solver, key)
 
 
 class RESULTS(enum.IntEnum):

@@ -62,14 +62,14 @@ def test_reference_is_driven(forced, closed_form, ivp):
 
 @pytest.fixture(scope="module")
 def forced_rk4(cart, forced):
-    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]), solver="rk4",
-                substeps=4)
+    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]),
+                solver=jaxlag.RK4(substeps=4))
 
 
 @pytest.fixture(scope="module")
 def forced_dopri5(cart, forced):
-    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]), solver="dopri5",
-                rtol=1e-10, atol=1e-12)
+    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]),
+                solver=jaxlag.Dopri5(rtol=1e-10, atol=1e-12))
 
 
 def test_trajectory_contract(forced, forced_rk4):
@@ -481,8 +481,12 @@ def test_nan_parameter(good):
 def test_bad_solver_options(good):
     with pytest.raises(ValueError, match="unknown solver"):
         jaxlag.simulate(**good, solver="euler")
-    with pytest.raises(ValueError, match="substeps"):
+    with pytest.raises(ValueError, match="substeps must be a positive integer"):
         jaxlag.simulate(**good, substeps=0)
+    with pytest.raises(ValueError, match="substeps does not apply to solver 'dopri5'"):
+        jaxlag.simulate(**good, solver="dopri5", substeps=2)
+    with pytest.raises(ValueError, match="rtol does not apply to solver 'rk4'"):
+        jaxlag.simulate(**good, rtol=1e-6)
 
 
 def test_input_channel_mismatch(good):
