@@ -55,7 +55,7 @@ import numpy as np
 
 import identification as idf
 import jaxlag
-from identification.residuals import initial_state_guess
+from identification.problem import initial_state_guess
 
 from . import closed_form as cf
 from .common import (

@@ -7,7 +7,7 @@ Problem
 The cart-pendulum fit of :mod:`benchmarks.fit`: 1001 samples of ``x`` and ``θ`` (seed 0), 1000 RK4
 steps, free ``m1, m2, k, b`` (log scale) and the initial state (8 unknowns ``z``), ``l`` and ``g``
 fixed. The residual is ``identification.residuals.make_residual`` on the ``Problem`` that
-``identification.fit.prepare(..., sensitivity=s)`` builds, with the data and fixed values as runtime
+``identification.problem.prepare(..., sensitivity=s)`` builds, with the data and fixed values as runtime
 arguments (as inside a fit), for ``s`` = ``"variational"`` (the discrete variational equation of
 :mod:`jaxlag.sensitivity`; ``fit``'s default) and ``"autodiff"`` (JAX differentiating the ``lax.scan``;
 ``fit_batch``'s default).
@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from identification.fit import prepare
+from identification.problem import prepare
 from identification.residuals import make_residual
 
 from .common import (
@@ -77,9 +77,7 @@ LARGE_B = 256                      # from this size on, the "large" timing setti
 
 def programs(cart, e, sensitivity: str):
     """``({name: fun(z, data, fixed)}, (z0, data, fixed))`` for one sensitivity."""
-    problem, _, fixed_v, data, z0 = prepare(
-        cart, [e], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single", segments=None,
-        solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0, sensitivity=sensitivity)
+    problem, _, fixed_v, data, z0 = prepare(cart, [e], guess=GUESS, fixed=FIXED, sensitivity=sensitivity)
     fixed = {k: jnp.asarray(v) for k, v in fixed_v.items()}
 
     def residual(z, d, f):

@@ -6,7 +6,7 @@ Contract
 
 * ``batch`` — a list of equal-shape :class:`~identification.Experiment` objects;
 * ``guess`` — a dict of scalars (shared start) or of arrays of shape ``(B,)`` (one start per element);
-* the same options as :func:`identification.fit` (single experiment per element);
+* the same options as :func:`identification.fit` (single experiment per element; not IPOPT);
 * ``chunk`` (default 4) — elements are fitted ``chunk`` at a time under ``vmap``, the chunks one
   after another (``lax.map``); ``0`` vmaps each part of the batch at once. A lock-step batch runs until
   its slowest element converges, and its per-step working set (tangent trajectories, stage Jacobians:
@@ -23,8 +23,10 @@ Each element runs the same program as :func:`fit` (``jax.vmap`` of it), so ``fit
 loop of ``fit``. Elements are independent: a non-finite simulation in one element is rejected by its
 own optimizer and never touches the others; ``converged`` and ``status`` are per element.
 
-No LAPACK: the batched program's LM solves use :func:`jaxlag.linalg.cholesky_solve` (option
-``linear_solver="jnp"``) and it reduces each element's Jacobian to a ``(p, p)`` factor
+No LAPACK: every Levenberg–Marquardt solve in the batched program — the method's own and the
+multiple-shooting polish after any method — uses :func:`jaxlag.linalg.cholesky_solve`
+(:meth:`identification.LevenbergMarquardt.optimizer` with ``batched=True``; ``linear_solver="lapack"``
+is refused), and the program reduces each element's Jacobian to a ``(p, p)`` factor
 (:func:`identification.uncertainty.reduce_jacobian`), analysed for the whole batch in NumPy on the
 host. A vmapped LAPACK kernel splits its batch over XLA's intra-op thread pool and blocks a pool
 thread until the pieces finish, so two programs running at once — two threads, or a batch sharded over
@@ -45,7 +47,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import jax
@@ -55,63 +57,13 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import jaxlag
 
+from ._program import compile_cached, compiled_fit
 from .experiment import Experiment
-from .fit import (
-    DEFAULT_MAX_ITER,
-    _check_method,
-    _intervals,
-    _t975,
-    compile_cached,
-    compiled_fit,
-    host_analysis,
-    prepare,
-)
-from .optimizers import REASONS
+from .methods import Ipopt, Method, MultipleShooting, SingleShooting, as_method, as_shooting
+from .problem import SENSITIVITIES, known_noise, prepare
+from .result import BatchFitResult, SolveOutput, host_analysis, package_batch
 
 __all__ = ["fit_batch", "BatchFitResult"]
-
-
-@dataclass
-class BatchFitResult:
-    """Per-element results; arrays carry a leading batch axis of length ``B``."""
-
-    params: dict[str, np.ndarray]
-    stderr: dict[str, np.ndarray]
-    ci95: dict[str, np.ndarray]          # (B, 2)
-    cost: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    status: np.ndarray
-    identifiable: np.ndarray
-    free: tuple[str, ...]
-    settings: dict[str, Any]
-    timings: dict[str, float] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.cost.shape[0])
-
-    @property
-    def reasons(self) -> list[str]:
-        return [REASONS[int(s)] for s in self.status]
-
-    @property
-    def fits_per_second(self) -> float:
-        return len(self) / self.timings["run_s"]
-
-    def coverage(self, truth: Mapping[str, float]) -> dict[str, float]:
-        """Fraction of elements whose 95 % interval contains ``truth[name]`` (Monte-Carlo calibration)."""
-        return {k: float(np.mean((self.ci95[k][:, 0] <= truth[k]) & (truth[k] <= self.ci95[k][:, 1])))
-                for k in self.free if k in truth}
-
-    def summary(self) -> str:
-        lines = [f"{len(self)} fits, {int(self.converged.sum())} converged, "
-                 f"{int(self.identifiable.sum())} identifiable, run {self.timings['run_s']:.3f} s "
-                 f"({self.fits_per_second:.1f} fits/s), compile {self.timings['compile_s']:.2f} s"]
-        for k in self.free:
-            v = self.params[k]
-            iqr = np.subtract(*np.percentile(v, [75, 25]))
-            lines.append(f"{k:>8}: median {np.median(v):.6g}, spread (IQR) {iqr:.3g}")
-        return "\n".join(lines)
 
 
 def _mesh_put(tree, n_dev):
@@ -121,14 +73,37 @@ def _mesh_put(tree, n_dev):
 
 
 def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] | None = None,
-              fixed: Mapping[str, float] | None = None, method: str = "lm", positive="auto", bounds=None,
-              shooting: str = "single", segments: int | None = None, solver: str = "rk4", substeps: int = 1,
-              estimate_initial_state: bool | None = None, max_iter: int | None = None,
-              options: Mapping[str, Any] | None = None, polish: bool = True, continuity_weight: float = 10.0,
-              identifiability_rtol: float = 1e-7, shard: bool | None = None,
+              fixed: Mapping[str, float] | None = None, method: Method | str = "lm",
+              shooting: SingleShooting | MultipleShooting | str | None = None,
+              solver: jaxlag.solvers.Solver | str = "rk4", transforms=None, positive="auto", bounds=None,
+              estimate_initial_state: bool | None = None, identifiability_rtol: float = 1e-7,
               fast_math: bool = False, sensitivity: str | None = None, chunk: int = 4,
-              workers: int | None = None) -> BatchFitResult:
+              workers: int | None = None, shard: bool | None = None,
+              segments: int | None = None, polish: bool | None = None, continuity_weight: float | None = None,
+              substeps: int | None = None, max_iter: int | None = None,
+              options: Mapping[str, Any] | None = None) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        batch: a non-empty list of equal-shape :class:`~identification.Experiment` objects.
+        guess: a dict of scalars (a shared start) or of ``(B,)`` arrays (one start per element).
+        fixed, method, shooting, solver, transforms, positive, bounds, estimate_initial_state,
+            identifiability_rtol, fast_math, segments, polish, continuity_weight, substeps, max_iter,
+            options: as for :func:`identification.fit` (``method`` not ``Ipopt``; a Levenberg–Marquardt
+            ``linear_solver="lapack"`` is refused, since LAPACK calls deadlock concurrent batched programs).
+        sensitivity: ``"variational"`` (default with chunks) or ``"autodiff"`` (default for ``chunk=0``).
+        chunk: elements fitted at a time under ``vmap`` (0: each part in one vmap).
+        workers: threads on one device (default: the usable cores).
+        shard: shard over the devices (default: when there is more than one).
+
+    Returns:
+        A :class:`~identification.BatchFitResult`.
+
+    Raises:
+        ValueError: a bad option, an element that differs in structure from element 0 (named), or an
+            element's own input error (prefixed with its index).
+        TypeError: ``batch`` is not a non-empty list of experiments.
 
     >>> import identification as idf, jaxlag
     >>> cart = jaxlag.models.cart_pendulum()
@@ -139,7 +114,15 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     >>> res.params["m1"].shape, bool(res.converged.all())
     ((4,), True)
     """
-    _check_method(method)
+    method = as_method(method, options, max_iter)
+    if isinstance(method, Ipopt):
+        raise ValueError("fit_batch runs the JAX estimators (LevenbergMarquardt, GradientDescent, Adam); for IPOPT "
+                         "call identification.fit(..., method=Ipopt()) per experiment")
+    if getattr(method, "linear_solver", None) == "lapack":
+        raise ValueError("fit_batch refuses LevenbergMarquardt(linear_solver='lapack'): a vmapped LAPACK call "
+                         "deadlocks batched programs run concurrently; leave linear_solver=None (the jnp Cholesky)")
+    shooting = as_shooting(shooting, segments=segments, polish=polish, continuity_weight=continuity_weight)
+    solver = jaxlag.as_solver(solver, substeps=substeps)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
         raise TypeError("fit_batch takes a non-empty list of identification.Experiment objects of equal shape")
     B = len(batch)
@@ -147,6 +130,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         raise ValueError(f"chunk must be a non-negative integer (0: one vmap over the whole batch), got {chunk!r}")
     if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
         raise ValueError(f"workers must be a positive integer (threads on one device), got {workers!r}")
+    if sensitivity is not None and sensitivity not in SENSITIVITIES:
+        raise ValueError(f"sensitivity must be one of {SENSITIVITIES}, got {sensitivity!r}")
     n_dev = jax.device_count()
     use_shard = (n_dev > 1) if shard is None else bool(shard)
     nd = n_dev if use_shard else 1
@@ -160,9 +145,8 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         g = {k: float(v[i]) for k, v in per_elem.items()} if guess is not None else None
         try:
             problem, _, fixed_v, data, z0 = prepare(
-                system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, shooting=shooting,
-                segments=segments, solver=solver, substeps=substeps,
-                estimate_initial_state=estimate_initial_state, continuity_weight=continuity_weight,
+                system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, transforms=transforms,
+                shooting=shooting, solver=solver, estimate_initial_state=estimate_initial_state,
                 fast_math=fast_math, sensitivity=sensitivity, host=True)
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None
@@ -178,15 +162,10 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     # 3.2 s of XLA compile for B = 1000)
     z0 = np.stack(z0s)
     data = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *datas)
-    max_iter = int(max_iter or DEFAULT_MAX_ITER[method])
-    known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in batch)
-    options = dict(options or {})
-    if method == "lm":
-        # no LAPACK call in a batched program: vmapped LAPACK kernels deadlock concurrent programs
-        options.setdefault("linear_solver", "jnp")
-    opts = tuple(sorted(options.items()))
+    noise_known = known_noise(batch)
+    polish_ = isinstance(shooting, MultipleShooting) and shooting.polish
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
-    prog = compiled_fit(problem, method, opts, max_iter, bool(polish), False, True, int(chunk), nd)
+    prog = compiled_fit(problem, method, polish_, False, True, int(chunk), nd)
     # one part per device (sharded) or per worker thread on one device, all of one shape (padded with
     # copies of element 0, dropped afterwards), so that one compiled program serves every part
     n_parts = 1 if use_shard else max(1, min(int(workers or jaxlag.usable_cores()), -(-B // max(int(chunk), 1))))
@@ -206,25 +185,16 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     else:
         with ThreadPoolExecutor(n_parts) as pool:
             outs = list(pool.map(lambda a: jax.block_until_ready(compiled(*a, fixed_j)), parts))
-    raw = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+    out: SolveOutput = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:B], *outs)
     timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t0}
     t0 = time.perf_counter()
-    raw = jax.tree_util.tree_map(lambda a: a[:B], raw)
-    spec = problem.spec
-    z = raw["z"]
-    an = host_analysis(problem, raw, known_noise, float(identifiability_rtol))["analysis"]
+    ss = problem.single_shooting()
+    an = host_analysis(ss, out, noise_known, float(identifiability_rtol))
     timings["run_s"] += time.perf_counter() - t0       # the run time includes the batch's analysis
-    se_z = an["se_z"]
-    dpdz = np.asarray(spec.dp_dz(z[:, :spec.n_free]))
-    n_data = problem.n_data
-    q = _t975(n_data - z.shape[1])
-    pv = {k: np.asarray(v) for k, v in spec.from_z(z[:, :spec.n_free]).items()}
-    stderr = {k: dpdz[:, i] * se_z[:, i] for i, k in enumerate(spec.free)}
-    ci = {k: np.stack([lo, hi], axis=1) for k, (lo, hi) in _intervals(spec, z, se_z, q).items()}
-    settings = {"method": method, "solver": solver, "substeps": int(substeps), "shooting": shooting,
-                "max_iter": max_iter, "options": dict(opts), "devices": n_dev if use_shard else 1,
-                "sensitivity": sensitivity, "chunk": int(chunk), "workers": n_parts}
-    return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=raw["cost"], iterations=raw["iterations"],
-                          converged=raw["converged"].astype(bool), status=raw["reason"],
-                          identifiable=np.asarray(an["identifiable"], dtype=bool), free=spec.free,
-                          settings=settings, timings=timings)
+    settings = {"method": method.name, "solver": solver.name, "solver_options": solver.options,
+                "substeps": getattr(solver, "substeps", None), "shooting": shooting.name,
+                "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
+                "max_iter": method.max_iter, "options": method.options(), "devices": n_dev if use_shard else 1,
+                "sensitivity": sensitivity, "chunk": int(chunk), "workers": n_parts,
+                "transforms": ss.spec.transform_names}
+    return package_batch(ss, out, an, fixed_v, settings, timings)

@@ -2,10 +2,11 @@
 
 Contract
 --------
-``fit_ipopt(system, data, *, guess, fixed, positive="auto", bounds=None, solver="rk4", substeps=1,
-shooting="multiple", segments=None, estimate_initial_state=None, ipopt_options=None, max_iter=500,
-tol=1e-10, nlpsol_options=None, model=None, cache=True, jit=False)``
-returns an :class:`~identification.fit.FitResult`, like ``fit``:
+``fit_ipopt(system, data, *, guess, fixed, positive="auto", bounds=None, transforms=None, solver=jaxlag.RK4(),
+shooting=MultipleShooting(), estimate_initial_state=None, method=Ipopt(options, max_iter=500, tol=1e-10,
+nlpsol_options, jit=False, cache=True), model=None)`` (also reached as ``identification.fit(..., method=Ipopt())``;
+the flat ``substeps``, ``segments``, ``ipopt_options``, ``max_iter``, ``tol``, ``nlpsol_options``, ``cache``, ``jit``
+remain) returns an :class:`~identification.FitResult`, like ``fit``:
 
 * the model is :class:`jaxlag.casadi.CasadiModel` (the user's JAX functions translated to CasADi SX,
   equations of motion by CasADi's AD);
@@ -19,7 +20,7 @@ returns an :class:`~identification.fit.FitResult`, like ``fit``:
   ``S`` segments of near-equal length), continuity is an equality constraint; ``shooting="single"``
   keeps only the initial states. Several experiments share the parameters, each has its own nodes;
 * parameters: names are validated and the spec built by :func:`identification.parameters.make_spec`
-  (through :func:`identification.fit.prepare`); positive parameters are estimated on a log scale as in
+  (through :func:`identification.problem.prepare`); positive parameters are estimated on a log scale as in
   ``fit``; a parameter with ``bounds=`` is an IPOPT variable in physical units with those bounds
   (IPOPT handles bounds natively; the logistic transform of ``fit`` is only used to report it);
   fixed parameters enter the NLP as parameters (constants of the solve); the initial state of an
@@ -30,7 +31,7 @@ returns an :class:`~identification.fit.FitResult`, like ``fit``:
 * ``converged`` is IPOPT's ``return_status`` in ``('Solve_Succeeded', 'Solved_To_Acceptable_Level')``,
   ``reason`` is that status text, ``iterations`` IPOPT's iteration count, ``history`` IPOPT's
   per-iteration objective (``cost``) and primal/dual infeasibilities; ``status`` follows
-  :data:`identification.optimizers.REASONS` (1 converged, 5 iteration or time limit, 7 other failure).
+  :class:`identification.status.RESULTS` (1 converged, 5 iteration or time limit, 7 other failure).
 
 ``ipopt_options`` are IPOPT options (``{"tol": 1e-12, "print_level": 5, "linear_solver": "mumps"}``;
 prefixed with ``ipopt.`` for CasADi); ``nlpsol_options`` are CasADi ``nlpsol`` options.
@@ -95,9 +96,10 @@ from jaxlag.casadi import CasadiModel, build_jit
 from jaxlag.integrators import stage_times
 from jaxlag.signals import as_input_fn
 
-from .experiment import Experiment
-from .fit import FitResult, package, prepare
-from .residuals import initial_state_guesses
+from .methods import Ipopt, MultipleShooting, SingleShooting, as_shooting
+from .problem import as_experiments, initial_state_guesses, known_noise, prepare
+from .result import FitResult, SolveOutput, package
+from .transforms import Bounded, Log
 from .uncertainty import analyse
 
 __all__ = ["fit_ipopt", "CONVERGED_STATUSES", "build_interval_map", "clear_cache", "cache_info", "JIT_OPTIONS"]
@@ -107,15 +109,6 @@ JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"
                "jit_temp_suffix": True}
 """``nlpsol`` options of ``fit_ipopt(..., jit=True)``: the NLP functions compiled to C by the system compiler."""
 _LIMIT_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
-
-
-def _as_experiments(data) -> list[Experiment]:
-    if isinstance(data, Experiment):
-        return [data]
-    if isinstance(data, Sequence) and data and all(isinstance(e, Experiment) for e in data):
-        return list(data)
-    raise TypeError("data must be an identification.Experiment or a non-empty list of them; "
-                    f"got {type(data).__name__}")
 
 
 def build_interval_map(model: CasadiModel, substeps: int) -> ca.Function:
@@ -179,20 +172,15 @@ def _transform_sx(spec, theta, how: str):
     """Physical free-parameter values from a symbolic vector: ``how="ipopt"`` (IPOPT variables: log for
     positive, physical for bounded and unconstrained) or ``how="spec"`` (``fit``'s z, logistic for bounded)."""
     out = {}
-    for i, (k, tr, bd) in enumerate(zip(spec.free, spec.transforms, spec.bounds, strict=True)):
+    for i, (k, tr) in enumerate(zip(spec.free, spec.transforms, strict=True)):
         v = theta[i]
-        if tr == "log":
+        if isinstance(tr, Log):
             out[k] = ca.exp(v)
-        elif tr == "bounded" and how == "spec":
-            lo, hi = bd
-            out[k] = lo + (hi - lo) / (1 + ca.exp(-v))
+        elif isinstance(tr, Bounded) and how == "spec":
+            out[k] = tr.lo + (tr.hi - tr.lo) / (1 + ca.exp(-v))
         else:
             out[k] = v
     return out
-
-
-def _param_vector(model: CasadiModel, free: Mapping, fixed: Mapping):
-    return ca.vertcat(*[free[k] if k in free else float(fixed[k]) for k in model.params_names])
 
 
 def _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol):
@@ -364,32 +352,62 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
 
 
 def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
-              positive="auto", bounds=None, solver: str = "rk4", substeps: int = 1, shooting: str = "multiple",
-              segments: int | None = None, estimate_initial_state: bool | None = None,
-              ipopt_options: Mapping[str, Any] | None = None, max_iter: int = 500, tol: float = 1e-10,
+              positive="auto", bounds=None, transforms=None, solver: jaxlag.solvers.Solver | str = "rk4",
+              substeps: int | None = None, shooting: SingleShooting | MultipleShooting | str = "multiple",
+              segments: int | None = None, estimate_initial_state: bool | None = None, method: Ipopt | None = None,
+              ipopt_options: Mapping[str, Any] | None = None, max_iter: int | None = None, tol: float | None = None,
               nlpsol_options: Mapping[str, Any] | None = None, identifiability_rtol: float = 1e-7,
-              model: CasadiModel | None = None, cache: bool = True, jit: bool = False) -> FitResult:
-    """Fit the free parameters of ``system`` to ``data`` with CasADi + IPOPT; see the module docstring."""
+              model: CasadiModel | None = None, cache: bool | None = None, jit: bool | None = None) -> FitResult:
+    """Fit the free parameters of ``system`` to ``data`` with CasADi + IPOPT; see the module docstring.
+
+    Args:
+        system, data, guess, fixed, positive, bounds, transforms, estimate_initial_state, identifiability_rtol:
+            as for :func:`identification.fit`.
+        solver, substeps: :class:`jaxlag.RK4` (or ``"rk4"`` with ``substeps``); the only integrator here.
+        shooting, segments: :class:`~identification.MultipleShooting` ``(segments)`` (default; ``segments=None``:
+            one node per sample interval) or :class:`~identification.SingleShooting`; continuity is an exact
+            constraint, so ``continuity_weight`` and ``polish`` do not apply.
+        method: an :class:`~identification.Ipopt` object with the IPOPT options; or, without it, the flat
+            ``ipopt_options``, ``max_iter``, ``tol``, ``nlpsol_options``, ``cache`` and ``jit``.
+        model: a prebuilt :class:`~jaxlag.casadi.CasadiModel` of ``system``.
+
+    Returns:
+        A :class:`~identification.FitResult` (``reason`` is IPOPT's return status).
+
+    Raises:
+        ValueError: a solver other than RK4, an option that does not apply (or flat options beside
+            ``method=``), a segment count that does not fit, or ``model=`` for another system.
+    """
     t_start = time.perf_counter()
-    if solver != "rk4":
+    flat = {"ipopt_options": ipopt_options, "max_iter": max_iter, "tol": tol, "nlpsol_options": nlpsol_options,
+            "cache": cache, "jit": jit}
+    given = sorted(k for k, v in flat.items() if v is not None)
+    if method is None:
+        method = Ipopt(options=ipopt_options, max_iter=500 if max_iter is None else max_iter,
+                       tol=1e-10 if tol is None else tol, nlpsol_options=nlpsol_options,
+                       jit=bool(jit), cache=True if cache is None else cache)
+    elif given:
+        raise ValueError(f"{given} given beside method={method!r}; give them to the Ipopt object instead")
+    solver = jaxlag.as_solver(solver, substeps=substeps)
+    if not isinstance(solver, jaxlag.RK4):
         raise ValueError(f"fit_ipopt integrates with the JAX path's fixed-step RK4 only; got solver={solver!r} "
-                         "(use identification.fit for 'dopri5' or 'midpoint')")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    substeps = int(substeps)
-    if shooting not in ("single", "multiple"):
-        raise ValueError(f"shooting must be 'single' or 'multiple', got {shooting!r}")
-    exps = _as_experiments(data)
+                         "(use identification.fit for Dopri5 or ImplicitMidpoint)")
+    substeps = solver.substeps
+    shooting = as_shooting(shooting, default="multiple", segments=segments)
+    if isinstance(shooting, MultipleShooting) and (shooting.continuity_weight != MultipleShooting().continuity_weight
+                                                   or not shooting.polish):
+        raise ValueError("continuity_weight and polish do not apply to IPOPT, whose continuity is an exact "
+                         "constraint; use MultipleShooting(segments=...) only")
+    exps = as_experiments(data)
     problem, guess_v, fixed_v, _, z0 = prepare(
-        system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, shooting="single",
-        segments=None, solver="rk4", substeps=substeps, estimate_initial_state=estimate_initial_state,
-        continuity_weight=10.0)
+        system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, transforms=transforms,
+        solver=solver, estimate_initial_state=estimate_initial_state)
     spec = problem.spec
     z0 = np.asarray(z0)
     n, ns = system.n, 2 * system.n
     model_cached = True
     if model is None:
-        if cache:
+        if method.cache:
             model, model_cached = _model_for(system)
         else:
             model, model_cached = CasadiModel(system), False
@@ -400,23 +418,24 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     n_segs = []
     for i, e in enumerate(exps):
         K = e.n_samples - 1
-        if shooting == "single":
+        if isinstance(shooting, SingleShooting):
             S = 1
-        elif segments is None:
+        elif shooting.segments is None:
             S = K
         else:
-            S = int(segments)
+            S = shooting.segments
             if not 1 <= S <= K:
-                raise ValueError(f"segments={segments} does not fit experiment {i} with {e.n_samples} samples; "
+                raise ValueError(f"segments={S} does not fit experiment {i} with {e.n_samples} samples; "
                                  f"use 1..{K} (None: one shooting node per sample interval)")
         n_segs.append(S)
-    opts = _ipopt_options(ipopt_options, dict(JIT_OPTIONS if jit else {}, **(nlpsol_options or {})), max_iter, tol)
+    opts = _ipopt_options(method.ipopt_options, dict(JIT_OPTIONS if method.jit else {}, **method.nlpsol_options),
+                          method.max_iter, method.tol)
     key = (model, problem, tuple(n_segs), repr(sorted(opts.items())))
-    built = _BUILT.get(key) if cache else None
+    built = _BUILT.get(key) if method.cache else None
     solver_cached = built is not None
     if built is None:
         built = _build(model, problem, n_segs, opts)
-        if cache:
+        if method.cache:
             _lru_put(_BUILT, key, built)
     else:
         _BUILT.move_to_end(key)
@@ -425,16 +444,16 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     # ------------------------------------------------------------------ this call's data, start and bounds
     nf = spec.n_free
     theta0, lb_theta, ub_theta = [], [], []
-    for k, tr, bd in zip(spec.free, spec.transforms, spec.bounds, strict=True):
+    for k, tr in zip(spec.free, spec.transforms, strict=True):
         v = guess_v[k]
-        if tr == "log":
+        if isinstance(tr, Log):
             theta0.append(np.log(v))
             lb_theta.append(-np.inf)
             ub_theta.append(np.inf)
         else:
             theta0.append(v)
-            lb_theta.append(bd[0] if tr == "bounded" else -np.inf)
-            ub_theta.append(bd[1] if tr == "bounded" else np.inf)
+            lb_theta.append(tr.lo if isinstance(tr, Bounded) else -np.inf)
+            ub_theta.append(tr.hi if isinstance(tr, Bounded) else np.inf)
     arrays = [e.arrays(system) for e in exps]
     layout, (f0, f1), fixed_names, n_p = _data_layout(problem, model, system.n_inputs, substeps)
     p = np.zeros(n_p)
@@ -480,9 +499,9 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     # ------------------------------------------------------------------ fit's z at the solution
     th = w_opt[:nf]
     z_par = []
-    for i, (tr, bd) in enumerate(zip(spec.transforms, spec.bounds, strict=True)):
-        if tr == "bounded":
-            lo_b, hi_b = bd
+    for i, tr in enumerate(spec.transforms):
+        if isinstance(tr, Bounded):
+            lo_b, hi_b = tr.lo, tr.hi
             s = np.clip((th[i] - lo_b) / (hi_b - lo_b), 1e-15, 1 - 1e-15)
             z_par.append(np.log(s / (1 - s)))
         else:
@@ -501,8 +520,8 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     J = np.asarray(ca.densify(outs[1]))
     cost = 0.5 * float(r @ r)
     n_data = problem.n_data
-    known_noise = all(e.noise is not None and set(e.noise) == set(e.observations) for e in exps)
-    an = _analyse_jit(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(cost), n_data, known_noise,
+    noise_known = known_noise(exps)
+    an = _analyse_jit(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(cost), n_data, noise_known,
                       float(identifiability_rtol))
     sims, x0s = [], []
     for lay, Xall in zip(problem.experiments, outs[2:], strict=True):
@@ -516,15 +535,15 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         if key_ in hist:
             history[name] = np.asarray(hist[key_], dtype=float)
     t_end = time.perf_counter()
-    raw = {"z": z, "cost": cost, "iterations": it, "reason": code, "converged": converged,
-           "history": history, "analysis": {k: np.asarray(v) for k, v in an._asdict().items()},
-           "sims": tuple(sims), "x0s": tuple(x0s)}
+    out = SolveOutput(z=z, cost=cost, iterations=it, reason=code, converged=converged, history=history,
+                      sims=tuple(sims), x0s=tuple(x0s))
     ipopt_opts = {k[6:]: v for k, v in opts.items() if k.startswith("ipopt.")}
-    settings = {"method": "ipopt", "solver": "rk4", "substeps": substeps, "shooting": shooting,
-                "segments": n_segs, "max_iter": int(max_iter), "options": ipopt_opts,
+    settings = {"method": "ipopt", "solver": "rk4", "solver_options": solver.options, "substeps": substeps,
+                "shooting": shooting.name, "segments": n_segs, "polish": None, "max_iter": method.max_iter,
+                "options": ipopt_opts,
                 "estimate_initial_state": [not e.x0_known for e in problem.experiments],
-                "transforms": dict(zip(spec.free, spec.transforms, strict=True)),
-                "identifiability_rtol": float(identifiability_rtol), "known_noise": known_noise,
+                "transforms": spec.transform_names,
+                "identifiability_rtol": float(identifiability_rtol), "known_noise": noise_known,
                 "ipopt_return_status": status_text, "n_variables": built.n_w, "n_constraints": built.n_g,
                 "ipopt_evaluations": {k[7:]: {"calls": int(stats.get("n_call_" + k[7:], 0)), "wall_s": float(v)}
                                       for k, v in stats.items() if k.startswith("t_wall_nlp")}}
@@ -533,5 +552,5 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
                "analysis_s": t_end - t_solved, "translate_s": model.timings["total_s"],
                "nlp_build_s": built.build_s, "model_cached": model_cached, "solver_cached": solver_cached,
                "ipopt_wall_s": float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp")))}
-    res = package(problem, raw, fixed_v, exps, settings, timings)
+    res = package(problem, out, an, fixed_v, exps, settings, timings)
     return dataclasses.replace(res, reason=status_text, status=code)

@@ -33,8 +33,9 @@ Algorithms
 * ``adam`` — Kingma & Ba with bias correction and an exponentially decaying learning rate, so it
   converges to a point rather than hovering at the learning-rate scale.
 
-Reasons (``REASONS``): 0 running, 1 gradient small (gtol), 2 cost decrease small (ftol), 3 step small
-(xtol), 4 zero residual, 5 max iterations, 6 non-finite start, 7 cannot make progress.
+Stop codes: :class:`identification.status.RESULTS` (0 running, 1 gradient small (gtol), 2 cost decrease
+small (ftol), 3 step small (xtol), 4 zero residual, 5 max iterations, 6 non-finite start, 7 cannot make
+progress), each with its remedy text.
 
 Example
 -------
@@ -57,21 +58,11 @@ import jax.scipy.linalg as jsl
 
 from jaxlag.linalg import cholesky_solve, spd_solve
 
-__all__ = ["Optimizer", "StepInfo", "LMState", "GDState", "AdamState", "levenberg_marquardt",
-           "gradient_descent", "adam", "minimize", "MinimizeResult", "REASONS", "residual_and_jacobian"]
+from .status import REASONS, RESULTS
 
-REASONS = {
-    0: "running",
-    1: "converged: gradient below gtol",
-    2: "converged: relative cost decrease below ftol",
-    3: "converged: relative step below xtol",
-    4: "converged: residual reduced to roundoff (zero-residual problem)",
-    5: "not converged: max_iter reached; raise max_iter or improve the guess",
-    6: "not converged: the residual is not finite at the initial guess; check the guess and the data",
-    7: "not converged: no step reduces the cost (damping exhausted); the problem may be non-identifiable "
-       "or the simulation unstable near the guess",
-}
-CONVERGED = (1, 2, 3, 4)
+__all__ = ["Optimizer", "StepInfo", "LMState", "GDState", "AdamState", "levenberg_marquardt",
+           "gradient_descent", "adam", "minimize", "MinimizeResult", "REASONS", "RESULTS", "residual_and_jacobian"]
+
 
 
 class Optimizer(NamedTuple):

@@ -3,13 +3,12 @@
 Contract
 --------
 :class:`ParameterSpec` is a static (hashable) description: the ordered free names, the fixed names,
-and each free parameter's transform. ``pack(values) -> z`` maps physical values to the unconstrained
-vector ``z`` the optimizers see; ``unpack(z, fixed_values) -> params dict`` maps back. Transforms:
+and each free parameter's transform. ``to_z(values) -> z`` maps physical values to the unconstrained
+vector ``z`` the optimizers see; ``params(z, fixed_values) -> params dict`` maps back. Transforms:
 
-* ``"log"`` for positive parameters: ``p = exp(z)``; then ``∂p/∂z = p``, so the Jacobian in ``z`` is
-  the *relative* sensitivity, which is exactly the scaling identifiability needs;
-* ``"bounded"`` on ``(lo, hi)``: ``p = lo + (hi - lo)·sigmoid(z)``;
-* ``"none"``: ``p = z``.
+:class:`~identification.transforms.Log` for positive parameters (``p = exp(z)``; ``∂p/∂z = p``, so the
+Jacobian in ``z`` is the *relative* sensitivity, which is exactly the scaling identifiability needs),
+:class:`~identification.transforms.Bounded` on ``(lo, hi)`` and :class:`~identification.transforms.Identity`.
 
 Confidence intervals are formed on ``z`` and mapped back, so a positive parameter's interval stays
 positive; standard errors are given in physical units by the delta method.
@@ -26,64 +25,41 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from .transforms import Identity, Log, Transform, as_transform
+
 __all__ = ["ParameterSpec", "make_spec"]
 
 
 @dataclass(frozen=True)
 class ParameterSpec:
+    """The static split of a system's parameters: ordered ``free`` names, ``fixed`` names, and one
+    :class:`~identification.transforms.Transform` per free parameter."""
+
     free: tuple[str, ...]
     fixed: tuple[str, ...]
-    transforms: tuple[str, ...]
-    bounds: tuple[tuple[float, float] | None, ...]
+    transforms: tuple[Transform, ...]
 
     @property
     def n_free(self) -> int:
         return len(self.free)
 
+    @property
+    def transform_names(self) -> dict[str, str]:
+        """``{name: transform name}`` (``"log"``, ``"bounded"``, ``"none"``), as results record them."""
+        return {k: t.name for k, t in zip(self.free, self.transforms, strict=True)}
+
     def to_z(self, values: Mapping[str, float]) -> np.ndarray:
-        z = []
-        for name, tr, bd in zip(self.free, self.transforms, self.bounds, strict=True):
-            v = float(values[name])
-            if tr == "log":
-                z.append(np.log(v))
-            elif tr == "bounded":
-                lo, hi = bd
-                s = (v - lo) / (hi - lo)
-                z.append(np.log(s / (1 - s)))
-            else:
-                z.append(v)
-        return np.asarray(z, dtype=float)
+        return np.asarray([t.to_z(float(values[k])) for k, t in zip(self.free, self.transforms, strict=True)],
+                          dtype=float)
 
     def from_z(self, z):
         """Physical values of the free parameters (a JAX function of ``z``; NumPy for a NumPy ``z``)."""
-        xp = np if isinstance(z, np.ndarray) else jnp
-        out = {}
-        for i, (name, tr, bd) in enumerate(zip(self.free, self.transforms, self.bounds, strict=True)):
-            zi = z[..., i]
-            if tr == "log":
-                out[name] = xp.exp(zi)
-            elif tr == "bounded":
-                lo, hi = bd
-                out[name] = lo + (hi - lo) / (1 + xp.exp(-zi))
-            else:
-                out[name] = zi
-        return out
+        return {k: t.from_z(z[..., i]) for i, (k, t) in enumerate(zip(self.free, self.transforms, strict=True))}
 
     def dp_dz(self, z):
         """Diagonal of ``∂p/∂z`` (NumPy for a NumPy ``z``)."""
         xp = np if isinstance(z, np.ndarray) else jnp
-        cols = []
-        for i, (tr, bd) in enumerate(zip(self.transforms, self.bounds, strict=True)):
-            zi = z[..., i]
-            if tr == "log":
-                cols.append(xp.exp(zi))
-            elif tr == "bounded":
-                lo, hi = bd
-                s = 1 / (1 + xp.exp(-zi))
-                cols.append((hi - lo) * s * (1 - s))
-            else:
-                cols.append(xp.ones_like(zi))
-        return xp.stack(cols, axis=-1)
+        return xp.stack([t.dp_dz(z[..., i]) for i, t in enumerate(self.transforms)], axis=-1)
 
     def params(self, z, fixed_values):
         """Full params dict: free from ``z`` plus the fixed values (arrays or floats)."""
@@ -92,19 +68,42 @@ class ParameterSpec:
 
 def make_spec(system, guess: Mapping[str, float], fixed: Mapping[str, float] | None,
               positive: Sequence[str] | str | None = "auto",
-              bounds: Mapping[str, tuple[float, float]] | None = None) -> tuple[ParameterSpec, dict, dict]:
-    """Validate names and build the spec. Returns ``(spec, guess_values, fixed_values)``."""
+              bounds: Mapping[str, tuple[float, float]] | None = None,
+              transforms: Mapping[str, Transform | str | tuple[float, float]] | None = None,
+              ) -> tuple[ParameterSpec, dict, dict]:
+    """Validate names and build the spec.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        guess: starting values of the free parameters.
+        fixed: values held fixed.
+        positive: names fitted on a log scale (``"auto"``: the model's ``metadata["positive"]``, else every
+            parameter; ``None``: none).
+        bounds: ``{name: (lo, hi)}``, fitted with :class:`~identification.transforms.Bounded`.
+        transforms: ``{name: Transform}``, taking precedence over ``positive`` for those names.
+
+    Returns:
+        ``(spec, guess_values, fixed_values)``.
+
+    Raises:
+        ValueError: an unknown name (listing the valid ones), a parameter both free and fixed or neither, a
+            name in both ``bounds`` and ``transforms``, or a guess outside its transform's domain.
+    """
     valid = list(system.parameter_names)
     fixed = dict(fixed or {})
     guess = dict(guess or {})
     bounds = dict(bounds or {})
-    for label, names in (("guess", guess), ("fixed", fixed), ("bounds", bounds)):
+    transforms = dict(transforms or {})
+    for label, names in (("guess", guess), ("fixed", fixed), ("bounds", bounds), ("transforms", transforms)):
         unknown = [k for k in names if k not in valid]
         if unknown:
             raise ValueError(f"unknown parameter name(s) {unknown} in {label}=; {system.name} has parameters {valid}")
     both = sorted(set(guess) & set(fixed))
     if both:
         raise ValueError(f"parameter(s) {both} are both in guess= (free) and fixed=; choose one for each")
+    both = sorted(set(bounds) & set(transforms))
+    if both:
+        raise ValueError(f"parameter(s) {both} are in both bounds= and transforms=; give each one transform")
     missing = [k for k in valid if k not in guess and k not in fixed]
     if missing:
         raise ValueError(f"parameter(s) {missing} are neither free (guess=) nor fixed (fixed=); every one of "
@@ -116,28 +115,23 @@ def make_spec(system, guess: Mapping[str, float], fixed: Mapping[str, float] | N
         positive = system.metadata.get("positive", valid)
     elif positive is None:
         positive = ()
-    transforms, bds = [], []
+    chosen = []
     for k in free:
         v = float(guess[k])
         if not np.isfinite(v):
             raise ValueError(f"guess for {k!r} is {v}; give a finite starting value")
-        if k in bounds:
-            lo, hi = map(float, bounds[k])
-            if not lo < v < hi:
-                raise ValueError(f"guess {k}={v} lies outside its bounds ({lo}, {hi}); start strictly inside")
-            transforms.append("bounded")
-            bds.append((lo, hi))
+        if k in transforms:
+            t = as_transform(transforms[k], k)
+        elif k in bounds:
+            t = as_transform(tuple(bounds[k]), k)
         elif k in positive:
-            if v <= 0:
-                raise ValueError(f"guess {k}={v} is not positive, but {k} is a positive parameter (estimated on a "
-                                 f"log scale); give a positive guess, or pass positive=() to fit it unconstrained")
-            transforms.append("log")
-            bds.append(None)
+            t = Log()
         else:
-            transforms.append("none")
-            bds.append(None)
+            t = Identity()
+        t.check(k, v)
+        chosen.append(t)
     for k, v in fixed.items():
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise ValueError(f"fixed value for {k!r} is not finite")
-    spec = ParameterSpec(free=free, fixed=tuple(fixed), transforms=tuple(transforms), bounds=tuple(bds))
+    spec = ParameterSpec(free=free, fixed=tuple(fixed), transforms=tuple(chosen))
     return spec, {k: float(guess[k]) for k in free}, {k: float(v) for k, v in fixed.items()}

@@ -2,11 +2,10 @@
 
 Contract
 --------
-A :class:`Problem` is the static (hashable) part of an estimation problem: the system, the parameter
-spec, per experiment which state components are observed, whether its initial state is known, the
-shooting scheme and the integrator settings. Data are a tuple of dicts of arrays, one per experiment
-(``t``, ``y``, ``u``, ``w`` and, when known, ``x0``), so the same compiled residual serves any data of
-the same shapes, and ``vmap`` over a leading batch axis fits many experiments at once.
+``make_residual(problem, data, fixed) -> fun(z) -> r`` for a :class:`~identification.problem.Problem`
+and its data (a tuple of per-experiment dicts of arrays: ``t``, ``y``, ``u``, ``w`` and, when known,
+``x0``), so the same compiled residual serves any data of the same shapes, and ``vmap`` over a leading
+batch axis fits many experiments at once.
 
 The decision vector is ``z = [free parameters (transformed) | nuisance]``. The nuisance is, per
 experiment, its initial state ``(q0, qd0)`` when unknown (single shooting) or the initial state of
@@ -22,8 +21,6 @@ every shooting segment (multiple shooting; segment 0's is fixed when the initial
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,83 +28,17 @@ import numpy as np
 import jaxlag
 from jaxlag.simulate import simulate_core, stage_inputs
 
-from .parameters import ParameterSpec
+from .problem import ExperimentLayout, Problem
 
-__all__ = ["Problem", "ExperimentLayout", "make_residual", "state_trajectory", "initial_state_guess",
-           "initial_state_guesses", "segment_layout"]
-
-
-@dataclass(frozen=True)
-class ExperimentLayout:
-    obs_index: tuple[int, ...]
-    x0_known: bool
-    n_samples: int
-    n_segments: int = 1          # 1: single shooting
-    segment_length: int = 0      # intervals per segment (multiple shooting)
-
-
-@dataclass(frozen=True)
-class Problem:
-    system: jaxlag.LagrangianSystem
-    spec: ParameterSpec
-    experiments: tuple[ExperimentLayout, ...]
-    solver: str = "rk4"
-    substeps: int = 1
-    input_kind: str = "linear"
-    continuity_weight: float = 10.0
-    fast_math: bool = False
-    sensitivity: str = "variational"     # how the RK4 path is differentiated (see jaxlag.simulate_core)
-    step_jacobians: str = "loop"         # their layout: "fused" in fit_batch's vmapped program
-
-    @property
-    def n_state(self) -> int:
-        return 2 * self.system.n
-
-    def nuisance_sizes(self) -> tuple[int, ...]:
-        sizes = []
-        for e in self.experiments:
-            k = e.n_segments - (1 if e.x0_known else 0)
-            sizes.append(k * self.n_state)
-        return tuple(sizes)
-
-    @property
-    def n_z(self) -> int:
-        return self.spec.n_free + sum(self.nuisance_sizes())
-
-    @property
-    def n_data(self) -> int:
-        """Number of observed data values (samples × observed channels, over the experiments)."""
-        return sum(e.n_samples * len(e.obs_index) for e in self.experiments)
-
-    def residual_size(self) -> int:
-        """Length of the residual vector (static)."""
-        m = 0
-        for e in self.experiments:
-            k = len(e.obs_index)
-            if e.n_segments == 1:
-                m += e.n_samples * k
-            else:
-                m += e.n_segments * (e.segment_length + 1) * k + (e.n_segments - 1) * self.n_state
-        return m
-
-    def single_shooting(self) -> Problem:
-        exps = tuple(ExperimentLayout(e.obs_index, e.x0_known, e.n_samples) for e in self.experiments)
-        return Problem(self.system, self.spec, exps, self.solver, self.substeps, self.input_kind,
-                       self.continuity_weight, self.fast_math, self.sensitivity)
-
-
-def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
-    """``(segment_length, padded_samples)`` for cutting ``n_samples`` into ``n_segments``."""
-    L = -(-(n_samples - 1) // n_segments)
-    return L, n_segments * L + 1
+__all__ = ["make_residual", "state_trajectory"]
 
 
 def _stage_table(problem: Problem, ts, us):
     """The solver's stage inputs for one record (fixed-step solvers; ``None`` otherwise): they depend
     only on the data, so :func:`make_residual` forms them once, outside the optimizer's iterations."""
-    if problem.solver not in ("rk4", "midpoint"):
+    if not problem.solver.fixed_step:
         return None
-    return stage_inputs(problem.system, ts, jaxlag.Signal(ts, us, kind=problem.input_kind), problem.substeps)
+    return stage_inputs(problem.system, ts, jaxlag.Signal(ts, us, kind=problem.input_kind), problem.solver.substeps)
 
 
 def state_trajectory(problem: Problem, params, x0, d, U=None):
@@ -116,7 +47,7 @@ def state_trajectory(problem: Problem, params, x0, d, U=None):
     n = problem.system.n
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
     tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
-                       substeps=problem.substeps, fast_math=problem.fast_math,
+                       fast_math=problem.fast_math,
                        sensitivity=problem.sensitivity, stage_inputs=U,
                        step_jacobians=problem.step_jacobians)
     return jnp.concatenate([tr.q, tr.qd], axis=1)
@@ -153,7 +84,7 @@ def _segments(problem: Problem, e: ExperimentLayout, d, params, starts, U=None):
     def one(x0, ts_, us_, U_):
         sig = jaxlag.Signal(ts_, us_, kind=problem.input_kind)
         tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts_, sig, solver=problem.solver,
-                           substeps=problem.substeps, fast_math=problem.fast_math,
+                           fast_math=problem.fast_math,
                            sensitivity=problem.sensitivity, stage_inputs=U_,
                            step_jacobians=problem.step_jacobians)
         return jnp.concatenate([tr.q, tr.qd], axis=1)
@@ -174,7 +105,7 @@ def make_residual(problem: Problem, data, fixed):
             tables.append(_stage_table(problem, d["t"], d["u"]))
         else:
             ts, us, _ = _segment_data(e, d)
-            tables.append(None if problem.solver not in ("rk4", "midpoint")
+            tables.append(None if not problem.solver.fixed_step
                           else jax.vmap(lambda a, b: _stage_table(problem, a, b))(ts, us))
 
     def fun(z):
@@ -210,39 +141,3 @@ def make_residual(problem: Problem, data, fixed):
         return jnp.concatenate(out)
 
     return fun
-
-
-def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
-    """Guesses of ``(q, qd)`` at the sample indices ``nodes`` from the data, ``(len(nodes), 2n)``: at each, a
-    local quadratic fit of every observed position (value and slope) over ``min(window, N)`` samples
-    (shifted inwards at the ends), observed velocities by the same fit's value, and 0 for unobserved
-    components. The least-squares fits (columns scaled as ``numpy.polyfit`` does) are solved for all
-    nodes at once by a batched QR."""
-    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
-    N = t.shape[0]
-    nodes = np.asarray(nodes, dtype=int)
-    x = np.zeros((nodes.size, 2 * n))
-    if nodes.size == 0:
-        return x
-    w = min(window, N)
-    deg = min(2, w - 1)
-    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
-    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
-    tt = t[rows] - t[nodes][:, None]
-    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
-    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
-    scale[scale == 0] = 1.0
-    Vs = V / scale[:, None, :]
-    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
-    for j, k in enumerate(idx):
-        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
-        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
-        x[:, k] = coef[:, -1]                                          # value at the node
-        if k < n and (k + n) not in idx:
-            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
-    return x
-
-
-def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
-    """:func:`initial_state_guesses` at one sample index ``at``: ``(2n,)``."""
-    return initial_state_guesses(arrays, n, [at], window)[0]

@@ -134,21 +134,19 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     import dataclasses
     import re
 
-    from identification.fit import compile_cached, compiled_fit, prepare
+    from identification._program import compile_cached, compile_count, compiled_fit
+    from identification.problem import prepare
 
-    problem, _, fixed_v, data, z0 = prepare(
-        cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single",
-        segments=None, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0,
-        sensitivity="variational", host=True)
+    problem, _, fixed_v, data, z0 = prepare(cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, host=True)
     problem = dataclasses.replace(problem, step_jacobians="fused")     # as fit_batch builds it
     settings = batch_fit.settings
-    prog = compiled_fit(problem, "lm", tuple(sorted(settings["options"].items())), 100, True, False, True,
-                        settings["chunk"], 1)
+    prog = compiled_fit(problem, idf.LevenbergMarquardt(), False, False, True, settings["chunk"], 1)
     stack = lambda a: jax.numpy.asarray(np.stack([a] * (B // settings["workers"])))
-    compiled, seconds = compile_cached(prog, stack(z0), jax.tree_util.tree_map(stack, data),
-                                       {k: jax.numpy.asarray(v) for k, v in fixed_v.items()})
-    assert seconds < 1.0, "expected the program fit_batch compiled for this batch (cached)"
-    assert batch_fit.settings["options"] == {"linear_solver": "jnp"}
+    count = compile_count()
+    compiled, _ = compile_cached(prog, stack(z0), jax.tree_util.tree_map(stack, data),
+                                 {k: jax.numpy.asarray(v) for k, v in fixed_v.items()})
+    assert compile_count() == count, "expected the program fit_batch compiled for this batch (cached)"
+    assert batch_fit.settings["options"]["linear_solver"] is None     # the engine's choice: jnp in a batch
     assert not re.findall(r'custom_call_target="([^"]+)"', compiled.as_text())
 
 
@@ -165,8 +163,11 @@ def test_bad_element_is_isolated(cart, noisy_batch, batch_fit):
     guess = {k: np.full(B, v) for k, v in GUESS.items()}
     guess["k"][bad] = 1e9
     guess["b"][bad] = 1e-9
+    from identification._program import compile_count
+
+    count = compile_count()
     res = idf.fit_batch(cart, noisy_batch, guess=guess, fixed=FIXED)
-    assert res.timings["compile_s"] < 1.0, "a new guess must not need a new program"
+    assert compile_count() == count, "a new guess must not need a new program"
     assert not res.converged[bad]
     assert int(res.status[bad]) == 6, res.reasons[bad]
     assert "not finite" in res.reasons[bad]

@@ -20,8 +20,9 @@ import pytest
 
 import identification as idf
 import jaxlag
-from identification.fit import _solve, compiled_fit, prepare
+from identification._program import compile_count, compiled_fit, solve
 from identification.optimizers import residual_and_jacobian
+from identification.problem import prepare
 from identification.residuals import make_residual
 
 jax.config.update("jax_enable_x64", True)
@@ -75,13 +76,11 @@ def noisy_fit(cart, noisy):
 
 # ---------------------------------------------------------------------- the broadcast bug
 def _strict_trace(cart, experiments, batched=False, **kw):
-    kw = {"positive": "auto", "bounds": None, "shooting": "single", "segments": None, "solver": "rk4",
-          "substeps": 1, "estimate_initial_state": None, "continuity_weight": 10.0, **kw}
     problem, _, fixed_v, data, z0 = prepare(cart, experiments, guess=GUESS, fixed=FIXED, **kw)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
 
     def run(z0, data, fixed):
-        return _solve(problem, "lm", (), 100, True, False, z0, data, fixed)
+        return solve(problem, idf.LevenbergMarquardt(), True, False, batched, z0, data, fixed)
 
     if batched:
         run = jax.vmap(run, in_axes=(0, 0, None))
@@ -96,7 +95,7 @@ def test_traces_under_strict_rank_promotion(cart, clean, case):
     if case == "single":
         _strict_trace(cart, [clean])
     elif case == "multiple_shooting":
-        _strict_trace(cart, [clean], shooting="multiple", segments=5)
+        _strict_trace(cart, [clean], shooting=idf.MultipleShooting(segments=5))
     else:
         _strict_trace(cart, [clean], batched=True)
 
@@ -272,9 +271,7 @@ def residual_at(cart, clean):
     initial state estimated) compiled once with the data as an argument, its forward-mode Jacobian, and
     the decision vector of the result."""
     def build(data):
-        return prepare(cart, [data], guess=GUESS, fixed=FIXED, positive="auto", bounds=None, shooting="single",
-                       segments=None, solver="rk4", substeps=1, estimate_initial_state=None,
-                       continuity_weight=10.0)
+        return prepare(cart, [data], guess=GUESS, fixed=FIXED)
 
     problem, _, fixed_v, _, _ = build(clean)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
@@ -314,12 +311,12 @@ def test_final_jacobian_matches_finite_differences(residual_at, clean, clean_fit
 
 # ---------------------------------------------------------------------- compiled-program reuse
 def test_second_fit_does_not_recompile(cart, clean_fit):
-    before = compiled_fit.cache_info()
+    before, compiles = compiled_fit.cache_info(), compile_count()
     data = synth(cart, noise=SIGMA, seed=99)                         # new data, same shapes
     res = idf.fit(cart, data, guess={"m1": 1.2, "m2": 0.6, "k": 18.0, "b": 0.4}, fixed=FIXED)
     after = compiled_fit.cache_info()
     assert res.converged
-    assert res.timings["compile_s"] < 0.05, res.timings
+    assert compile_count() == compiles, "new data of the same shapes must not compile a new program"
     assert after.hits > before.hits and after.misses == before.misses
     assert max(rel_err(res.params).values()) < 0.05
 

@@ -342,7 +342,7 @@ def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
     The initial-state guesses (batched QR least squares, also IPOPT's node guesses) equal numpy.polyfit
     at every node."""
     from identification.equation_error import _standard_errors
-    from identification.residuals import initial_state_guess, initial_state_guesses
+    from identification.problem import initial_state_guess, initial_state_guesses
 
     rng = np.random.default_rng(7)
     J = rng.normal(size=(200, 3)) * np.array([1.0, 10.0, 0.1])

@@ -520,14 +520,13 @@ def test_fit_residual_does_not_interpolate_inputs(cart):
     """identification's residual gets the stage inputs from outside (they depend on the data only), so
     the function the optimizer iterates holds no interpolation search (a while loop per evaluation)."""
     import identification as idf
-    from identification.fit import prepare
+    from identification.problem import prepare
     from identification.residuals import make_residual
 
     e = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=50.0, noise=0.0, seed=0)
     for shooting, segments in (("single", None), ("multiple", 3)):
-        problem, _, fixed_v, data, z0 = prepare(
-            cart, [e], guess=None, fixed={"l": 0.8, "g": 9.81}, positive="auto", bounds=None, shooting=shooting,
-            segments=segments, solver="rk4", substeps=1, estimate_initial_state=None, continuity_weight=10.0)
+        problem, _, fixed_v, data, z0 = prepare(cart, [e], guess=None, fixed={"l": 0.8, "g": 9.81},
+                                                shooting=idf.methods.as_shooting(shooting, segments=segments))
         fun = make_residual(problem, data, {k: jnp.asarray(v) for k, v in fixed_v.items()})
         text = str(jax.make_jaxpr(fun)(z0))
         assert "while" not in text and "searchsorted" not in text, shooting

@@ -1,0 +1,285 @@
+"""The static description of an estimation problem, and its preparation from user input.
+
+Contract
+--------
+A :class:`Problem` is the static (hashable) part of an estimation problem: the system, the parameter
+spec, per experiment which state components are observed (:class:`ExperimentLayout`), whether its
+initial state is known, the shooting layout and the integrator settings. Equal problems share one
+compiled program. Data are a tuple of dicts of arrays, one per experiment (``t``, ``y``, ``u``, ``w``
+and, when known, ``x0``), so the same program serves any data of the same shapes.
+
+The decision vector is ``z = [free parameters (transformed) | nuisance]``. The nuisance is, per
+experiment, its initial state ``(q0, qd0)`` when unknown (single shooting) or the initial state of
+every shooting segment (multiple shooting; segment 0's is fixed when the initial state is known).
+
+:func:`prepare` validates the user's input (names, guesses, shooting, solver) and returns a
+:class:`Prepared` ``(problem, guess, fixed, data, z0)``, with the initial states guessed from the data
+(:func:`initial_state_guesses`). Every engine (``fit``, ``fit_batch``, ``fit_ipopt``) starts from it.
+
+Example
+-------
+>>> import identification as idf, jaxlag
+>>> from identification.problem import prepare
+>>> cart = jaxlag.models.cart_pendulum()
+>>> e = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=50.0, noise=1e-3, seed=0)
+>>> prep = prepare(cart, [e], guess={"m1": 1.2}, fixed={"m2": 0.5, "k": 20.0, "b": 0.3, "l": 0.8, "g": 9.81})
+>>> prep.problem.n_z, prep.z0.shape          # m1 and the estimated (x, theta, x_dot, theta_dot) at t = 0
+(5, (5,))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+import jaxlag
+from jaxlag.solvers import RK4, AnySolver, Solver
+
+from .experiment import Experiment
+from .methods import MultipleShooting, SingleShooting
+from .parameters import ParameterSpec, make_spec
+
+__all__ = ["Problem", "ExperimentLayout", "Prepared", "prepare", "as_experiments", "segment_layout",
+           "single_shooting_z", "initial_state_guess", "initial_state_guesses", "known_noise", "SENSITIVITIES"]
+
+SENSITIVITIES = ("variational", "autodiff")
+
+
+@dataclass(frozen=True)
+class ExperimentLayout:
+    """Static layout of one experiment: observed state components (indices into ``(q, qd)``), whether
+    ``x0`` is known, the number of samples, and the shooting segments."""
+
+    obs_index: tuple[int, ...]
+    x0_known: bool
+    n_samples: int
+    n_segments: int = 1          # 1: single shooting
+    segment_length: int = 0      # intervals per segment (multiple shooting)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The static part of an estimation problem (see the module docstring)."""
+
+    system: jaxlag.LagrangianSystem
+    spec: ParameterSpec
+    experiments: tuple[ExperimentLayout, ...]
+    solver: AnySolver = RK4()
+    input_kind: str = "linear"
+    continuity_weight: float = 10.0
+    fast_math: bool = False
+    sensitivity: str = "variational"     # how the RK4 path is differentiated (see jaxlag.simulate_core)
+    step_jacobians: str = "loop"         # their layout: "fused" in fit_batch's vmapped program
+
+    @property
+    def n_state(self) -> int:
+        return 2 * self.system.n
+
+    def nuisance_sizes(self) -> tuple[int, ...]:
+        sizes = []
+        for e in self.experiments:
+            k = e.n_segments - (1 if e.x0_known else 0)
+            sizes.append(k * self.n_state)
+        return tuple(sizes)
+
+    @property
+    def n_z(self) -> int:
+        return self.spec.n_free + sum(self.nuisance_sizes())
+
+    @property
+    def n_data(self) -> int:
+        """Number of observed data values (samples × observed channels, over the experiments)."""
+        return sum(e.n_samples * len(e.obs_index) for e in self.experiments)
+
+    @property
+    def multiple(self) -> bool:
+        """Whether any experiment is cut into shooting segments."""
+        return any(e.n_segments > 1 for e in self.experiments)
+
+    def residual_size(self) -> int:
+        """Length of the residual vector (static)."""
+        m = 0
+        for e in self.experiments:
+            k = len(e.obs_index)
+            if e.n_segments == 1:
+                m += e.n_samples * k
+            else:
+                m += e.n_segments * (e.segment_length + 1) * k + (e.n_segments - 1) * self.n_state
+        return m
+
+    def single_shooting(self) -> Problem:
+        """The same problem with every experiment in one segment (every other setting kept)."""
+        exps = tuple(ExperimentLayout(e.obs_index, e.x0_known, e.n_samples) for e in self.experiments)
+        return dataclasses.replace(self, experiments=exps)
+
+
+def segment_layout(n_samples: int, n_segments: int) -> tuple[int, int]:
+    """``(segment_length, padded_samples)`` for cutting ``n_samples`` into ``n_segments``."""
+    L = -(-(n_samples - 1) // n_segments)
+    return L, n_segments * L + 1
+
+
+def single_shooting_z(problem: Problem, z):
+    """Map a multiple-shooting decision vector to the single-shooting one (segment 0 states)."""
+    p = problem.spec.n_free
+    ns = problem.n_state
+    parts = [z[:p]]
+    off = p
+    for e, size in zip(problem.experiments, problem.nuisance_sizes(), strict=True):
+        if not e.x0_known:
+            parts.append(z[off:off + ns])
+        off += size
+    return jnp.concatenate(parts)
+
+
+def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
+    """Guesses of ``(q, qd)`` at the sample indices ``nodes`` from the data, ``(len(nodes), 2n)``: at each, a
+    local quadratic fit of every observed position (value and slope) over ``min(window, N)`` samples
+    (shifted inwards at the ends), observed velocities by the same fit's value, and 0 for unobserved
+    components. The least-squares fits (columns scaled as ``numpy.polyfit`` does) are solved for all
+    nodes at once by a batched QR."""
+    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
+    N = t.shape[0]
+    nodes = np.asarray(nodes, dtype=int)
+    x = np.zeros((nodes.size, 2 * n))
+    if nodes.size == 0:
+        return x
+    w = min(window, N)
+    deg = min(2, w - 1)
+    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
+    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
+    tt = t[rows] - t[nodes][:, None]
+    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
+    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
+    scale[scale == 0] = 1.0
+    Vs = V / scale[:, None, :]
+    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
+    for j, k in enumerate(idx):
+        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
+        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
+        x[:, k] = coef[:, -1]                                          # value at the node
+        if k < n and (k + n) not in idx:
+            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
+    return x
+
+
+def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
+    """:func:`initial_state_guesses` at one sample index ``at``: ``(2n,)``."""
+    return initial_state_guesses(arrays, n, [at], window)[0]
+
+
+def as_experiments(data) -> list[Experiment]:
+    """``data`` as a non-empty list of experiments (one :class:`~identification.Experiment`, or a list).
+
+    Raises:
+        TypeError: anything else.
+    """
+    if isinstance(data, Experiment):
+        return [data]
+    if isinstance(data, Sequence) and data and all(isinstance(e, Experiment) for e in data):
+        return list(data)
+    raise TypeError("data must be an identification.Experiment or a non-empty list of them; "
+                    f"got {type(data).__name__}")
+
+
+def known_noise(experiments: Sequence[Experiment]) -> bool:
+    """Whether every experiment gives the noise level of every observed channel (then the covariance
+    uses them instead of the residual estimate)."""
+    return all(e.noise is not None and set(e.noise) == set(e.observations) for e in experiments)
+
+
+class Prepared(NamedTuple):
+    """What :func:`prepare` returns."""
+
+    problem: Problem
+    guess: dict[str, float]          # starting values of the free parameters
+    fixed: dict[str, float]          # values of the fixed parameters
+    data: tuple[dict[str, Any], ...]  # per-experiment arrays (jax, or NumPy with host=True)
+    z0: Any                          # starting decision vector
+
+
+def prepare(system, experiments: Sequence[Experiment], *, guess: Mapping[str, float] | None = None,
+            fixed: Mapping[str, float] | None = None, positive="auto", bounds=None, transforms=None,
+            shooting: SingleShooting | MultipleShooting | None = None, solver: Solver | str = "rk4",
+            substeps: int | None = None,
+            estimate_initial_state: bool | None = None, fast_math: bool = False,
+            sensitivity: str = "variational", host: bool = False) -> Prepared:
+    """Validate the input and build the problem, its data arrays and the starting point.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        experiments: a list of :class:`~identification.Experiment` sharing the parameters.
+        guess: starting values of the free parameters (default: the model's defaults of every parameter not
+            in ``fixed``).
+        fixed: values held fixed.
+        positive, bounds, transforms: the parameter transforms (:func:`identification.parameters.make_spec`).
+        shooting: :class:`~identification.methods.SingleShooting` (``None``, the default) or
+            :class:`~identification.methods.MultipleShooting`.
+        solver: the integrator, a :class:`jaxlag.RK4`, :class:`jaxlag.Dopri5` or :class:`jaxlag.ImplicitMidpoint`
+            object, or its alias (``"rk4"``, ``"dopri5"``, ``"midpoint"``) with ``substeps``.
+        substeps: with a string ``solver``, its steps per sample interval (see :func:`jaxlag.as_solver`).
+        estimate_initial_state: ``None``: estimate it where the data do not give it.
+        fast_math: fast float64 sin/cos (:mod:`jaxlag.fastmath`).
+        sensitivity: ``"variational"`` or ``"autodiff"`` (see :func:`jaxlag.simulate_core`).
+        host: return the arrays as NumPy (for callers that stack many of them before one transfer).
+
+    Returns:
+        :class:`Prepared` ``(problem, guess, fixed, data, z0)``.
+
+    Raises:
+        ValueError: an unknown solver, sensitivity or parameter name, mixed input kinds, a missing initial
+            state that may not be estimated, or a segment count that does not fit a record.
+    """
+    solver = jaxlag.as_solver(solver, substeps=substeps)
+    if sensitivity not in SENSITIVITIES:
+        raise ValueError(f"sensitivity must be one of {SENSITIVITIES}, got {sensitivity!r}")
+    shooting = SingleShooting() if shooting is None else shooting
+    if not isinstance(shooting, SingleShooting | MultipleShooting):
+        raise TypeError(f"shooting must be a SingleShooting or MultipleShooting object, got {shooting!r} "
+                        "(identification.methods.as_shooting converts the string aliases)")
+    fixed = dict(fixed or {})
+    if guess is None:
+        guess = {k: v for k, v in system.defaults.items() if k not in fixed}
+    spec, guess_v, fixed_v = make_spec(system, guess, fixed, positive, bounds, transforms)
+    kinds = {e.input_kind for e in experiments}
+    if len(kinds) > 1:
+        raise ValueError("all experiments of one fit must use the same input_kind")
+    multiple = isinstance(shooting, MultipleShooting)
+    layouts, arrays, z_nuis = [], [], []
+    for i, e in enumerate(experiments):
+        a = e.arrays(system)
+        known = "x0" in a
+        est = (not known) if estimate_initial_state is None else bool(estimate_initial_state)
+        if not known and not est:
+            raise ValueError(f"experiment {i} gives no initial state (q0, qd0) and estimate_initial_state=False; "
+                             "give q0= and qd0= or let the fit estimate them")
+        x0_known = known and not est
+        n_seg = 1
+        L = 0
+        if multiple:
+            n_seg = shooting.segments or max(2, (e.n_samples - 1) // 200)
+            if n_seg < 2 or n_seg > (e.n_samples - 1) // 2:
+                raise ValueError(f"segments={shooting.segments} does not fit experiment {i} with {e.n_samples} "
+                                 f"samples; use 2..{(e.n_samples - 1) // 2}")
+            L, _ = segment_layout(e.n_samples, n_seg)
+        layouts.append(ExperimentLayout(tuple(int(k) for k in a["obs_index"]), x0_known, e.n_samples, n_seg, L))
+        d = {"t": a["t"], "y": a["y"], "u": a["u"], "w": a["w"]}
+        if x0_known:
+            d["x0"] = a["x0"]
+        arrays.append(d)
+        first = 1 if x0_known else 0
+        segs = range(first, n_seg)
+        # every segment's start from the data at once (one batched least squares)
+        guesses = initial_state_guesses(a, system.n, [min(s * L, e.n_samples - 1) if n_seg > 1 else 0 for s in segs])
+        z_nuis.extend(a["x0"] if (s == 0 and known) else g for s, g in zip(segs, guesses, strict=True))
+    weight = shooting.continuity_weight if multiple else MultipleShooting().continuity_weight
+    problem = Problem(system, spec, tuple(layouts), solver, kinds.pop(), float(weight), bool(fast_math), sensitivity)
+    z0 = np.concatenate([spec.to_z(guess_v)] + [np.ravel(s) for s in z_nuis])
+    put = (lambda v: np.asarray(v, dtype=float)) if host else jnp.asarray
+    data = tuple({k: put(v) for k, v in d.items()} for d in arrays)
+    return Prepared(problem, guess_v, fixed_v, data, put(z0))

@@ -1,0 +1,68 @@
+"""The one status enum of :mod:`identification`: why an estimator stopped, and what to do about it.
+
+Contract
+--------
+:class:`RESULTS` is an :class:`enum.IntEnum`. Its integer values are the codes that the compiled
+optimizers return (``FitResult.status``, ``BatchFitResult.status`` per element, ``MinimizeResult.reason``),
+so they can live in arrays under ``jit`` and ``vmap``; ``RESULTS(code)`` turns a code back into a
+member. Each member carries
+
+* ``message`` — what happened and, for a failure, the remedy;
+* ``converged`` — whether the stop counts as convergence.
+
+``REASONS`` is the same content as a ``{code: message}`` dict, kept for existing code.
+
+Example
+-------
+>>> from identification.status import RESULTS
+>>> RESULTS(5).name, RESULTS(5).converged
+('max_iter', False)
+>>> RESULTS.gtol.message
+'converged: gradient below gtol'
+"""
+
+from __future__ import annotations
+
+import enum
+
+__all__ = ["RESULTS", "REASONS"]
+
+
+class RESULTS(enum.IntEnum):
+    """Stop codes of the estimators (see the module docstring)."""
+
+    running = 0
+    gtol = 1
+    ftol = 2
+    xtol = 3
+    zero_residual = 4
+    max_iter = 5
+    nonfinite_start = 6
+    no_progress = 7
+
+    @property
+    def message(self) -> str:
+        """What happened; for a failure, the remedy."""
+        return _MESSAGES[self]
+
+    @property
+    def converged(self) -> bool:
+        """Whether this stop counts as convergence."""
+        return self in (RESULTS.gtol, RESULTS.ftol, RESULTS.xtol, RESULTS.zero_residual)
+
+
+_MESSAGES = {
+    RESULTS.running: "running",
+    RESULTS.gtol: "converged: gradient below gtol",
+    RESULTS.ftol: "converged: relative cost decrease below ftol",
+    RESULTS.xtol: "converged: relative step below xtol",
+    RESULTS.zero_residual: "converged: residual reduced to roundoff (zero-residual problem)",
+    RESULTS.max_iter: "not converged: max_iter reached; raise max_iter or improve the guess",
+    RESULTS.nonfinite_start: "not converged: the residual is not finite at the initial guess; check the guess and "
+                             "the data",
+    RESULTS.no_progress: "not converged: no step reduces the cost (damping exhausted); the problem may be "
+                         "non-identifiable or the simulation unstable near the guess",
+}
+
+#: ``{code: message}``, the same content as :class:`RESULTS`.
+REASONS = {int(m): m.message for m in RESULTS}
