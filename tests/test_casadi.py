@@ -146,7 +146,31 @@ def test_casadi_equations_of_motion_agree_with_jax(models, name):
                                           _rel(Q[i], cm.evaluate("generalized_forces", t[i], q[i], qd[i], pi, u[i])))
     assert max(worst.values()) <= RTOL, worst
     assert np.max(np.abs(acc)) > 1e-3 and np.max(np.abs(M)) > 1e-6      # not vacuous (small arms have small M)
-    assert cm.timings["total_s"] < 5.0
+
+
+def _count_translations(monkeypatch):
+    """Calls of jaxlag.casadi.translate (CasadiModel translates each user function through it)."""
+    calls = []
+    orig = jaxlag.casadi.translate
+
+    def counting(fn, *args, **kw):
+        calls.append(kw.get("label"))
+        return orig(fn, *args, **kw)
+
+    monkeypatch.setattr(jaxlag.casadi, "translate", counting)
+    return calls
+
+
+@pytest.mark.parametrize("name", ["cart_pendulum", "user"])
+def test_model_translates_each_user_function_once(name, monkeypatch):
+    """Deterministic in place of a wall-clock bound: a model translates each user function exactly once
+    (energy or T and V, D, each force's point and force, the direct forces); derivatives are CasADi's."""
+    system = ALL_SYSTEMS[name]()
+    calls = _count_translations(monkeypatch)
+    CasadiModel(system)
+    expected = (1 if system.lagrangian is not None else 1 + (system.potential is not None)) \
+        + (system.dissipation is not None) + 2 * len(system.forces) + (system.generalized_forces is not None)
+    assert len(calls) == expected and len(set(calls)) == expected, calls
 
 
 def test_user_system_exercises_time_inputs_and_rhs(models):
@@ -160,6 +184,54 @@ def test_user_system_exercises_time_inputs_and_rhs(models):
     # the function objects take the parameter vector in system.parameter_names order
     out = np.asarray(cm.accelerations(1.3, x[:2], x[2:], cm.param_vector(p), u)).ravel()
     assert _rel(ref[2:], out) <= RTOL
+
+
+# ---------------------------------------------------------------------- the torture model through the scalarizer
+def _close(a, b, tol):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=tol, atol=tol)
+
+
+def test_user_system_through_the_scalarizer():
+    """The same interpreter's other target: the user mechanism (custom_jvp, custom_vjp, nested jit, einsum,
+    gather, scatter, clip, where, norm) scalarized equals plain JAX, its rhs on values and first derivatives
+    (state, parameters, inputs), and each user function on values and first derivatives.
+
+    The rhs differentiates the dissipation's custom_vjp, which JAX differentiates in reverse mode only, so
+    the reference Jacobian of the original rhs is jacrev; the scalarized rhs (a plain scalar program, the
+    custom_vjp's fwd/bwd traced into it) is differentiated by jacfwd, as simulate's sensitivities do."""
+    from jaxlag.scalarize import scalarize
+
+    system = user_system()
+    t, q, qd, p, u = _random_points(system, seed=11, B=3)
+    fast = scalarize(system.rhs)
+
+    def rhs_and_jac(f, jac, t_, x, pp, uu):
+        return f(t_, x, pp, uu), jac(lambda *a: f(t_, *a), argnums=(0, 1, 2))(x, pp, uu)
+
+    for i in range(3):
+        x = jnp.asarray(np.concatenate([q[i], qd[i]]))
+        pi = {k: jnp.asarray(v[i]) for k, v in p.items()}
+        ui = jnp.asarray(u[i])
+        _close(rhs_and_jac(fast, jax.jacfwd, t[i], x, pi, ui), rhs_and_jac(system.rhs, jax.jacrev, t[i], x, pi, ui),
+               1e-12)
+        qi, qdi = jnp.asarray(q[i]), jnp.asarray(qd[i])
+        f0 = system.forces[0]
+        for fn, args, jac in ((_kinetic, (qi, qdi, pi), jax.jacfwd), (_potential, (qi, pi), jax.jacfwd),
+                              (_dissipation, (qi, qdi, pi), jax.jacrev), (f0.point, (qi, pi), jax.jacfwd),
+                              (f0.force, (t[i], qi, qdi, pi, ui), jax.jacfwd),
+                              (system.generalized_forces, (t[i], qi, qdi, pi, ui), jax.jacfwd)):
+            g = scalarize(fn)
+            np.testing.assert_allclose(g(*args), fn(*args), rtol=1e-13, atol=1e-13)
+            argnums = tuple(range(len(args)))
+            _close(jac(g, argnums=argnums)(*args), jac(fn, argnums=argnums)(*args), 1e-12)
+    # custom derivatives kept (not inlined) in the scalar programs of the user functions
+    from jaxlag._jaxpr import primitive_names
+
+    qi, qdi = jnp.asarray(q[0]), jnp.asarray(qd[0])
+    pi = {k: jnp.asarray(v[0]) for k, v in p.items()}
+    assert "custom_jvp_call" in primitive_names(jax.make_jaxpr(scalarize(_potential))(qi, pi))
+    assert "custom_vjp_call" in primitive_names(jax.make_jaxpr(scalarize(_dissipation))(qi, qdi, pi))
 
 
 def test_translate_elementwise_and_structural_primitives():
@@ -322,19 +394,25 @@ def test_ipopt_segments_bounds_known_initial_state_and_two_experiments(cart, car
         fit_ipopt(cart, cart_data, guess={"m": 1.0}, fixed=FIXED)
 
 
-def test_ipopt_solver_is_built_once_and_new_data_enter_as_parameters(cart, cart_data):
+def test_ipopt_solver_is_built_once_and_new_data_enter_as_parameters(cart, cart_data, monkeypatch):
     # same structure, other data: a different truth, and a different value of a fixed parameter
     truth = dict(cart.defaults, m1=1.2, k=25.0, g=9.0)
     other = idf.synthetic_experiment(cart, truth, duration=5.0, rate=50.0, noise=0.0, substeps=1)
     fixed = dict(FIXED, g=9.0)
     clear_cache()
+    built, translated = [], _count_translations(monkeypatch)
+    nlpsol = ca.nlpsol
+    monkeypatch.setattr(ca, "nlpsol", lambda *a, **k: built.append(a[0]) or nlpsol(*a, **k))
     first = fit_ipopt(cart, cart_data, guess=GUESS, fixed=FIXED)
+    per_model = len(translated)
+    assert len(built) == 1 and per_model >= 2                 # one solver, one translation of each user function
     second = fit_ipopt(cart, other, guess=GUESS, fixed=fixed)
     assert not first.timings["solver_cached"] and second.timings["solver_cached"]
-    assert second.timings["build_s"] < 0.2 * first.timings["build_s"]
+    assert len(built) == 1 and len(translated) == per_model   # nothing built or translated again
     assert cache_info() == {"models": 1, "solvers": 1}
     fresh = fit_ipopt(cart, other, guess=GUESS, fixed=fixed, cache=False)
     assert not fresh.timings["solver_cached"] and cache_info()["solvers"] == 1
+    assert len(built) == 2 and len(translated) == 2 * per_model
     assert first.converged and second.converged and fresh.converged
     for k in GUESS:
         assert abs(first.params[k] - cart.defaults[k]) <= 1e-6 * cart.defaults[k], (k, first.params[k])

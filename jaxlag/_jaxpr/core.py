@@ -117,7 +117,11 @@ def _elementwise(target: Target, eqn, ins):
     out_aval = eqn.outvars[0].aval
     shape = out_aval.shape
     if not all(getattr(v.aval, "shape", None) in (shape, ()) for v in eqn.invars):
-        return None
+        # size-1 dimensions broadcast (``lax.mul`` of (n, 1) and (1, n), as in ``jnp.outer``)
+        try:
+            ins = [a if a.ndim == 0 else np.broadcast_to(a, shape) for a in ins]
+        except ValueError:
+            return None
     dtypes = [v.aval.dtype for v in eqn.invars]
     out_dt = out_aval.dtype
     res = np.empty(shape, dtype=object)

@@ -3,7 +3,7 @@
 Both targets (the scalarizer and the CasADi translation) handle every primitive of :data:`SUPPORTED`;
 ``tests/test_jaxpr_conformance.py`` runs each one through both, so a name added here without a test
 case fails that test. Everything else takes the target's fallback (``README.md``, "Fallback").
-Names are those of jax 0.10.2 (``jax.extend.core.primitives``).
+Names are as they appear in the jaxprs of jax 0.10.2.
 """
 
 from __future__ import annotations
