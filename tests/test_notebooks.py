@@ -22,15 +22,24 @@ pytest.importorskip("ipykernel")
 pytest.importorskip("jupytext")
 
 NB_DIR = Path(__file__).resolve().parents[1] / "notebooks"
-EXPECTED = ("01_cart_pendulum_lagrange", "02_identifying_m1_m2_k_b", "03_batch_identification_and_speed",
-            "04_real_rigs")
+EXPECTED = (
+    "01_cart_pendulum_lagrange",
+    "02_identifying_m1_m2_k_b",
+    "03_batch_identification_and_speed",
+    "04_real_rigs",
+)
 TIMEOUT_S = 300  # per notebook
 LINE_LENGTH = 120
 
 
 def images(nb) -> int:
-    return sum(1 for cell in nb.cells if cell.cell_type == "code" for out in cell.get("outputs", [])
-               if any(mime.startswith("image/") for mime in out.get("data", {})))
+    return sum(
+        1
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+        if any(mime.startswith("image/") for mime in out.get("data", {}))
+    )
 
 
 def cells(nb) -> list[tuple[str, str]]:
@@ -54,15 +63,21 @@ def test_every_notebook_has_its_script(build):
 def test_stored_notebook_matches_its_script_and_has_outputs(build, name):
     stored = nbformat.read(NB_DIR / f"{name}.ipynb", as_version=4)
     assert cells(stored) == cells(build.notebook(name)), (
-        f"{name}.ipynb differs from {name}.py; run `python notebooks/build.py {name[:2]}`")
+        f"{name}.ipynb differs from {name}.py; run `python notebooks/build.py {name[:2]}`"
+    )
     assert images(stored) >= 1, f"{name}.ipynb is stored without its plots; run `python notebooks/build.py {name[:2]}`"
 
 
 @pytest.mark.parametrize("name", EXPECTED)
 def test_code_cells_fit_the_line_length(build, name):
     # ruff checks the scripts, but 04 is exempt from E501 for its markdown table rows: hold its code to the limit
-    long = [line for kind, src in cells(build.notebook(name)) if kind == "code" for line in src.splitlines()
-            if len(line) > LINE_LENGTH]
+    long = [
+        line
+        for kind, src in cells(build.notebook(name))
+        if kind == "code"
+        for line in src.splitlines()
+        if len(line) > LINE_LENGTH
+    ]
     assert not long, f"{name}.py has code lines over {LINE_LENGTH} characters: {long}"
 
 
