@@ -46,7 +46,7 @@ import jax.numpy as jnp
 
 from .linalg import spd_solve
 
-__all__ = ["LagrangianSystem", "PointForce", "ParameterError"]
+__all__ = ["LagrangianSystem", "PointForce", "ParameterError", "check_param_names"]
 
 
 class ParameterError(ValueError, KeyError):
@@ -56,6 +56,41 @@ class ParameterError(ValueError, KeyError):
     ``KeyError`` keeps working. Raised by :meth:`LagrangianSystem.check_params`."""
 
     __str__ = Exception.__str__         # the message as written (KeyError would quote it)
+
+
+def check_param_names(params, names: Sequence[str], label: str) -> None:
+    """Raise :class:`ParameterError` unless the keys of ``params`` are exactly ``names``.
+
+    The one check behind :meth:`LagrangianSystem.check_params`, for code that holds its own list of
+    names (a parameter vector's order, say). Only the keys are read; a ``params`` that is not a mapping
+    is not checked.
+
+    Args:
+        params: the parameter values, a mapping of name to value.
+        names: the valid names, all of them needed.
+        label: what the message starts with (e.g. ``"simulate: cart_pendulum"``).
+
+    Raises:
+        ParameterError: names are missing or unknown; the message lists both and the valid names.
+
+    Example:
+        >>> check_param_names({"m": 1.0}, ("m",), "model")
+        >>> try:
+        ...     check_param_names({"mass": 1.0}, ("m",), "model")
+        ... except ValueError as e:
+        ...     print(e)
+        model: params lack ['m'] and have unknown name(s) ['mass']; the system's parameters are ['m']
+    """
+    if not isinstance(params, Mapping):
+        return
+    missing = [k for k in names if k not in params]
+    unknown = [k for k in params if k not in names]
+    if missing or unknown:
+        parts = [f"params lack {missing}"] if missing else []
+        if unknown:
+            parts.append(f"{'have' if missing else 'params have'} unknown name(s) {unknown}")
+        what = " and ".join(parts)
+        raise ParameterError(f"{label}: {what}; the system's parameters are {list(names)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,17 +242,7 @@ class LagrangianSystem:
             ...     print(str(e).split(";")[0])
             simulate: damped_pendulum: params lack ['g'] and have unknown name(s) ['gg']
         """
-        if not isinstance(params, Mapping):
-            return
-        names = self._parameter_names
-        missing = [k for k in names if k not in params]
-        unknown = [k for k in params if k not in names]
-        if missing or unknown:
-            what = " and ".join(([f"params lack {missing}"] if missing else [])
-                                + ([f"{'have' if missing else 'params have'} unknown name(s) {unknown}"]
-                                   if unknown else []))
-            where = f"{caller}: " if caller else ""
-            raise ParameterError(f"{where}{self.name}: {what}; the system's parameters are {list(names)}")
+        check_param_names(params, self._parameter_names, f"{caller}: {self.name}" if caller else self.name)
 
     # ------------------------------------------------------------------ the mechanics
     def L(self, q, qd, params):

@@ -214,6 +214,34 @@ def test_undeclared_parameter_read_raises():
                          parameters={"m": 1.0})
 
 
+def test_check_params_names_missing_and_unknown_names_also_on_traced_values():
+    """One check for every public function that takes params: missing and unknown names, listed with
+    the valid ones; the keys alone are read, so traced values are checked too; other pytrees pass."""
+    from jaxlag.system import ParameterError, check_param_names
+
+    sys_ = LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
+                            potential=lambda q, p: 0.5 * p["k"] * q @ q, coordinates=("a",))   # names by tracing
+    sys_.check_params({"m": 1.0, "k": 2.0})
+    with pytest.raises(ParameterError) as exc:
+        sys_.check_params({"m": 1.0, "kk": 2.0}, "my_function")
+    assert str(exc.value) == ("my_function: LagrangianSystem: params lack ['k'] and have unknown name(s) ['kk']; "
+                              "the system's parameters are ['m', 'k']")
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, KeyError)
+    with pytest.raises(ValueError, match=r"^LagrangianSystem: params have unknown name\(s\) \['c'\]"):
+        sys_.check_params({"m": 1.0, "k": 2.0, "c": 0.0})
+
+    def traced(p):
+        sys_.check_params(p)
+        return p["m"]
+
+    jax.jit(traced)({"m": 1.0, "k": 2.0})
+    with pytest.raises(ValueError, match=r"lack \['k'\]"):
+        jax.jit(traced)({"m": 1.0})
+    sys_.check_params(jnp.array([1.0, 2.0]))                 # not a mapping: not checked (any pytree works)
+    with pytest.raises(ValueError, match=r"^vector: params lack \['b'\]"):
+        check_param_names({"a": 1.0}, ("a", "b"), "vector")
+
+
 def test_parameter_names_found_by_tracing():
     sys_ = LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
                             potential=lambda q, p: 0.5 * p["k"] * q @ q,
