@@ -58,7 +58,7 @@ class ParameterError(ValueError, KeyError):
     __str__ = Exception.__str__         # the message as written (KeyError would quote it)
 
 
-def check_param_names(params, names: Sequence[str], label: str) -> None:
+def check_param_names(params, names: Sequence[str], label: str, caller: str | None = None) -> None:
     """Raise :class:`ParameterError` unless the keys of ``params`` are exactly ``names``.
 
     The one check behind :meth:`LagrangianSystem.check_params`, for code that holds its own list of
@@ -68,7 +68,8 @@ def check_param_names(params, names: Sequence[str], label: str) -> None:
     Args:
         params: the parameter values, a mapping of name to value.
         names: the valid names, all of them needed.
-        label: what the message starts with (e.g. ``"simulate: cart_pendulum"``).
+        label: what the names belong to, for the message (e.g. the system's name ``"cart_pendulum"``).
+        caller: the public function's name, put before ``label`` in the message (default: none).
 
     Raises:
         ParameterError: names are missing or unknown; the message lists both and the valid names.
@@ -90,7 +91,8 @@ def check_param_names(params, names: Sequence[str], label: str) -> None:
         if unknown:
             parts.append(f"{'have' if missing else 'params have'} unknown name(s) {unknown}")
         what = " and ".join(parts)
-        raise ParameterError(f"{label}: {what}; the system's parameters are {list(names)}")
+        where = f"{caller}: {label}" if caller else label
+        raise ParameterError(f"{where}: {what}; the system's parameters are {list(names)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +175,7 @@ class LagrangianSystem:
     units: Mapping[str, str] = field(default_factory=dict)
     metadata: Mapping[str, object] = field(default_factory=dict)
     _parameter_names: tuple[str, ...] = field(init=False, repr=False)
+    _parameter_set: frozenset[str] = field(init=False, repr=False)
 
     def __post_init__(self):
         if self.lagrangian is None and self.kinetic is None:
@@ -191,6 +194,7 @@ class LagrangianSystem:
         object.__setattr__(self, "units", dict(self.units))
         object.__setattr__(self, "metadata", dict(self.metadata))
         object.__setattr__(self, "_parameter_names", self._check_definitions())
+        object.__setattr__(self, "_parameter_set", frozenset(self._parameter_names))
 
     # ------------------------------------------------------------------ sizes and names
     @property
@@ -242,7 +246,9 @@ class LagrangianSystem:
             ...     print(str(e).split(";")[0])
             simulate: damped_pendulum: params lack ['g'] and have unknown name(s) ['gg']
         """
-        check_param_names(params, self._parameter_names, f"{caller}: {self.name}" if caller else self.name)
+        if type(params) is dict and params.keys() == self._parameter_set:
+            return                      # the common case, at C speed: every name there and no other
+        check_param_names(params, self._parameter_names, self.name, caller)
 
     # ------------------------------------------------------------------ the mechanics
     def L(self, q, qd, params):
