@@ -206,25 +206,30 @@ def test_user_system_through_the_scalarizer():
     t, q, qd, p, u = _random_points(system, seed=11, B=3)
     fast = scalarize(system.rhs)
 
+    @partial(jax.jit, static_argnums=(0, 1))
     def rhs_and_jac(f, jac, t_, x, pp, uu):
         return f(t_, x, pp, uu), jac(lambda *a: f(t_, *a), argnums=(0, 1, 2))(x, pp, uu)
 
+    @partial(jax.jit, static_argnums=(0, 1))
+    def value_and_jac(f, jac, *args):
+        return f(*args), jac(f, argnums=tuple(range(len(args))))(*args)
+
+    f0 = system.forces[0]
+    user_fns = ((_kinetic, "q qd p", jax.jacfwd), (_potential, "q p", jax.jacfwd), (_dissipation, "q qd p", jax.jacrev),
+                (f0.point, "q p", jax.jacfwd), (f0.force, "t q qd p u", jax.jacfwd),
+                (system.generalized_forces, "t q qd p u", jax.jacfwd))
+    scalarized = [scalarize(fn) for fn, _, _ in user_fns]
     for i in range(3):
         x = jnp.asarray(np.concatenate([q[i], qd[i]]))
-        pi = {k: jnp.asarray(v[i]) for k, v in p.items()}
-        ui = jnp.asarray(u[i])
-        _close(rhs_and_jac(fast, jax.jacfwd, t[i], x, pi, ui), rhs_and_jac(system.rhs, jax.jacrev, t[i], x, pi, ui),
-               1e-12)
-        qi, qdi = jnp.asarray(q[i]), jnp.asarray(qd[i])
-        f0 = system.forces[0]
-        for fn, args, jac in ((_kinetic, (qi, qdi, pi), jax.jacfwd), (_potential, (qi, pi), jax.jacfwd),
-                              (_dissipation, (qi, qdi, pi), jax.jacrev), (f0.point, (qi, pi), jax.jacfwd),
-                              (f0.force, (t[i], qi, qdi, pi, ui), jax.jacfwd),
-                              (system.generalized_forces, (t[i], qi, qdi, pi, ui), jax.jacfwd)):
-            g = scalarize(fn)
-            np.testing.assert_allclose(g(*args), fn(*args), rtol=1e-13, atol=1e-13)
-            argnums = tuple(range(len(args)))
-            _close(jac(g, argnums=argnums)(*args), jac(fn, argnums=argnums)(*args), 1e-12)
+        vals = {"t": jnp.asarray(t[i]), "q": jnp.asarray(q[i]), "qd": jnp.asarray(qd[i]), "u": jnp.asarray(u[i]),
+                "p": {k: jnp.asarray(v[i]) for k, v in p.items()}}
+        _close(rhs_and_jac(fast, jax.jacfwd, vals["t"], x, vals["p"], vals["u"]),
+               rhs_and_jac(system.rhs, jax.jacrev, vals["t"], x, vals["p"], vals["u"]), 1e-12)
+        for (fn, sig, jac), g in zip(user_fns, scalarized, strict=True):
+            args = [vals[a] for a in sig.split()]
+            (gv, gj), (fv, fj) = value_and_jac(g, jac, *args), value_and_jac(fn, jac, *args)
+            np.testing.assert_allclose(gv, fv, rtol=1e-13, atol=1e-13)
+            _close(gj, fj, 1e-12)
     # custom derivatives kept (not inlined) in the scalar programs of the user functions
     from jaxlag._jaxpr import primitive_names
 
