@@ -146,10 +146,28 @@ def _aval(x):
 def translate(fun: Callable, *args, label: str | None = None):
     """Evaluate the JAX function ``fun`` on symbolic arguments, returning object arrays of CasADi SX.
 
-    ``args`` are pytrees whose leaves are object arrays of ``casadi.SX`` scalars (see
-    :func:`sx_elements`, :func:`sx_scalar`) or numbers/arrays (constants). Every leaf is traced as
-    float64 of its shape. The result has ``fun``'s pytree structure with object-array leaves.
-    ``label`` names the function in error messages (default: its ``__name__``).
+    Args:
+        fun: a JAX-traceable function.
+        *args: pytrees whose leaves are object arrays of ``casadi.SX`` scalars (see :func:`sx_elements`,
+            :func:`sx_scalar`) or numbers/arrays (constants). Every leaf is traced as float64 of its shape.
+        label: names the function in error messages (default: its ``__name__``).
+
+    Returns:
+        ``fun``'s output pytree with object-array leaves (SX scalars, or numbers where constant); turn one
+        into a CasADi expression with :func:`to_sx`.
+
+    Raises:
+        UnsupportedPrimitiveError: ``fun`` uses a primitive outside :data:`SUPPORTED` on symbolic values
+            (the message names it, ``label`` and the source line).
+        TypeError: a leaf is a bare CasADi matrix (wrap it with :func:`sx_elements`).
+
+    Example:
+        >>> import casadi as ca, jax.numpy as jnp
+        >>> from jaxlag.casadi import sx_elements, to_sx, translate
+        >>> x = ca.SX.sym("x", 2)
+        >>> out = to_sx(translate(lambda v: jnp.sin(v) * v[::-1], sx_elements(x)))
+        >>> float(ca.Function("f", [x], [ca.jacobian(out, x)])([0.0, 2.0])[0, 0])
+        2.0
     """
     label = label or getattr(fun, "__name__", "function")
     flat, tree = jax.tree_util.tree_flatten(args)
