@@ -105,7 +105,7 @@ from .linalg import spd_solve  # noqa: E402
 from .signals import Signal, multisine  # noqa: E402
 from .simulate import Trajectory, simulate, simulate_core  # noqa: E402
 from .solvers import RESULTS, RK4, SOLVERS, Dopri5, ImplicitMidpoint, Solver, as_solver  # noqa: E402
-from .system import LagrangianSystem, PointForce  # noqa: E402
+from .system import LagrangianSystem, ParameterError, PointForce  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -163,7 +163,8 @@ def use_cpu_devices(n: int | None = None) -> int:
     return want
 
 
-__all__ = ["LagrangianSystem", "PointForce", "Signal", "multisine", "simulate", "simulate_core", "Trajectory",
+__all__ = ["LagrangianSystem", "ParameterError", "PointForce", "Signal", "multisine", "simulate", "simulate_core",
+           "Trajectory",
            "RESULTS", "SOLVERS", "Solver", "RK4", "Dopri5", "ImplicitMidpoint", "as_solver",
            "energy_balance", "EnergyBalance", "models", "spd_solve", "usable_cores",
            "enable_compilation_cache",

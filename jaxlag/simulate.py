@@ -295,6 +295,7 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Sol
                        iterations=iterations)
     if sensitivity not in ("variational", "autodiff"):
         raise ValueError(f"sensitivity must be 'variational' or 'autodiff', got {sensitivity!r}")
+    system.check_params(params, "simulate_core")      # names only: works on traced values
     n = system.n
     u_fn = as_input_fn(inputs, system.n_inputs)
     rhs = scalar_rhs(system, fast_math) if scalar else system.rhs

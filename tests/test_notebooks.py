@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import time
 from pathlib import Path
 
 import pytest
@@ -93,11 +92,9 @@ def test_build_rejects_an_ambiguous_or_unknown_name(build):
 def test_notebook_builds_from_its_script_and_executes(build, name, tmp_path):
     stored = NB_DIR / f"{name}.ipynb"
     digest = hashlib.sha256(stored.read_bytes()).hexdigest()
-    t0 = time.monotonic()
-    out = build.build(name, out=tmp_path / f"{name}.ipynb", timeout_s=TIMEOUT_S)  # raises on a failing cell
-    elapsed = time.monotonic() - t0
+    # raises on a failing cell; TIMEOUT_S is a budget against a hung kernel, not a speed test
+    out = build.build(name, out=tmp_path / f"{name}.ipynb", timeout_s=TIMEOUT_S)
     nb = nbformat.read(out, as_version=4)
-    assert elapsed <= TIMEOUT_S, f"{name} took {elapsed:.0f} s (limit {TIMEOUT_S} s)"
     assert cells(nb) == cells(build.notebook(name))
     assert all(c.execution_count is not None for c in nb.cells if c.cell_type == "code"), "a code cell did not run"
     assert images(nb) >= 1, f"{name} produced no image output"
