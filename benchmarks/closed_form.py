@@ -153,16 +153,19 @@ def build_numba(numba):
         x4, th4, xd4, thd4 = x + h * xd3, th + h * thd3, xd + h * a3, thd + h * b3
         a4, b4 = acc(x4, th4, xd4, thd4, u1, m1, m2, k, b, l, g)
         h6 = h / 6.0
-        return (x + h6 * (xd + 2.0 * (xd2 + xd3) + xd4), th + h6 * (thd + 2.0 * (thd2 + thd3) + thd4),
-                xd + h6 * (a1 + 2.0 * (a2 + a3) + a4), thd + h6 * (b1 + 2.0 * (b2 + b3) + b4))
+        return (
+            x + h6 * (xd + 2.0 * (xd2 + xd3) + xd4),
+            th + h6 * (thd + 2.0 * (thd2 + thd3) + thd4),
+            xd + h6 * (a1 + 2.0 * (a2 + a3) + a4),
+            thd + h6 * (b1 + 2.0 * (b2 + b3) + b4),
+        )
 
     @njit(cache=False)
     def traj(x, th, xd, thd, F, hs, m1, m2, k, b, l, g, out):
         out[0, 0] = x
         out[0, 1] = th
         for i in range(hs.shape[0]):
-            x, th, xd, thd = step(x, th, xd, thd, F[i], 0.5 * (F[i] + F[i + 1]), F[i + 1], hs[i],
-                                  m1, m2, k, b, l, g)
+            x, th, xd, thd = step(x, th, xd, thd, F[i], 0.5 * (F[i] + F[i + 1]), F[i + 1], hs[i], m1, m2, k, b, l, g)
             out[i + 1, 0] = x
             out[i + 1, 1] = th
 

@@ -75,8 +75,13 @@ def machine_info() -> dict[str, Any]:
     with contextlib.suppress(OSError, ValueError, IndexError):
         with open("/proc/meminfo") as fh:
             mem = round(int(fh.readline().split()[1]) / 2**20, 1)
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "cores_usable": affinity, "memory_gib": mem,
-            "platform": platform.platform()}
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "cores_usable": affinity,
+        "memory_gib": mem,
+        "platform": platform.platform(),
+    }
 
 
 def versions() -> dict[str, str]:
@@ -93,8 +98,15 @@ def versions() -> dict[str, str]:
 
 def jax_flags() -> dict[str, Any]:
     cfg = jax.config
-    names = ("jax_enable_x64", "jax_platforms", "jax_disable_jit", "jax_default_matmul_precision",
-             "jax_enable_compilation_cache", "jax_compilation_cache_dir", "jax_debug_nans")
+    names = (
+        "jax_enable_x64",
+        "jax_platforms",
+        "jax_disable_jit",
+        "jax_default_matmul_precision",
+        "jax_enable_compilation_cache",
+        "jax_compilation_cache_dir",
+        "jax_debug_nans",
+    )
     flags = {n: getattr(cfg, n, None) for n in names}
     flags["backend"] = jax.default_backend()
     flags["devices"] = [str(d) for d in jax.devices()]
@@ -156,9 +168,17 @@ def _sample(fn: Callable[[], Any], number: int, outputs: dict | None = None, nam
     return dt
 
 
-def time_interleaved(candidates: Mapping[str, Callable[[], Any]], *, repeats: int = 7, min_repeats: int = 3,
-                     min_time: float = 0.05, budget: float | Mapping[str, float] = 10.0, warmup: int = 1,
-                     seed: int = 0, outputs: dict[str, Any] | None = None) -> dict[str, Timing]:
+def time_interleaved(
+    candidates: Mapping[str, Callable[[], Any]],
+    *,
+    repeats: int = 7,
+    min_repeats: int = 3,
+    min_time: float = 0.05,
+    budget: float | Mapping[str, float] = 10.0,
+    warmup: int = 1,
+    seed: int = 0,
+    outputs: dict[str, Any] | None = None,
+) -> dict[str, Timing]:
     """Time zero-argument callables (each must block until its result is ready) round-robin.
 
     Per candidate: ``warmup`` calls (the last one times a call), ``number = ceil(min_time / t_call)``
@@ -279,8 +299,9 @@ class Target:
 
 
 def targets_table(targets: Sequence[Target]) -> str:
-    rows = [[t.name, t.goal, t.measured, fmt(t.ratio) if t.ratio is not None else "—", t.status(), t.note]
-            for t in targets]
+    rows = [
+        [t.name, t.goal, t.measured, fmt(t.ratio) if t.ratio is not None else "—", t.status(), t.note] for t in targets
+    ]
     return md_table(["target", "goal", "measured", "ratio", "result", "note"], rows, align="lllrll")
 
 
@@ -336,9 +357,14 @@ def write_text_atomic(path: str, text: str) -> None:
 
 
 def environment() -> dict[str, Any]:
-    return {"machine": machine_info(), "versions": versions(), "jax_flags": jax_flags(),
-            "argv": sys.argv, "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "load_average_start": load_average()}
+    return {
+        "machine": machine_info(),
+        "versions": versions(),
+        "jax_flags": jax_flags(),
+        "argv": sys.argv,
+        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "load_average_start": load_average(),
+    }
 
 
 def results_dir(quick: bool = False, out: str | None = None) -> str:
@@ -351,8 +377,9 @@ def results_dir(quick: bool = False, out: str | None = None) -> str:
     return os.path.join(base, "quick") if quick else base
 
 
-def finish(doc: dict[str, Any], name: str, t_start: float, write: bool = True, out: str | None = None
-           ) -> dict[str, Any]:
+def finish(
+    doc: dict[str, Any], name: str, t_start: float, write: bool = True, out: str | None = None
+) -> dict[str, Any]:
     """Stamp wall time and final load, and write ``<name>.json`` to :func:`results_dir` (``out``)."""
     doc["wall_s"] = time.perf_counter() - t_start
     doc["load_average_end"] = load_average()
@@ -371,16 +398,20 @@ def log(msg: str) -> None:
 
 def print_report(doc, name: str, table_order) -> None:
     """Print a benchmark's tables (in ``table_order``), its targets and notes, and its wall time."""
-    section(f"{name} ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, "
-            f"{doc['machine']['cores']} cores")
+    section(
+        f"{name} ({'quick' if doc['quick'] else 'full'}) — {doc['machine']['cpu']}, {doc['machine']['cores']} cores"
+    )
     for key in table_order:
         if doc["tables"].get(key):
             print(doc["tables"][key], end="\n\n")
     print("Targets\n\n" + targets_table(doc["targets"]), end="\n\n")
     for n in doc["notes"]:
         print(f"* note: {n}")
-    print(f"\n{name} benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
-          f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}", flush=True)
+    print(
+        f"\n{name} benchmark wall time {doc['wall_s']:.1f} s; load average {doc['load_average_start']} -> "
+        f"{doc['load_average_end']}; results: {doc.get('path', '(not written)')}",
+        flush=True,
+    )
 
 
 def benchmark_parser(prog: str, description: str, quick_help: str, results_file: str):

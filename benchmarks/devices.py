@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import jaxlag
 
-N_DEVICES = jaxlag.use_cpu_devices()      # before any JAX computation: one CPU device per usable core
+N_DEVICES = jaxlag.use_cpu_devices()  # before any JAX computation: one CPU device per usable core
 
 import pickle  # noqa: E402
 import statistics  # noqa: E402
@@ -39,20 +39,34 @@ def measure(experiments, sizes, calls, guess, fixed, log=print) -> dict:
         recs = []
         for _ in range(int(calls.get(B, 1))):
             res = idf.fit_batch(cart, experiments[:B], guess=guess, fixed=fixed, method="lm")
-            recs.append({"compile_s": res.timings["compile_s"], "run_s": res.timings["run_s"],
-                         "converged": float(np.mean(res.converged)),
-                         "iterations_median": float(np.median(res.iterations)),
-                         "iterations_max": int(np.max(res.iterations)), "devices": int(res.settings["devices"]),
-                         "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")}})
+            recs.append(
+                {
+                    "compile_s": res.timings["compile_s"],
+                    "run_s": res.timings["run_s"],
+                    "converged": float(np.mean(res.converged)),
+                    "iterations_median": float(np.median(res.iterations)),
+                    "iterations_max": int(np.max(res.iterations)),
+                    "devices": int(res.settings["devices"]),
+                    "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")},
+                }
+            )
             tm = res.timings
             log(f"#   {N_DEVICES} devices, B={B}: compile {tm['compile_s']:.2f} s, run {tm['run_s']:.2f} s")
         timed = recs[1:] or recs
         run_s = statistics.median(c["run_s"] for c in timed)
-        out[B] = {"B": B, "run_s": run_s, "fits_per_s": B / run_s, "compile_s": recs[0]["compile_s"],
-                  "recompile_s_max": max((c["compile_s"] for c in recs[1:]), default=None),
-                  "converged": recs[-1]["converged"], "iterations_median": recs[-1]["iterations_median"],
-                  "iterations_max": recs[-1]["iterations_max"], "devices": recs[-1]["devices"], "calls": recs,
-                  "params": {k: np.asarray(v).tolist() for k, v in res.params.items()}}
+        out[B] = {
+            "B": B,
+            "run_s": run_s,
+            "fits_per_s": B / run_s,
+            "compile_s": recs[0]["compile_s"],
+            "recompile_s_max": max((c["compile_s"] for c in recs[1:]), default=None),
+            "converged": recs[-1]["converged"],
+            "iterations_median": recs[-1]["iterations_median"],
+            "iterations_max": recs[-1]["iterations_max"],
+            "devices": recs[-1]["devices"],
+            "calls": recs,
+            "params": {k: np.asarray(v).tolist() for k, v in res.params.items()},
+        }
     return out
 
 

@@ -57,8 +57,9 @@ def load_results(path: str) -> dict[str, Any]:
     except json.JSONDecodeError as e:
         raise DocsError(f"{path} is not JSON ({e.msg}, line {e.lineno})") from None
     if not isinstance(doc, dict) or doc.get("name") != "all":
-        raise DocsError(f"{path} is not the record of `python -m benchmarks` (all.json); the docs need the whole "
-                        "suite's record")
+        raise DocsError(
+            f"{path} is not the record of `python -m benchmarks` (all.json); the docs need the whole suite's record"
+        )
     check_full(doc, path)
     return doc
 
@@ -66,8 +67,10 @@ def load_results(path: str) -> dict[str, Any]:
 def check_full(doc: Mapping[str, Any], what: str = "this run") -> None:
     """Raise :class:`DocsError` unless ``doc`` is the record of a full (not ``--quick``) run."""
     if doc.get("quick", True):
-        raise DocsError(f"{what} is a quick run: its figures must not land in the docs (run the full "
-                        "`python -m benchmarks --update-docs`)")
+        raise DocsError(
+            f"{what} is a quick run: its figures must not land in the docs (run the full "
+            "`python -m benchmarks --update-docs`)"
+        )
 
 
 def results_markdown(doc: Mapping[str, Any]) -> str:
@@ -85,8 +88,7 @@ def results_markdown(doc: Mapping[str, Any]) -> str:
     sim, ft, gr = doc["simulate"], doc["fit"], doc["grad"]
     m, v, f = doc["machine"], doc["versions"], doc["jax_flags"]
     quick, waited = bool(doc["quick"]), float(doc.get("waited_for_load_s") or 0.0)
-    vers = ", ".join(f"{k} {v[k]}" for k in ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax",
-                                               "casadi"))
+    vers = ", ".join(f"{k} {v[k]}" for k in ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax", "casadi"))
     lines = [
         f"Run `python -m benchmarks{' --quick' if quick else ''}` on {doc['started'][:10]} "
         f"({'quick' if quick else 'full'} run, {doc['wall_s']:.0f} s in all: simulate {sim['wall_s']:.0f} s, "
@@ -129,8 +131,7 @@ def replace_section(text: str, section: str, what: str = "the file") -> str:
     """
     if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
         raise DocsError(f"{what} must hold {START} and then {END}, once each")
-    return re.sub(re.escape(START) + r".*?" + re.escape(END), lambda _: f"{START}\n{section}{END}", text,
-                  flags=re.S)
+    return re.sub(re.escape(START) + r".*?" + re.escape(END), lambda _: f"{START}\n{section}{END}", text, flags=re.S)
 
 
 def update_docs(doc: Mapping[str, Any], readme: str = BENCH_README, top_readme: str = TOP_README) -> list[str]:

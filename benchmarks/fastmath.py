@@ -82,16 +82,16 @@ def _simulation_rows(repeats: int):
     steps = ts.size - 1
     return [
         ("simulate 1 trajectory (per step)", one(False), one(True), q0, steps),
-        ("simulate vmap 64 (per step and trajectory)", jax.vmap(one(False)), jax.vmap(one(True)), batch,
-         steps * 64),
+        ("simulate vmap 64 (per step and trajectory)", jax.vmap(one(False)), jax.vmap(one(True)), batch, steps * 64),
     ], max(5, repeats // 50)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=500)
-    parser.add_argument("--simulate", action="store_true",
-                        help="also time whole jaxlag simulations with fast_math=False and True")
+    parser.add_argument(
+        "--simulate", action="store_true", help="also time whole jaxlag simulations with fast_math=False and True"
+    )
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -110,8 +110,10 @@ def main(argv=None) -> None:
     err = max(float(jnp.max(jnp.abs(s_new - s_ref))), float(jnp.max(jnp.abs(c_new - c_ref))))
     assert err <= 2.3e-16, err
 
-    print(f"jax {jax.__version__}, {os.cpu_count()} CPU(s), backend {jax.default_backend()}, "
-          f"median of {args.repeats} runs after warm-up\n")
+    print(
+        f"jax {jax.__version__}, {os.cpu_count()} CPU(s), backend {jax.default_backend()}, "
+        f"median of {args.repeats} runs after warm-up\n"
+    )
     print("| case | jnp.sin + jnp.cos (ns/elem) | fastmath.sincos (ns/elem) | speed-up |")
     print("| --- | ---: | ---: | ---: |")
     for name, ref, fast, x, n in rows:

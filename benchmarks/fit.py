@@ -83,14 +83,40 @@ DURATION, RATE, NOISE = 10.0, 100.0, 1e-3
 # seeds: fits per method (the first, compiling call is the warm-up); batch_calls: fit_batch calls per B
 # ipopt_loop_fits / ipopt_jit_loop_fits: fits of the IPOPT loops (of the largest batch's experiments) that are
 # timed; translation_repeats: CasadiModel builds per model; demo_cache: the two `jaxlag demo` processes
-FULL = {"seeds": {"lm": 7, "gd": 2, "adam": 2}, "peer_seeds": 7, "batch_sizes": (256, 1024),
-        "batch_calls": {256: 3, 1024: 2}, "loop_fits": 24, "naive": True, "naive_batch_sizes": (),
-        "ipopt": True, "ipopt_seeds": 7, "ipopt_jit": True, "ipopt_loop_fits": 12, "ipopt_jit_loop_fits": 32,
-        "translation_repeats": 7, "demo_cache": True, "devices_sizes": (256, 1024)}
-QUICK = {"seeds": {"lm": 3}, "peer_seeds": 3, "batch_sizes": (64,), "batch_calls": {}, "loop_fits": 8,
-         "naive": False, "naive_batch_sizes": (), "ipopt": False, "ipopt_seeds": 1, "ipopt_jit": False,
-         "ipopt_loop_fits": 2, "ipopt_jit_loop_fits": 0, "translation_repeats": 1, "demo_cache": False,
-         "devices_sizes": (64,)}
+FULL = {
+    "seeds": {"lm": 7, "gd": 2, "adam": 2},
+    "peer_seeds": 7,
+    "batch_sizes": (256, 1024),
+    "batch_calls": {256: 3, 1024: 2},
+    "loop_fits": 24,
+    "naive": True,
+    "naive_batch_sizes": (),
+    "ipopt": True,
+    "ipopt_seeds": 7,
+    "ipopt_jit": True,
+    "ipopt_loop_fits": 12,
+    "ipopt_jit_loop_fits": 32,
+    "translation_repeats": 7,
+    "demo_cache": True,
+    "devices_sizes": (256, 1024),
+}
+QUICK = {
+    "seeds": {"lm": 3},
+    "peer_seeds": 3,
+    "batch_sizes": (64,),
+    "batch_calls": {},
+    "loop_fits": 8,
+    "naive": False,
+    "naive_batch_sizes": (),
+    "ipopt": False,
+    "ipopt_seeds": 1,
+    "ipopt_jit": False,
+    "ipopt_loop_fits": 2,
+    "ipopt_jit_loop_fits": 0,
+    "translation_repeats": 1,
+    "demo_cache": False,
+    "devices_sizes": (64,),
+}
 IPOPT = "identification.fit ipopt (CasADi + IPOPT)"
 IPOPT_JIT = "fit_ipopt jit=True (CasADi C code + IPOPT)"
 IPOPT_VARIANTS = {IPOPT: False, IPOPT_JIT: True}
@@ -127,7 +153,7 @@ class ScipyNumba:
         t0 = time.perf_counter()
         self.k = cf.build_numba(numba)
         self._res = self.k["residual"]
-        N = 11          # compile on a tiny problem (same argument types as the real one)
+        N = 11  # compile on a tiny problem (same argument types as the real one)
         self._res(np.zeros(8), np.zeros(N), np.full(N - 1, 0.1), np.zeros((N, 2)), 0.8, 9.81, np.empty((N, 2)))
         self.build_s = time.perf_counter() - t0
 
@@ -139,9 +165,15 @@ class ScipyNumba:
         sol = self.least_squares(fun, z0, method="lm", ftol=1e-12, xtol=1e-12, gtol=1e-12)
         dt = time.perf_counter() - t0
         p = dict(zip(FREE, np.exp(sol.x[:4]), strict=True))
-        return {"seconds": dt, "params": p, "converged": bool(sol.success), "nfev": int(sol.nfev),
-                "njev": None if sol.njev is None else int(sol.njev),
-                "status": int(sol.status), "cost": float(sol.cost)}
+        return {
+            "seconds": dt,
+            "params": p,
+            "converged": bool(sol.success),
+            "nfev": int(sol.nfev),
+            "njev": None if sol.njev is None else int(sol.njev),
+            "status": int(sol.status),
+            "cost": float(sol.cost),
+        }
 
 
 # ---------------------------------------------------------------------- peer 2: naive plain-JAX LM
@@ -173,8 +205,9 @@ def naive_lm_program(ts, max_iter: int = 100, damping: float = 1e-3, ftol: float
             r_new = fun(z + delta)
             cost_new = 0.5 * r_new @ r_new
             accept = jnp.isfinite(cost_new) & (cost_new < cost)
-            small = accept & ((cost - cost_new <= ftol * cost) |
-                              (jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(z) + xtol)))
+            small = accept & (
+                (cost - cost_new <= ftol * cost) | (jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(z) + xtol))
+            )
             z = jnp.where(accept, z + delta, z)
             lam = jnp.where(accept, lam / 10.0, lam * 10.0)
             return z, lam, jnp.where(accept, cost_new, cost), it + 1, small | (lam > 1e16)
@@ -187,8 +220,11 @@ def naive_lm_program(ts, max_iter: int = 100, damping: float = 1e-3, ftol: float
 
 def _params_from_z(z) -> dict[str, float]:
     z = np.asarray(z)
-    return dict(zip(FREE, np.exp(z[..., :4]).T, strict=True)) if z.ndim > 1 else \
-        {k: float(np.exp(z[i])) for i, k in enumerate(FREE)}
+    return (
+        dict(zip(FREE, np.exp(z[..., :4]).T, strict=True))
+        if z.ndim > 1
+        else {k: float(np.exp(z[i])) for i, k in enumerate(FREE)}
+    )
 
 
 # ---------------------------------------------------------------------- peer 3: CasADi + IPOPT
@@ -203,17 +239,24 @@ def _ipopt_fit(cart, e, jit: bool) -> dict[str, Any]:
         res = idf.fit(cart, e, guess=GUESS, fixed=FIXED, method="ipopt")
     wall = time.perf_counter() - t0
     ev = res.settings.get("ipopt_evaluations", {})
-    return {"seconds": wall, "params": dict(res.params), "converged": bool(res.converged),
-            "iterations": int(res.iterations), "reason": res.reason, "cost": float(res.cost),
-            "timings": dict(res.timings), "evaluations_s": {k: v["wall_s"] for k, v in ev.items()},
-            "evaluation_calls": {k: v["calls"] for k, v in ev.items()}}
+    return {
+        "seconds": wall,
+        "params": dict(res.params),
+        "converged": bool(res.converged),
+        "iterations": int(res.iterations),
+        "reason": res.reason,
+        "cost": float(res.cost),
+        "timings": dict(res.timings),
+        "evaluations_s": {k: v["wall_s"] for k, v in ev.items()},
+        "evaluation_calls": {k: v["calls"] for k, v in ev.items()},
+    }
 
 
 def ipopt_single(cart, exps, n_seeds: int, jit: bool, lm_opt, truth) -> dict[str, Any]:
     """First call (translation + NLP build [+ C compile]: the warm-up), then ``n_seeds`` timed fits of new data
     (the cached solver with the data as NLP parameters); medians, and where a solve's time goes."""
     recs = []
-    for s in range(n_seeds + 1):                 # seed 0 twice: the first call builds
+    for s in range(n_seeds + 1):  # seed 0 twice: the first call builds
         r = _ipopt_fit(cart, exps[s % n_seeds], jit)
         r["seed"] = s % n_seeds
         recs.append(r)
@@ -223,16 +266,24 @@ def ipopt_single(cart, exps, n_seeds: int, jit: bool, lm_opt, truth) -> dict[str
     evals = sorted({k for r in timed for k in r["evaluations_s"]})
     ev_med = {k: med(r["evaluations_s"].get(k, 0.0) for r in timed) for k in evals}
     out = _peer_summary(timed, lm_opt, truth, compile_s=ft["compile_s"])
-    out.update(jit=jit, first_call_s=first["seconds"], translate_s=ft["translate_s"], nlp_build_s=ft["nlp_build_s"],
-               first_prepare_s=ft["prepare_s"], first_run_s=ft["run_s"],
-               rebuild_s_max=max(r["timings"]["build_s"] for r in timed),
-               all_cached=all(r["timings"]["solver_cached"] for r in timed),
-               prepare_s=med(r["timings"]["prepare_s"] for r in timed),
-               solve_s=med(r["timings"]["run_s"] for r in timed),
-               analysis_s=med(r["timings"]["analysis_s"] for r in timed),
-               evaluations_s=ev_med, evaluation_calls=timed[-1]["evaluation_calls"],
-               ipopt_internal_s=med(r["timings"]["run_s"] - sum(r["evaluations_s"].values()) for r in timed),
-               iterations=med(r["iterations"] for r in timed), first=first)
+    out.update(
+        jit=jit,
+        first_call_s=first["seconds"],
+        translate_s=ft["translate_s"],
+        nlp_build_s=ft["nlp_build_s"],
+        first_prepare_s=ft["prepare_s"],
+        first_run_s=ft["run_s"],
+        rebuild_s_max=max(r["timings"]["build_s"] for r in timed),
+        all_cached=all(r["timings"]["solver_cached"] for r in timed),
+        prepare_s=med(r["timings"]["prepare_s"] for r in timed),
+        solve_s=med(r["timings"]["run_s"] for r in timed),
+        analysis_s=med(r["timings"]["analysis_s"] for r in timed),
+        evaluations_s=ev_med,
+        evaluation_calls=timed[-1]["evaluation_calls"],
+        ipopt_internal_s=med(r["timings"]["run_s"] - sum(r["evaluations_s"].values()) for r in timed),
+        iterations=med(r["iterations"] for r in timed),
+        first=first,
+    )
     return out
 
 
@@ -241,15 +292,27 @@ def ipopt_loop(cart, bexps, n: int, jit: bool, fb_params) -> dict[str, Any]:
     t0 = time.perf_counter()
     recs = [_ipopt_fit(cart, bexps[i], jit) for i in range(n)]
     dt = time.perf_counter() - t0
-    agree = [max(abs(r["params"][k] - float(fb_params[k][i])) / abs(float(fb_params[k][i])) for k in FREE)
-             for i, r in enumerate(recs)] if fb_params is not None else []
-    return {"fits_timed": n, "of": len(bexps), "seconds": dt, "fits_per_s": n / dt,
-            "converged": float(np.mean([r["converged"] for r in recs])),
-            "iterations_median": float(np.median([r["iterations"] for r in recs])),
-            "iterations_max": int(max(r["iterations"] for r in recs)),
-            "rel_diff_vs_fit_batch_max": max(agree) if agree else None, "jit": jit,
-            "note": "serial loop over the first experiments of the batch; fits/s extrapolated to any B "
-                    "(every fit is independent: the cost is linear in B)"}
+    agree = (
+        [
+            max(abs(r["params"][k] - float(fb_params[k][i])) / abs(float(fb_params[k][i])) for k in FREE)
+            for i, r in enumerate(recs)
+        ]
+        if fb_params is not None
+        else []
+    )
+    return {
+        "fits_timed": n,
+        "of": len(bexps),
+        "seconds": dt,
+        "fits_per_s": n / dt,
+        "converged": float(np.mean([r["converged"] for r in recs])),
+        "iterations_median": float(np.median([r["iterations"] for r in recs])),
+        "iterations_max": int(max(r["iterations"] for r in recs)),
+        "rel_diff_vs_fit_batch_max": max(agree) if agree else None,
+        "jit": jit,
+        "note": "serial loop over the first experiments of the batch; fits/s extrapolated to any B "
+        "(every fit is independent: the cost is linear in B)",
+    }
 
 
 def translation_times(repeats: int) -> dict[str, dict[str, Any]]:
@@ -267,11 +330,18 @@ def translation_times(repeats: int) -> dict[str, dict[str, Any]]:
             m = CasadiModel(system)
             samples.append((time.perf_counter() - t0, m.timings["translate_s"], m.timings["derive_s"]))
         rest = samples[1:]
-        out[name] = {"n": system.n, "n_params": len(system.parameter_names), "n_inputs": system.n_inputs,
-                     "first_s": samples[0][0], "total_s": statistics.median(x[0] for x in rest),
-                     "translate_s": statistics.median(x[1] for x in rest),
-                     "derive_s": statistics.median(x[2] for x in rest), "repeats": repeats,
-                     "samples_s": [x[0] for x in rest], "rhs_instructions": int(m.rhs.n_instructions())}
+        out[name] = {
+            "n": system.n,
+            "n_params": len(system.parameter_names),
+            "n_inputs": system.n_inputs,
+            "first_s": samples[0][0],
+            "total_s": statistics.median(x[0] for x in rest),
+            "translate_s": statistics.median(x[1] for x in rest),
+            "derive_s": statistics.median(x[2] for x in rest),
+            "repeats": repeats,
+            "samples_s": [x[0] for x in rest],
+            "rhs_instructions": int(m.rhs.n_instructions()),
+        }
     return out
 
 
@@ -293,16 +363,29 @@ def demo_cache_effect(timeout: float = 240.0) -> dict[str, Any]:
             p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
             wall = time.perf_counter() - t0
             if p.returncode != 0:
-                return {"error": f"jaxlag demo exited with {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
-                        "runs": runs}
+                return {
+                    "error": f"jaxlag demo exited with {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
+                    "runs": runs,
+                }
             res = json.loads(p.stdout)
-            runs.append({"wall_s": wall, "compile_s": res["timings"]["compile_s"], "run_s": res["timings"]["run_s"],
-                         "converged": bool(res["converged"]), "params": res["params"]})
+            runs.append(
+                {
+                    "wall_s": wall,
+                    "compile_s": res["timings"]["compile_s"],
+                    "run_s": res["timings"]["run_s"],
+                    "converged": bool(res["converged"]),
+                    "params": res["params"],
+                }
+            )
         files = [f for _, _, fs in os.walk(os.path.join(d, "xla")) for f in fs]
-    return {"runs": runs, "cache_entries": len(files), "command": "python -m identification.cli demo --json "
-            "(= jaxlag demo), JAXLAG_CACHE_DIR = a new temporary directory, two processes one after the other",
-            "compile_ratio": runs[1]["compile_s"] / runs[0]["compile_s"],
-            "wall_ratio": runs[1]["wall_s"] / runs[0]["wall_s"]}
+    return {
+        "runs": runs,
+        "cache_entries": len(files),
+        "command": "python -m identification.cli demo --json "
+        "(= jaxlag demo), JAXLAG_CACHE_DIR = a new temporary directory, two processes one after the other",
+        "compile_ratio": runs[1]["compile_s"] / runs[0]["compile_s"],
+        "wall_ratio": runs[1]["wall_s"] / runs[0]["wall_s"],
+    }
 
 
 def devices_subprocess(bexps, sizes, calls, timeout: float) -> dict[str, Any]:
@@ -320,16 +403,32 @@ def devices_subprocess(bexps, sizes, calls, timeout: float) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="jaxlag-bench-devices-") as d:
         src, dst = os.path.join(d, "job.pkl"), os.path.join(d, "out.json")
         with open(src, "wb") as fh:
-            pickle.dump({"experiments": list(bexps[:max(sizes)]), "sizes": list(sizes),
-                         "calls": {B: calls.get(B, 1) for B in sizes}, "guess": GUESS, "fixed": FIXED}, fh)
+            pickle.dump(
+                {
+                    "experiments": list(bexps[: max(sizes)]),
+                    "sizes": list(sizes),
+                    "calls": {B: calls.get(B, 1) for B in sizes},
+                    "guess": GUESS,
+                    "fixed": FIXED,
+                },
+                fh,
+            )
         t0 = time.perf_counter()
         try:
-            p = subprocess.run([sys.executable, "-m", "benchmarks.devices", src, dst], cwd=root, capture_output=True,
-                               text=True, timeout=timeout)
+            p = subprocess.run(
+                [sys.executable, "-m", "benchmarks.devices", src, dst],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
         except subprocess.TimeoutExpired as err:
             done = [ln for ln in (err.stderr or b"").decode(errors="replace").splitlines() if ln.startswith("#")]
-            return {"error": f"benchmarks.devices did not finish in {timeout:.0f} s (stopped); last progress: "
-                             f"{done[-1][2:].strip() if done else 'none'}", "wall_s": time.perf_counter() - t0}
+            return {
+                "error": f"benchmarks.devices did not finish in {timeout:.0f} s (stopped); last progress: "
+                f"{done[-1][2:].strip() if done else 'none'}",
+                "wall_s": time.perf_counter() - t0,
+            }
         wall = time.perf_counter() - t0
         for line in p.stderr.splitlines():
             if line.startswith("#"):
@@ -362,16 +461,26 @@ def best_config(doc, B) -> tuple[str, dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------- the run
-def run(quick: bool = False, write: bool = True, settings: dict | None = None,
-        out_dir: str | None = None) -> dict[str, Any]:
+def run(
+    quick: bool = False, write: bool = True, settings: dict | None = None, out_dir: str | None = None
+) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
-    doc.update(name=NAME, quick=quick, settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
-               problem={"model": "cart_pendulum", "free": list(FREE), "fixed": FIXED, "guess": GUESS,
-                        "truth": {k: cart_model().defaults[k] for k in FREE},
-                        "data": f"synthetic_experiment(duration={DURATION}, rate={RATE}, noise={NOISE}), x and theta",
-                        "unknowns": "4 log-parameters + initial state (x, theta, x_dot, theta_dot)"})
+    doc.update(
+        name=NAME,
+        quick=quick,
+        settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
+        problem={
+            "model": "cart_pendulum",
+            "free": list(FREE),
+            "fixed": FIXED,
+            "guess": GUESS,
+            "truth": {k: cart_model().defaults[k] for k in FREE},
+            "data": f"synthetic_experiment(duration={DURATION}, rate={RATE}, noise={NOISE}), x and theta",
+            "unknowns": "4 log-parameters + initial state (x, theta, x_dot, theta_dot)",
+        },
+    )
     notes: list[str] = []
     doc["main_devices"] = jax.device_count()
     cart = cart_model()
@@ -386,12 +495,12 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
     # ---------------- single fits, identification.fit
     single: dict[str, dict[str, Any]] = {}
     per_seed: dict[str, list[dict[str, Any]]] = {m: [] for m in seeds_by_method}
-    for m in seeds_by_method:                  # first calls (compile) of every method
+    for m in seeds_by_method:  # first calls (compile) of every method
         log(f"fit method={m}: first call (compile) ...")
         res = idf.fit(cart, exps[0], guess=GUESS, fixed=FIXED, method=m)
         single[m] = {"compile_s": res.timings["compile_s"], "first_run_s": res.timings["run_s"]}
         per_seed[m].append(_fit_record(res, 0))
-    for s in range(1, n_seeds):                # then the timed fits, interleaved by seed
+    for s in range(1, n_seeds):  # then the timed fits, interleaved by seed
         for m, k in seeds_by_method.items():
             if s < k:
                 res = idf.fit(cart, exps[s], guess=GUESS, fixed=FIXED, method=m)
@@ -405,12 +514,15 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
         if len(recs) == 1:
             notes.append(f"{m}: only one fit, its run_s (right after compile) is reported")
         single[m].update(
-            run_s=statistics.median(timed), run_s_samples=timed,
+            run_s=statistics.median(timed),
+            run_s_samples=timed,
             recompile_s_max=max((r["compile_s"] for r in recs[1:]), default=None),
             iterations=statistics.median(r["iterations"] for r in recs),
             converged=sum(r["converged"] for r in recs) / len(recs),
             rel_err_vs_lm_max=max((r["rel_err_vs_lm"] for r in recs if r["rel_err_vs_lm"] is not None), default=None),
-            rel_err_vs_truth_max=max(r["rel_err_vs_truth"] for r in recs), fits=recs)
+            rel_err_vs_truth_max=max(r["rel_err_vs_truth"] for r in recs),
+            fits=recs,
+        )
 
     # ---------------- peers on the same data
     peers: dict[str, dict[str, Any]] = {}
@@ -422,7 +534,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
         log("scipy + numba: building the residual ...")
         sn = ScipyNumba(numba)
         recs = []
-        for s in range(cfg["peer_seeds"] + 1):       # seed 0 twice: the first call is the warm-up
+        for s in range(cfg["peer_seeds"] + 1):  # seed 0 twice: the first call is the warm-up
             e = exps[s % cfg["peer_seeds"]]
             out = sn.fit(*arrays(cart, e))
             out["seed"] = s % cfg["peer_seeds"]
@@ -444,8 +556,16 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
         t0 = time.perf_counter()
         z, cost, it, conv = jax.block_until_ready(c1.call(*args))
         dt = time.perf_counter() - t0
-        recs.append({"seed": s % cfg["peer_seeds"], "seconds": dt, "params": _params_from_z(z),
-                     "converged": bool(conv), "iterations": int(it), "cost": float(cost)})
+        recs.append(
+            {
+                "seed": s % cfg["peer_seeds"],
+                "seconds": dt,
+                "params": _params_from_z(z),
+                "converged": bool(conv),
+                "iterations": int(it),
+                "cost": float(cost),
+            }
+        )
     if cfg["naive"]:
         peers["naive JAX LM (jit, closed-form RK4)"] = _peer_summary(recs[1:], lm_opt, truth, compile_s=c1.total_s)
 
@@ -457,7 +577,7 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
     if casadi is not None and cfg["ipopt"]:
         from identification.ipopt import clear_cache
 
-        clear_cache()                         # the first call translates and builds from scratch
+        clear_cache()  # the first call translates and builds from scratch
         for name, jit in IPOPT_VARIANTS.items():
             if jit and not cfg["ipopt_jit"]:
                 notes.append(f"quick run: {name} is skipped (its one-time C compile takes ~10 s)")
@@ -484,23 +604,35 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
         calls = []
         for _ in range(cfg["batch_calls"].get(B, 1)):
             res = idf.fit_batch(cart, bexps[:B], guess=GUESS, fixed=FIXED, method="lm")
-            calls.append({"compile_s": res.timings["compile_s"], "run_s": res.timings["run_s"],
-                          "converged": float(np.mean(res.converged)),
-                          "iterations_median": float(np.median(res.iterations)),
-                          "iterations_max": int(np.max(res.iterations)),
-                          "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")}})
-        timed = calls[1:] or calls        # the first (compiling) call is the warm-up when there are more
+            calls.append(
+                {
+                    "compile_s": res.timings["compile_s"],
+                    "run_s": res.timings["run_s"],
+                    "converged": float(np.mean(res.converged)),
+                    "iterations_median": float(np.median(res.iterations)),
+                    "iterations_max": int(np.max(res.iterations)),
+                    "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")},
+                }
+            )
+        timed = calls[1:] or calls  # the first (compiling) call is the warm-up when there are more
         run_s = statistics.median(c["run_s"] for c in timed)
         if len(calls) == 1:
             notes.append(f"fit_batch B={B}: one call only; its run_s (right after compiling) is reported")
         est = {k: np.asarray(v) for k, v in res.params.items()}
         est_by_B[B] = est
-        entry = {"fit_batch": {"B": B, "run_s": run_s, "fits_per_s": B / run_s,
-                               "compile_s": calls[0]["compile_s"],
-                               "recompile_s_max": max((c["compile_s"] for c in calls[1:]), default=None),
-                               "converged": calls[-1]["converged"],
-                               "iterations_median": calls[-1]["iterations_median"],
-                               "iterations_max": calls[-1]["iterations_max"], "calls": calls}}
+        entry = {
+            "fit_batch": {
+                "B": B,
+                "run_s": run_s,
+                "fits_per_s": B / run_s,
+                "compile_s": calls[0]["compile_s"],
+                "recompile_s_max": max((c["compile_s"] for c in calls[1:]), default=None),
+                "converged": calls[-1]["converged"],
+                "iterations_median": calls[-1]["iterations_median"],
+                "iterations_max": calls[-1]["iterations_max"],
+                "calls": calls,
+            }
+        }
         if B in cfg["naive_batch_sizes"]:
             entry["naive_jax_lm"] = _naive_batch(prog, barr[:B], est, budget=10.0)
         batch[B] = entry
@@ -519,8 +651,9 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
             notes.append("only one usable core: the all-cores fit_batch process measured one device")
         for B, r in dv.get("batch", {}).items():
             p2 = r.pop("params")
-            r["rel_diff_vs_one_device_max"] = float(np.max(np.stack(
-                [np.abs(np.asarray(p2[k]) - est_by_B[B][k]) / np.abs(est_by_B[B][k]) for k in FREE])))
+            r["rel_diff_vs_one_device_max"] = float(
+                np.max(np.stack([np.abs(np.asarray(p2[k]) - est_by_B[B][k]) / np.abs(est_by_B[B][k]) for k in FREE]))
+            )
             batch[B]["fit_batch_devices"] = r
     if sn is not None:
         n = cfg["loop_fits"]
@@ -528,9 +661,13 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
         t0 = time.perf_counter()
         conv = [sn.fit(*barr[i])["converged"] for i in range(n)]
         dt = time.perf_counter() - t0
-        doc["scipy_numba_loop"] = {"fits_timed": n, "seconds": dt, "fits_per_s": n / dt,
-                                   "converged": float(np.mean(conv)),
-                                   "note": "serial loop; fits/s extrapolated to any B (cost is linear in B)"}
+        doc["scipy_numba_loop"] = {
+            "fits_timed": n,
+            "seconds": dt,
+            "fits_per_s": n / dt,
+            "converged": float(np.mean(conv)),
+            "note": "serial loop; fits/s extrapolated to any B (cost is linear in B)",
+        }
     loops: dict[str, dict[str, Any]] = {}
     for name, jit in IPOPT_VARIANTS.items():
         n = min(cfg["ipopt_jit_loop_fits" if jit else "ipopt_loop_fits"], Bmax)
@@ -562,32 +699,55 @@ def _naive_batch(prog, arrs, est, budget: float) -> dict[str, Any]:
     B = Z0.shape[0]
     cb = compile_jax(jax.vmap(prog), Z0, Y, FF)
     holder = {}
-    tm = time_interleaved({"naive": lambda: holder.update(out=jax.block_until_ready(cb.call(Z0, Y, FF)))},
-                          repeats=3, min_repeats=1, min_time=0.0, budget=budget)["naive"]
+    tm = time_interleaved(
+        {"naive": lambda: holder.update(out=jax.block_until_ready(cb.call(Z0, Y, FF)))},
+        repeats=3,
+        min_repeats=1,
+        min_time=0.0,
+        budget=budget,
+    )["naive"]
     z, cost, it, conv = holder["out"]
     pn = _params_from_z(z)
     agree = np.max(np.stack([np.abs(pn[k] - est[k]) / np.abs(est[k]) for k in FREE]), axis=0)
-    return {"B": B, "run_s": tm.median, "fits_per_s": B / tm.median, "compile_s": cb.total_s,
-            "converged": float(np.mean(np.asarray(conv))), "timing": tm,
-            "iterations_median": float(np.median(np.asarray(it))), "iterations_max": int(np.max(np.asarray(it))),
-            "frac_within_1e-6_of_fit_batch": float(np.mean(agree <= 1e-6))}
+    return {
+        "B": B,
+        "run_s": tm.median,
+        "fits_per_s": B / tm.median,
+        "compile_s": cb.total_s,
+        "converged": float(np.mean(np.asarray(conv))),
+        "timing": tm,
+        "iterations_median": float(np.median(np.asarray(it))),
+        "iterations_max": int(np.max(np.asarray(it))),
+        "frac_within_1e-6_of_fit_batch": float(np.mean(agree <= 1e-6)),
+    }
 
 
 def _fit_record(res, seed: int) -> dict[str, Any]:
-    return {"seed": seed, "compile_s": res.timings["compile_s"], "run_s": res.timings["run_s"],
-            "iterations": int(res.iterations), "converged": bool(res.converged), "reason": res.reason,
-            "params": dict(res.params), "cost": float(res.cost)}
+    return {
+        "seed": seed,
+        "compile_s": res.timings["compile_s"],
+        "run_s": res.timings["run_s"],
+        "iterations": int(res.iterations),
+        "converged": bool(res.converged),
+        "reason": res.reason,
+        "params": dict(res.params),
+        "cost": float(res.cost),
+    }
 
 
 def _peer_summary(recs, lm_opt, truth, **extra) -> dict[str, Any]:
     for r in recs:
         r["rel_err_vs_lm"] = rel_err(r["params"], lm_opt[r["seed"]]) if r["seed"] in lm_opt else None
         r["rel_err_vs_truth"] = rel_err(r["params"], truth)
-    return {"seconds": statistics.median(r["seconds"] for r in recs), "samples": [r["seconds"] for r in recs],
-            "converged": sum(r["converged"] for r in recs) / len(recs),
-            "rel_err_vs_lm_max": max((r["rel_err_vs_lm"] for r in recs if r["rel_err_vs_lm"] is not None),
-                                     default=None),
-            "rel_err_vs_truth_max": max(r["rel_err_vs_truth"] for r in recs), "fits": recs, **extra}
+    return {
+        "seconds": statistics.median(r["seconds"] for r in recs),
+        "samples": [r["seconds"] for r in recs],
+        "converged": sum(r["converged"] for r in recs) / len(recs),
+        "rel_err_vs_lm_max": max((r["rel_err_vs_lm"] for r in recs if r["rel_err_vs_lm"] is not None), default=None),
+        "rel_err_vs_truth_max": max(r["rel_err_vs_truth"] for r in recs),
+        "fits": recs,
+        **extra,
+    }
 
 
 def targets(doc) -> list[Target]:
@@ -596,10 +756,16 @@ def targets(doc) -> list[Target]:
     sp = doc["peers"].get("scipy least_squares lm + numba RK4")
     run_ms = lm["run_s"] * 1e3
     faster = None if sp is None else lm["run_s"] < sp["seconds"]
-    t.append(Target("one LM fit", "≤ 10 ms and faster than scipy+numba",
-                    f"{run_ms:.1f} ms; scipy+numba {sp['seconds'] * 1e3:.1f} ms" if sp else f"{run_ms:.1f} ms",
-                    (sp["seconds"] / lm["run_s"]) if sp else None, (run_ms <= 10.0) and (faster is not False),
-                    "ratio = scipy+numba time / LM time (> 1: LM faster)"))
+    t.append(
+        Target(
+            "one LM fit",
+            "≤ 10 ms and faster than scipy+numba",
+            f"{run_ms:.1f} ms; scipy+numba {sp['seconds'] * 1e3:.1f} ms" if sp else f"{run_ms:.1f} ms",
+            (sp["seconds"] / lm["run_s"]) if sp else None,
+            (run_ms <= 10.0) and (faster is not False),
+            "ratio = scipy+numba time / LM time (> 1: LM faster)",
+        )
+    )
     c = lm["compile_s"]
     t.append(Target("fit compile", "≤ 2 s", f"{c:.2f} s", c / 2.0, c <= 2.0, "LM, first call; ratio = measured / goal"))
     Bs = sorted(doc["batch"])
@@ -612,48 +778,112 @@ def targets(doc) -> list[Target]:
     ok = fb["fits_per_s"] >= 300.0 and fb["converged"] == 1.0
     qnote = "" if B == 1024 else f"{'quick run: ' if doc.get('quick') else ''}measured at B={B}"
     cfg_note = f"best configuration: {lbl}" if multi else "one configuration measured: 1 device"
-    one_note = (f"1 device: {one['fits_per_s']:.0f} fits/s, {100 * one['converged']:.1f} % converged"
-                if multi and fb is not one else "")
-    t.append(Target("fit_batch at B=1024", "≥ 300 fits/s, 100 % converged",
-                    f"{fb['fits_per_s']:.0f} fits/s, {100 * fb['converged']:.1f} % converged ({lbl})",
-                    fb["fits_per_s"] / 300.0, ok, "; ".join(x for x in (cfg_note, one_note, qnote) if x)))
+    one_note = (
+        f"1 device: {one['fits_per_s']:.0f} fits/s, {100 * one['converged']:.1f} % converged"
+        if multi and fb is not one
+        else ""
+    )
+    t.append(
+        Target(
+            "fit_batch at B=1024",
+            "≥ 300 fits/s, 100 % converged",
+            f"{fb['fits_per_s']:.0f} fits/s, {100 * fb['converged']:.1f} % converged ({lbl})",
+            fb["fits_per_s"] / 300.0,
+            ok,
+            "; ".join(x for x in (cfg_note, one_note, qnote) if x),
+        )
+    )
     if sp is not None:
         e = sp["rel_err_vs_lm_max"]
         ip = doc["peers"].get(IPOPT)
-        t.append(Target("LM reaches the least-squares optimum", "rel. error ≤ 1e-8", f"{e:.2e}", e / 1e-8, e <= 1e-8,
-                        "vs scipy least_squares (tolerances 1e-12) on the same data, every seed"
-                        + (f"; IPOPT vs LM: {ip['rel_err_vs_lm_max']:.1e}" if ip else "")))
+        t.append(
+            Target(
+                "LM reaches the least-squares optimum",
+                "rel. error ≤ 1e-8",
+                f"{e:.2e}",
+                e / 1e-8,
+                e <= 1e-8,
+                "vs scipy least_squares (tolerances 1e-12) on the same data, every seed"
+                + (f"; IPOPT vs LM: {ip['rel_err_vs_lm_max']:.1e}" if ip else ""),
+            )
+        )
     lp = doc.get("scipy_numba_loop")
     if lp:
         r = fb["fits_per_s"] / lp["fits_per_s"]
         one_r = f"1 device: {one['fits_per_s'] / lp['fits_per_s']:.2f}×" if multi and fb is not one else ""
-        t.append(Target("fit_batch vs scipy+numba loop, B=1024", "≥ 3× throughput", f"{r:.2f}× ({lbl})", r, r >= 3.0,
-                        "; ".join(x for x in (f"{fb['fits_per_s']:.0f} vs {lp['fits_per_s']:.0f} fits/s", one_r,
-                                              qnote) if x)))
+        t.append(
+            Target(
+                "fit_batch vs scipy+numba loop, B=1024",
+                "≥ 3× throughput",
+                f"{r:.2f}× ({lbl})",
+                r,
+                r >= 3.0,
+                "; ".join(x for x in (f"{fb['fits_per_s']:.0f} vs {lp['fits_per_s']:.0f} fits/s", one_r, qnote) if x),
+            )
+        )
     loops = doc.get("ipopt_loop", {})
     if loops:
         # the reference is the faster IPOPT loop measured (the C-code variant when it ran)
         ref_name = max(loops, key=lambda n: loops[n]["fits_per_s"])
         ref = loops[ref_name]
-        others = "; ".join(f"vs {n.split(' (')[0]} loop: {fb['fits_per_s'] / v['fits_per_s']:.1f}×"
-                           for n, v in loops.items() if n != ref_name)
+        others = "; ".join(
+            f"vs {n.split(' (')[0]} loop: {fb['fits_per_s'] / v['fits_per_s']:.1f}×"
+            for n, v in loops.items()
+            if n != ref_name
+        )
         lbl_ip = "CasADi C code + IPOPT" if ref["jit"] else "CasADi + IPOPT"
         r = fb["fits_per_s"] / ref["fits_per_s"]
         one_r = f"1 device: {one['fits_per_s'] / ref['fits_per_s']:.1f}×" if multi and fb is not one else ""
-        t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", f"{r:.1f}× ({lbl})", r, r >= 50.0,
-                        "; ".join(x for x in (f"vs the {lbl_ip} loop ({ref['fits_timed']} fits timed, extrapolated)",
-                                              one_r, others, qnote) if x)))
+        t.append(
+            Target(
+                "fit_batch vs CasADi+IPOPT loop, B=1024",
+                "≥ 50× throughput",
+                f"{r:.1f}× ({lbl})",
+                r,
+                r >= 50.0,
+                "; ".join(
+                    x
+                    for x in (
+                        f"vs the {lbl_ip} loop ({ref['fits_timed']} fits timed, extrapolated)",
+                        one_r,
+                        others,
+                        qnote,
+                    )
+                    if x
+                ),
+            )
+        )
         per_B = []
         for b in Bs:
             lb, best = best_config(doc, b)
-            per_B.append((best["fits_per_s"] / ref["fits_per_s"], b, lb,
-                          doc["batch"][b]["fit_batch"]["fits_per_s"] / ref["fits_per_s"]))
+            per_B.append(
+                (
+                    best["fits_per_s"] / ref["fits_per_s"],
+                    b,
+                    lb,
+                    doc["batch"][b]["fit_batch"]["fits_per_s"] / ref["fits_per_s"],
+                )
+            )
         worst = min(per_B)
-        t.append(Target("JAX vs IPOPT at batch scale", "≥ 10× throughput", f"{worst[0]:.1f}× (worst, B={worst[1]})",
-                        worst[0], worst[0] >= 10.0,
-                        "; ".join([f"B={b}: {x:.1f}× ({lb}; 1 device {x1:.1f}×)" if lb != "1 device" else
-                                   f"B={b}: {x:.1f}× (1 device)" for x, b, lb, x1 in sorted(per_B, key=lambda v: v[1])]
-                                  + [f"vs the {lbl_ip} loop"] + ([qnote.replace("B=", "B ≤ ")] if qnote else []))))
+        t.append(
+            Target(
+                "JAX vs IPOPT at batch scale",
+                "≥ 10× throughput",
+                f"{worst[0]:.1f}× (worst, B={worst[1]})",
+                worst[0],
+                worst[0] >= 10.0,
+                "; ".join(
+                    [
+                        f"B={b}: {x:.1f}× ({lb}; 1 device {x1:.1f}×)"
+                        if lb != "1 device"
+                        else f"B={b}: {x:.1f}× (1 device)"
+                        for x, b, lb, x1 in sorted(per_B, key=lambda v: v[1])
+                    ]
+                    + [f"vs the {lbl_ip} loop"]
+                    + ([qnote.replace("B=", "B ≤ ")] if qnote else [])
+                ),
+            )
+        )
     else:
         why = "skipped in the quick run" if doc.get("quick") else "the CasADi + IPOPT peer did not run"
         t.append(Target("fit_batch vs CasADi+IPOPT loop, B=1024", "≥ 50× throughput", "not run", None, None, why))
@@ -661,63 +891,154 @@ def targets(doc) -> list[Target]:
     dc = doc.get("demo_cache")
     if dc and "runs" in dc and len(dc["runs"]) == 2:
         w = dc["runs"][0]["wall_s"]
-        t.append(Target("jaxlag demo, cold", "≤ 30 s", f"{w:.1f} s", w / 30.0, w <= 30.0,
-                        f"new process, empty compilation cache (compile {dc['runs'][0]['compile_s']:.1f} s); "
-                        f"second process with the cache: {dc['runs'][1]['wall_s']:.1f} s "
-                        f"(compile {dc['runs'][1]['compile_s']:.1f} s)"))
+        t.append(
+            Target(
+                "jaxlag demo, cold",
+                "≤ 30 s",
+                f"{w:.1f} s",
+                w / 30.0,
+                w <= 30.0,
+                f"new process, empty compilation cache (compile {dc['runs'][0]['compile_s']:.1f} s); "
+                f"second process with the cache: {dc['runs'][1]['wall_s']:.1f} s "
+                f"(compile {dc['runs'][1]['compile_s']:.1f} s)",
+            )
+        )
     else:
-        t.append(Target("jaxlag demo, cold", "≤ 30 s", "not run", None, None,
-                        "skipped in the quick run" if doc.get("quick") else (dc or {}).get("error", "")))
+        t.append(
+            Target(
+                "jaxlag demo, cold",
+                "≤ 30 s",
+                "not run",
+                None,
+                None,
+                "skipped in the quick run" if doc.get("quick") else (dc or {}).get("error", ""),
+            )
+        )
     for m in ("gd", "adam"):
         s = doc["single"].get(m)
         if s is None:
-            t.append(Target(f"{m.upper()} reaches the LM optimum", "rel. error ≤ 1e-6", "not run", None, None,
-                            "skipped in the quick run"))
+            t.append(
+                Target(
+                    f"{m.upper()} reaches the LM optimum",
+                    "rel. error ≤ 1e-6",
+                    "not run",
+                    None,
+                    None,
+                    "skipped in the quick run",
+                )
+            )
             continue
         e = s["rel_err_vs_lm_max"]
-        t.append(Target(f"{m.upper()} reaches the LM optimum", "rel. error ≤ 1e-6", f"{e:.2e}", e / 1e-6, e <= 1e-6,
-                        f"{s['iterations']:.0f} iterations, {100 * s['converged']:.0f} % report converged"))
+        t.append(
+            Target(
+                f"{m.upper()} reaches the LM optimum",
+                "rel. error ≤ 1e-6",
+                f"{e:.2e}",
+                e / 1e-6,
+                e <= 1e-6,
+                f"{s['iterations']:.0f} iterations, {100 * s['converged']:.0f} % report converged",
+            )
+        )
     return t
 
 
 def tables(doc) -> dict[str, str]:
     rows = []
     for m, s in doc["single"].items():
-        rows.append([f"identification.fit {m}", fmt_time(s["compile_s"]), fmt_time(s["run_s"]), s["iterations"],
-                     f"{100 * s['converged']:.0f} %", s["rel_err_vs_lm_max"], s["rel_err_vs_truth_max"],
-                     len(s["run_s_samples"])])
+        rows.append(
+            [
+                f"identification.fit {m}",
+                fmt_time(s["compile_s"]),
+                fmt_time(s["run_s"]),
+                s["iterations"],
+                f"{100 * s['converged']:.0f} %",
+                s["rel_err_vs_lm_max"],
+                s["rel_err_vs_truth_max"],
+                len(s["run_s_samples"]),
+            ]
+        )
     for name, p in doc["peers"].items():
         comp = p.get("compile_s", p.get("build_s"))
         its = statistics.median(r.get("iterations", r.get("nfev", 0)) for r in p["fits"])
-        rows.append([name, fmt_time(comp), fmt_time(p["seconds"]), its, f"{100 * p['converged']:.0f} %",
-                     p["rel_err_vs_lm_max"], p["rel_err_vs_truth_max"], len(p["samples"])])
-    single = md_table(["fit", "compile / build", "fit time (median)", "iterations (scipy: nfev)", "converged",
-                       "max rel. err vs LM optimum", "max rel. err vs truth", "fits timed"], rows)
+        rows.append(
+            [
+                name,
+                fmt_time(comp),
+                fmt_time(p["seconds"]),
+                its,
+                f"{100 * p['converged']:.0f} %",
+                p["rel_err_vs_lm_max"],
+                p["rel_err_vs_truth_max"],
+                len(p["samples"]),
+            ]
+        )
+    single = md_table(
+        [
+            "fit",
+            "compile / build",
+            "fit time (median)",
+            "iterations (scipy: nfev)",
+            "converged",
+            "max rel. err vs LM optimum",
+            "max rel. err vs truth",
+            "fits timed",
+        ],
+        rows,
+    )
     brows = []
     for B, e in sorted(doc["batch"].items()):
-        for name, key in (("identification.fit_batch lm", "fit_batch"),
-                          ("identification.fit_batch lm, every core a device (new process)", "fit_batch_devices"),
-                          ("naive JAX LM (vmap)", "naive_jax_lm")):
+        for name, key in (
+            ("identification.fit_batch lm", "fit_batch"),
+            ("identification.fit_batch lm, every core a device (new process)", "fit_batch_devices"),
+            ("naive JAX LM (vmap)", "naive_jax_lm"),
+        ):
             if key in e:
                 r = e[key]
                 if key == "fit_batch_devices":
                     name = f"identification.fit_batch lm, {r['devices']} devices (new process, use_cpu_devices)"
                 elif key == "fit_batch":
                     name += f", {doc.get('main_devices', 1)} device" + ("s" if doc.get("main_devices", 1) > 1 else "")
-                brows.append([name, B, r["fits_per_s"], f"{100 * r['converged']:.1f} %", fmt_time(r["run_s"]),
-                              fmt_time(r["compile_s"]), f"{r['iterations_median']:.0f} / {r['iterations_max']}"])
+                brows.append(
+                    [
+                        name,
+                        B,
+                        r["fits_per_s"],
+                        f"{100 * r['converged']:.1f} %",
+                        fmt_time(r["run_s"]),
+                        fmt_time(r["compile_s"]),
+                        f"{r['iterations_median']:.0f} / {r['iterations_max']}",
+                    ]
+                )
     lp = doc.get("scipy_numba_loop")
     if lp:
-        brows.append([f"scipy+numba Python loop ({lp['fits_timed']} fits, extrapolated)", "any", lp["fits_per_s"],
-                      f"{100 * lp['converged']:.1f} %", fmt_time(lp["seconds"]), "—", "—"])
+        brows.append(
+            [
+                f"scipy+numba Python loop ({lp['fits_timed']} fits, extrapolated)",
+                "any",
+                lp["fits_per_s"],
+                f"{100 * lp['converged']:.1f} %",
+                fmt_time(lp["seconds"]),
+                "—",
+                "—",
+            ]
+        )
     for name, lq in doc.get("ipopt_loop", {}).items():
         pr = doc["peers"][name]
-        brows.append([f"{name.split(' (')[0]} {'(C code) ' if lq['jit'] else ''}Python loop "
-                      f"({lq['fits_timed']} of {lq['of']} fits timed, extrapolated)", "any", lq["fits_per_s"],
-                      f"{100 * lq['converged']:.1f} %", fmt_time(lq["seconds"]), fmt_time(pr["compile_s"]),
-                      f"{lq['iterations_median']:.0f} / {lq['iterations_max']}"])
-    batch = md_table(["batch", "B", "fits/s", "converged", "run time", "compile / build", "iterations median / max"],
-                     brows)
+        brows.append(
+            [
+                f"{name.split(' (')[0]} {'(C code) ' if lq['jit'] else ''}Python loop "
+                f"({lq['fits_timed']} of {lq['of']} fits timed, extrapolated)",
+                "any",
+                lq["fits_per_s"],
+                f"{100 * lq['converged']:.1f} %",
+                fmt_time(lq["seconds"]),
+                fmt_time(pr["compile_s"]),
+                f"{lq['iterations_median']:.0f} / {lq['iterations_max']}",
+            ]
+        )
+    batch = md_table(
+        ["batch", "B", "fits/s", "converged", "run time", "compile / build", "iterations median / max"], brows
+    )
     ratio_rows = []
     naive = any("naive_jax_lm" in e for e in doc["batch"].values())
     loops = doc.get("ipopt_loop", {})
@@ -734,8 +1055,10 @@ def tables(doc) -> dict[str, str]:
             row += [fb["fits_per_s"] / lp["fits_per_s"] if lp else None, fb["fits_per_s"] * single_lm]
             row += [fb["fits_per_s"] / lq["fits_per_s"] for lq in loops.values()]
             if naive:
-                row += [fb["fits_per_s"] / nv["fits_per_s"] if nv else None,
-                        f"{100 * nv['frac_within_1e-6_of_fit_batch']:.1f} %" if nv and fb is one else "—"]
+                row += [
+                    fb["fits_per_s"] / nv["fits_per_s"] if nv else None,
+                    f"{100 * nv['frac_within_1e-6_of_fit_batch']:.1f} %" if nv and fb is one else "—",
+                ]
             ratio_rows.append(row)
     hdr = ["B", "fit_batch on", "fits/s"]
     if multi:
@@ -745,10 +1068,12 @@ def tables(doc) -> dict[str, str]:
     if naive:
         hdr += ["/ naive JAX LM (vmap)", "naive LM within 1e-6 of fit_batch"]
     ratios = md_table(hdr, ratio_rows, align="ll" + "r" * (len(hdr) - 2))
-    out = {"single": "Single fit (median over seeds; the compiling call is excluded)\n\n" + single,
-           "batch": "Batch throughput\n\n" + batch,
-           "batch_ratios": "Batch ratios (same run; the all-cores process ran right after this process's fit_batch "
-                           "calls, one after the other, not interleaved)\n\n" + ratios}
+    out = {
+        "single": "Single fit (median over seeds; the compiling call is excluded)\n\n" + single,
+        "batch": "Batch throughput\n\n" + batch,
+        "batch_ratios": "Batch ratios (same run; the all-cores process ran right after this process's fit_batch "
+        "calls, one after the other, not interleaved)\n\n" + ratios,
+    }
     out.update(_ipopt_tables(doc))
     return out
 
@@ -762,19 +1087,46 @@ def _ipopt_tables(doc) -> dict[str, str]:
             ev = p["evaluations_s"]
             calls = p["evaluation_calls"]
             other = sum(v for k, v in ev.items() if k not in ("nlp_hess_l", "nlp_jac_g"))
-            rows.append([name, fmt_time(p["translate_s"]), fmt_time(p["nlp_build_s"]), fmt_time(p["first_prepare_s"]),
-                         fmt_time(p["prepare_s"]), fmt_time(p["solve_s"]),
-                         f"{fmt_time(ev.get('nlp_hess_l'))} ({calls.get('nlp_hess_l', 0)}×)",
-                         f"{fmt_time(ev.get('nlp_jac_g'))} ({calls.get('nlp_jac_g', 0)}×)", fmt_time(other),
-                         fmt_time(p["ipopt_internal_s"]), fmt_time(p["analysis_s"]), fmt_time(p["seconds"]),
-                         f"{p['iterations']:.0f}"])
+            rows.append(
+                [
+                    name,
+                    fmt_time(p["translate_s"]),
+                    fmt_time(p["nlp_build_s"]),
+                    fmt_time(p["first_prepare_s"]),
+                    fmt_time(p["prepare_s"]),
+                    fmt_time(p["solve_s"]),
+                    f"{fmt_time(ev.get('nlp_hess_l'))} ({calls.get('nlp_hess_l', 0)}×)",
+                    f"{fmt_time(ev.get('nlp_jac_g'))} ({calls.get('nlp_jac_g', 0)}×)",
+                    fmt_time(other),
+                    fmt_time(p["ipopt_internal_s"]),
+                    fmt_time(p["analysis_s"]),
+                    fmt_time(p["seconds"]),
+                    f"{p['iterations']:.0f}",
+                ]
+            )
         out["ipopt_profile"] = (
             "CasADi + IPOPT: where the time of one fit goes (one-time: translation, NLP build [+ C compile], first "
             "prepare [+ the stage-input JIT]; per fit: medians over the timed fits, which reuse the built solver with "
-            "the data as NLP parameters)\n\n" + md_table(
-                ["fit", "translation (once)", "NLP build (once)", "first prepare (once)", "prepare", "IPOPT solve",
-                 "of which Lagrangian Hessian", "constraint Jacobian", "other evaluations", "IPOPT itself",
-                 "uncertainty", "whole fit call", "iterations"], rows))
+            "the data as NLP parameters)\n\n"
+            + md_table(
+                [
+                    "fit",
+                    "translation (once)",
+                    "NLP build (once)",
+                    "first prepare (once)",
+                    "prepare",
+                    "IPOPT solve",
+                    "of which Lagrangian Hessian",
+                    "constraint Jacobian",
+                    "other evaluations",
+                    "IPOPT itself",
+                    "uncertainty",
+                    "whole fit call",
+                    "iterations",
+                ],
+                rows,
+            )
+        )
         lm = doc["single"]["lm"]["run_s"]
         loops = doc.get("ipopt_loop", {})
         head, r1 = ["", *ips], ["one fit: IPOPT time / LM time", *[p["seconds"] / lm for p in ips.values()]]
@@ -782,32 +1134,71 @@ def _ipopt_tables(doc) -> dict[str, str]:
         for B in sorted(doc["batch"]):
             for lbl, r in batch_configs(doc, B):
                 fb = r["fits_per_s"]
-                rows.append([f"B={B}: fit_batch ({lbl}) fits/s / IPOPT loop fits/s",
-                             *[fb / loops[n]["fits_per_s"] if n in loops else None for n in ips]])
+                rows.append(
+                    [
+                        f"B={B}: fit_batch ({lbl}) fits/s / IPOPT loop fits/s",
+                        *[fb / loops[n]["fits_per_s"] if n in loops else None for n in ips],
+                    ]
+                )
         rows.append(["IPOPT loop fits/s", *[loops[n]["fits_per_s"] if n in loops else None for n in ips]])
-        rows.append(["max rel. diff IPOPT vs fit_batch (loop fits)",
-                     *[loops[n]["rel_diff_vs_fit_batch_max"] if n in loops else None for n in ips]])
-        out["jax_vs_ipopt"] = ("JAX against CasADi + IPOPT (same run; > 1: JAX faster; IPOPT time = the whole "
-                               "fit call with the solver built)\n\n" + md_table(head, rows))
+        rows.append(
+            [
+                "max rel. diff IPOPT vs fit_batch (loop fits)",
+                *[loops[n]["rel_diff_vs_fit_batch_max"] if n in loops else None for n in ips],
+            ]
+        )
+        out["jax_vs_ipopt"] = (
+            "JAX against CasADi + IPOPT (same run; > 1: JAX faster; IPOPT time = the whole "
+            "fit call with the solver built)\n\n" + md_table(head, rows)
+        )
     tr = doc.get("translation")
     if tr:
-        rows = [[name, v["n"], v["n_params"], fmt_time(v["first_s"]), fmt_time(v["total_s"]),
-                 fmt_time(v["translate_s"]), fmt_time(v["derive_s"]), v["rhs_instructions"]] for name, v in tr.items()]
-        out["translation"] = (f"JAX -> CasADi translation per model (`jaxlag.casadi.CasadiModel(system)`: jaxpr -> SX, "
-                              f"then the EOM by CasADi's AD; median of {next(iter(tr.values()))['repeats']} after the "
-                              "first)\n\n" + md_table(["model", "n", "params", "first build", "median build",
-                                                        "translation", "CasADi AD of the EOM",
-                                                        "rhs instructions"], rows))
+        rows = [
+            [
+                name,
+                v["n"],
+                v["n_params"],
+                fmt_time(v["first_s"]),
+                fmt_time(v["total_s"]),
+                fmt_time(v["translate_s"]),
+                fmt_time(v["derive_s"]),
+                v["rhs_instructions"],
+            ]
+            for name, v in tr.items()
+        ]
+        out["translation"] = (
+            f"JAX -> CasADi translation per model (`jaxlag.casadi.CasadiModel(system)`: jaxpr -> SX, "
+            f"then the EOM by CasADi's AD; median of {next(iter(tr.values()))['repeats']} after the "
+            "first)\n\n"
+            + md_table(
+                [
+                    "model",
+                    "n",
+                    "params",
+                    "first build",
+                    "median build",
+                    "translation",
+                    "CasADi AD of the EOM",
+                    "rhs instructions",
+                ],
+                rows,
+            )
+        )
     dc = doc.get("demo_cache")
     if dc and len(dc.get("runs", [])) == 2:
         a, b = dc["runs"]
         out["demo_cache"] = (
             "Persistent compilation cache: `jaxlag demo` in two new processes, one after the other, sharing a new "
-            f"empty cache directory (`JAXLAG_CACHE_DIR`; {dc['cache_entries']} entries written)\n\n" + md_table(
+            f"empty cache directory (`JAXLAG_CACHE_DIR`; {dc['cache_entries']} entries written)\n\n"
+            + md_table(
                 ["process", "wall time", "fit compile", "fit run"],
-                [["first (cold, fills the cache)", *(fmt_time(a[k]) for k in ("wall_s", "compile_s", "run_s"))],
-                 ["second (reads the cache)", *(fmt_time(b[k]) for k in ("wall_s", "compile_s", "run_s"))],
-                 ["second / first", dc["wall_ratio"], dc["compile_ratio"], "—"]]))
+                [
+                    ["first (cold, fills the cache)", *(fmt_time(a[k]) for k in ("wall_s", "compile_s", "run_s"))],
+                    ["second (reads the cache)", *(fmt_time(b[k]) for k in ("wall_s", "compile_s", "run_s"))],
+                    ["second / first", dc["wall_ratio"], dc["compile_ratio"], "—"],
+                ],
+            )
+        )
     return out
 
 
@@ -816,8 +1207,9 @@ def print_report(doc) -> None:
 
 
 def main(argv=None) -> dict:
-    ap = benchmark_parser("python -m benchmarks.fit", __doc__.splitlines()[0],
-                          "LM only, B = 64, no IPOPT, fewer seeds", "fit.json")
+    ap = benchmark_parser(
+        "python -m benchmarks.fit", __doc__.splitlines()[0], "LM only, B = 64, no IPOPT, fewer seeds", "fit.json"
+    )
     ap.add_argument("--batch-sizes", type=int, nargs="+", help="override the fit_batch sizes")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)

@@ -62,17 +62,23 @@ from .fit import FIXED, GUESS, cart_model, experiment
 NAME = "grad"
 SENSITIVITIES = ("variational", "autodiff")
 PROGRAMS = ("loss", "grad", "jacfwd")
-N_PARAMS = 4                       # m1, m2, k, b: the first entries of z
+N_PARAMS = 4  # m1, m2, k, b: the first entries of z
 # timing per batch size: small B like the simulate benchmark; at large B a call takes seconds
 # sensitivities: "both" at every B, or {B: (names,)}: the quick run's 1-minute limit leaves room for 6 compiles
 # (~2.5 s each), not 12, so it times identification.fit's default (variational) only
-FULL = {"sizes": (1, 1024), "sensitivities": "both",
-        "small": {"repeats": 7, "min_repeats": 3, "min_time": 0.05, "budget": 2.0},
-        "large": {"repeats": 3, "min_repeats": 2, "min_time": 0.0, "budget": 7.0}}
-QUICK = {"sizes": (1, 8), "sensitivities": {1: ("variational",), 8: ("variational",)},
-         "small": {"repeats": 3, "min_repeats": 2, "min_time": 0.02, "budget": 0.3},
-         "large": {"repeats": 2, "min_repeats": 1, "min_time": 0.0, "budget": 2.0}}
-LARGE_B = 256                      # from this size on, the "large" timing settings
+FULL = {
+    "sizes": (1, 1024),
+    "sensitivities": "both",
+    "small": {"repeats": 7, "min_repeats": 3, "min_time": 0.05, "budget": 2.0},
+    "large": {"repeats": 3, "min_repeats": 2, "min_time": 0.0, "budget": 7.0},
+}
+QUICK = {
+    "sizes": (1, 8),
+    "sensitivities": {1: ("variational",), 8: ("variational",)},
+    "small": {"repeats": 3, "min_repeats": 2, "min_time": 0.02, "budget": 0.3},
+    "large": {"repeats": 2, "min_repeats": 1, "min_time": 0.0, "budget": 2.0},
+}
+LARGE_B = 256  # from this size on, the "large" timing settings
 
 
 def programs(cart, e, sensitivity: str):
@@ -115,18 +121,32 @@ def _rel_diff(a, b, batched: bool) -> float:
     return float(np.max(np.max(np.abs(a - b), axis=1) / np.maximum(np.max(np.abs(b), axis=1), 1e-300)))
 
 
-def run(quick: bool = False, write: bool = True, settings: dict | None = None,
-        in_suite: bool = False, out_dir: str | None = None) -> dict[str, Any]:
+def run(
+    quick: bool = False,
+    write: bool = True,
+    settings: dict | None = None,
+    in_suite: bool = False,
+    out_dir: str | None = None,
+) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
-    doc.update(name=NAME, quick=quick, settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
-               problem={"model": "cart_pendulum", "free": ["m1", "m2", "k", "b"], "fixed": FIXED, "guess": GUESS,
-                        "data": "benchmarks.fit.experiment(cart, seed=0): 1001 samples of x and theta, 1000 RK4 steps",
-                        "unknowns": "z = 4 log-parameters + initial state (8)",
-                        "loss": "0.5 * sum(r**2), r = identification.residuals.make_residual(problem, data, fixed)(z)",
-                        "grad": "jax.grad(loss) w.r.t. all of z (reverse mode)",
-                        "jacfwd": "jax.jacfwd of r w.r.t. z[:4] = log(m1, m2, k, b) (forward mode, 4 columns)"})
+    doc.update(
+        name=NAME,
+        quick=quick,
+        settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
+        problem={
+            "model": "cart_pendulum",
+            "free": ["m1", "m2", "k", "b"],
+            "fixed": FIXED,
+            "guess": GUESS,
+            "data": "benchmarks.fit.experiment(cart, seed=0): 1001 samples of x and theta, 1000 RK4 steps",
+            "unknowns": "z = 4 log-parameters + initial state (8)",
+            "loss": "0.5 * sum(r**2), r = identification.residuals.make_residual(problem, data, fixed)(z)",
+            "grad": "jax.grad(loss) w.r.t. all of z (reverse mode)",
+            "jacfwd": "jax.jacfwd of r w.r.t. z[:4] = log(m1, m2, k, b) (forward mode, 4 columns)",
+        },
+    )
     notes: list[str] = []
     cart = cart_model()
     e = experiment(cart, 0)
@@ -148,38 +168,67 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
                 key = f"{s} {p}"
                 compiled[key] = c
                 comp[key] = {"total_s": c.total_s, "lower_s": c.lower_s, "xla_s": c.compile_s}
-                cands[key] = (lambda c=c, args=args: jax.block_until_ready(c.call(*args)))
+                cands[key] = lambda c=c, args=args: jax.block_until_ready(c.call(*args))
                 log(f"  {key}: compile {c.total_s:.2f} s (trace+lower {c.lower_s:.2f} s)")
         log(f"B = {B}: timing {len(cands)} programs interleaved ...")
         outs: dict[str, Any] = {}
-        tm = time_interleaved(cands, repeats=tcfg["repeats"], min_repeats=tcfg["min_repeats"],
-                              min_time=tcfg["min_time"], budget=tcfg["budget"], outputs=outs, seed=B)
+        tm = time_interleaved(
+            cands,
+            repeats=tcfg["repeats"],
+            min_repeats=tcfg["min_repeats"],
+            min_time=tcfg["min_time"],
+            budget=tcfg["budget"],
+            outputs=outs,
+            seed=B,
+        )
         per = {s: {p: tm[f"{s} {p}"].median for p in PROGRAMS} for s in sens}
-        ratios = {s: {"grad/loss": per[s]["grad"] / per[s]["loss"], "jacfwd/loss": per[s]["jacfwd"] / per[s]["loss"],
-                      "grad/jacfwd": per[s]["grad"] / per[s]["jacfwd"]} for s in sens}
+        ratios = {
+            s: {
+                "grad/loss": per[s]["grad"] / per[s]["loss"],
+                "jacfwd/loss": per[s]["jacfwd"] / per[s]["loss"],
+                "grad/jacfwd": per[s]["grad"] / per[s]["jacfwd"],
+            }
+            for s in sens
+        }
         both = len(sens) == len(SENSITIVITIES)
         vs = {p: per["autodiff"][p] / per["variational"][p] for p in PROGRAMS} if both else None
-        agree = {p: _rel_diff(outs[f"variational {p}"], outs[f"autodiff {p}"], B > 1) for p in PROGRAMS} \
-            if both else None
-        results[B] = {"B": B, "sensitivities": list(sens), "seconds": per,
-                      "per_element_s": {s: {p: v / B for p, v in d.items()} for s, d in per.items()},
-                      "ratios": ratios, "autodiff_over_variational": vs, "rel_diff_variational_vs_autodiff": agree,
-                      "compile": comp, "timings": {k: v for k, v in tm.items()},
-                      "finite": all(bool(np.all(np.isfinite(np.asarray(v)))) for v in outs.values())}
+        agree = (
+            {p: _rel_diff(outs[f"variational {p}"], outs[f"autodiff {p}"], B > 1) for p in PROGRAMS} if both else None
+        )
+        results[B] = {
+            "B": B,
+            "sensitivities": list(sens),
+            "seconds": per,
+            "per_element_s": {s: {p: v / B for p, v in d.items()} for s, d in per.items()},
+            "ratios": ratios,
+            "autodiff_over_variational": vs,
+            "rel_diff_variational_vs_autodiff": agree,
+            "compile": comp,
+            "timings": {k: v for k, v in tm.items()},
+            "finite": all(bool(np.all(np.isfinite(np.asarray(v)))) for v in outs.values()),
+        }
         for s in sens:
-            log(f"  {s}: loss {fmt_time(per[s]['loss'])}, grad {fmt_time(per[s]['grad'])}, "
-                f"jacfwd {fmt_time(per[s]['jacfwd'])}")
+            log(
+                f"  {s}: loss {fmt_time(per[s]['loss'])}, grad {fmt_time(per[s]['grad'])}, "
+                f"jacfwd {fmt_time(per[s]['jacfwd'])}"
+            )
         del compiled, cands, outs
     if cfg["sensitivities"] != "both":
         used = sorted({x for v in cfg["sensitivities"].values() for x in v})
-        notes.append(f"quick run: sensitivity {' and '.join(used)} only (6 compiles fit the 1-minute limit, 12 do "
-                     "not); both at every B, and their agreement, in the full run")
+        notes.append(
+            f"quick run: sensitivity {' and '.join(used)} only (6 compiles fit the 1-minute limit, 12 do "
+            "not); both at every B, and their agreement, in the full run"
+        )
     if any(B >= LARGE_B for B in cfg["sizes"]):
-        notes.append(f"B ≥ {LARGE_B}: a call takes seconds, so each program is timed in "
-                     f"{cfg['large']['min_repeats']}–{cfg['large']['repeats']} calls after its warm-up call")
+        notes.append(
+            f"B ≥ {LARGE_B}: a call takes seconds, so each program is timed in "
+            f"{cfg['large']['min_repeats']}–{cfg['large']['repeats']} calls after its warm-up call"
+        )
     if in_suite:
-        notes.append("compile times are measured after the simulate and fit benchmarks of the same process, which "
-                     "warm JAX and jaxlag's scalarized-EOM cache")
+        notes.append(
+            "compile times are measured after the simulate and fit benchmarks of the same process, which "
+            "warm JAX and jaxlag's scalarized-EOM cache"
+        )
     doc.update(results=results, notes=notes)
     doc["targets"] = targets(doc)
     doc["tables"] = tables(doc)
@@ -189,13 +238,27 @@ def run(quick: bool = False, write: bool = True, settings: dict | None = None,
 def targets(doc) -> list[Target]:
     cmp = {B: r for B, r in doc["results"].items() if r["rel_diff_variational_vs_autodiff"] is not None}
     if not cmp:
-        return [Target("derivatives agree: variational vs autodiff", "max rel. diff ≤ 1e-8", "not run", None, None,
-                       "skipped in the quick run (one sensitivity)")]
+        return [
+            Target(
+                "derivatives agree: variational vs autodiff",
+                "max rel. diff ≤ 1e-8",
+                "not run",
+                None,
+                None,
+                "skipped in the quick run (one sensitivity)",
+            )
+        ]
     worst = max((r["rel_diff_variational_vs_autodiff"][p], B, p) for B, r in cmp.items() for p in ("grad", "jacfwd"))
-    return [Target("derivatives agree: variational vs autodiff", "max rel. diff ≤ 1e-8", f"{worst[0]:.1e}",
-                   worst[0] / 1e-8, worst[0] <= 1e-8 and all(r["finite"] for r in doc["results"].values()),
-                   f"grad and jacfwd, every element, B = {', '.join(map(str, cmp))} "
-                   f"(worst: {worst[2]} at B={worst[1]})")]
+    return [
+        Target(
+            "derivatives agree: variational vs autodiff",
+            "max rel. diff ≤ 1e-8",
+            f"{worst[0]:.1e}",
+            worst[0] / 1e-8,
+            worst[0] <= 1e-8 and all(r["finite"] for r in doc["results"].values()),
+            f"grad and jacfwd, every element, B = {', '.join(map(str, cmp))} (worst: {worst[2]} at B={worst[1]})",
+        )
+    ]
 
 
 def tables(doc) -> dict[str, str]:
@@ -204,28 +267,68 @@ def tables(doc) -> dict[str, str]:
         for s in r["sensitivities"]:
             sec, ra = r["seconds"][s], r["ratios"][s]
             pe = r["per_element_s"][s]
-            rows.append([B, s, fmt_time(sec["loss"]), fmt_time(sec["grad"]), fmt_time(sec["jacfwd"]), ra["grad/loss"],
-                         ra["jacfwd/loss"], ra["grad/jacfwd"],
-                         "—" if B == 1 else " / ".join(fmt_time(pe[p]) for p in PROGRAMS)])
+            rows.append(
+                [
+                    B,
+                    s,
+                    fmt_time(sec["loss"]),
+                    fmt_time(sec["grad"]),
+                    fmt_time(sec["jacfwd"]),
+                    ra["grad/loss"],
+                    ra["jacfwd/loss"],
+                    ra["grad/jacfwd"],
+                    "—" if B == 1 else " / ".join(fmt_time(pe[p]) for p in PROGRAMS),
+                ]
+            )
             c = r["compile"]
-            crows.append([B, s, *[f"{fmt_time(c[f'{s} {p}']['total_s'])} ({fmt_time(c[f'{s} {p}']['lower_s'])})"
-                                  for p in PROGRAMS]])
+            crows.append(
+                [
+                    B,
+                    s,
+                    *[f"{fmt_time(c[f'{s} {p}']['total_s'])} ({fmt_time(c[f'{s} {p}']['lower_s'])})" for p in PROGRAMS],
+                ]
+            )
         v, a = r["autodiff_over_variational"], r["rel_diff_variational_vs_autodiff"]
         if v is not None:
             vrows.append([B, v["loss"], v["grad"], v["jacfwd"], a["loss"], a["grad"], a["jacfwd"]])
-    main = md_table(["B", "sensitivity", "loss", "grad (reverse)", "jacfwd (4 params)", "grad / loss", "jacfwd / loss",
-                     "grad / jacfwd", "per element: loss / grad / jacfwd"], rows, align="ll" + "r" * 7)
+    main = md_table(
+        [
+            "B",
+            "sensitivity",
+            "loss",
+            "grad (reverse)",
+            "jacfwd (4 params)",
+            "grad / loss",
+            "jacfwd / loss",
+            "grad / jacfwd",
+            "per element: loss / grad / jacfwd",
+        ],
+        rows,
+        align="ll" + "r" * 7,
+    )
     comp = md_table(["B", "sensitivity", "loss", "grad", "jacfwd"], crows, align="llrrr")
-    out = {"grad_times": "Time per call (median after warm-up; the loss, its gradient by `jax.grad`, the Jacobian of "
-                         "the residuals w.r.t. (m1, m2, k, b) by `jax.jacfwd`; 1000 RK4 steps, 2002 residuals)\n\n"
-                         + main,
-           "grad_compile": "Compile time (jit trace + lower + XLA compile; trace + lower in parentheses)\n\n" + comp}
+    out = {
+        "grad_times": "Time per call (median after warm-up; the loss, its gradient by `jax.grad`, the Jacobian of "
+        "the residuals w.r.t. (m1, m2, k, b) by `jax.jacfwd`; 1000 RK4 steps, 2002 residuals)\n\n" + main,
+        "grad_compile": "Compile time (jit trace + lower + XLA compile; trace + lower in parentheses)\n\n" + comp,
+    }
     if vrows:
-        vs = md_table(["B", "loss: autodiff / variational", "grad: autodiff / variational",
-                       "jacfwd: autodiff / variational", "max rel. diff loss", "max rel. diff grad",
-                       "max rel. diff jacfwd"], vrows)
-        out["grad_vs"] = ("The two sensitivities (same run; > 1: the variational form is faster) and the agreement of "
-                          "their results (largest over the batch of max |Δ| / max |autodiff|)\n\n" + vs)
+        vs = md_table(
+            [
+                "B",
+                "loss: autodiff / variational",
+                "grad: autodiff / variational",
+                "jacfwd: autodiff / variational",
+                "max rel. diff loss",
+                "max rel. diff grad",
+                "max rel. diff jacfwd",
+            ],
+            vrows,
+        )
+        out["grad_vs"] = (
+            "The two sensitivities (same run; > 1: the variational form is faster) and the agreement of "
+            "their results (largest over the batch of max |Δ| / max |autodiff|)\n\n" + vs
+        )
     return out
 
 
@@ -234,13 +337,18 @@ def print_report(doc) -> None:
 
 
 def main(argv=None) -> dict:
-    ap = benchmark_parser("python -m benchmarks.grad", __doc__.splitlines()[0],
-                          "B = 1 and 8, variational only, fewer repeats", "grad.json")
+    ap = benchmark_parser(
+        "python -m benchmarks.grad",
+        __doc__.splitlines()[0],
+        "B = 1 and 8, variational only, fewer repeats",
+        "grad.json",
+    )
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
-    doc = run(quick=a.quick, write=not a.no_write, settings={"sizes": tuple(a.sizes)} if a.sizes else None,
-              out_dir=a.out)
+    doc = run(
+        quick=a.quick, write=not a.no_write, settings={"sizes": tuple(a.sizes)} if a.sizes else None, out_dir=a.out
+    )
     print_report(doc)
     return doc
 

@@ -104,10 +104,14 @@ CA_C = "CasADi RK4: the same, C code (jit)"
 CA_RK = "CasADi integrator 'rk' (RK4)"
 CA_CVODES = "CasADi integrator 'cvodes' rtol 1e-8"
 CASADI = (CA_VM, CA_C, CA_RK, CA_CVODES)
-CA_JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False},
-          "jit_temp_suffix": True}
-CA_MAX_B = 1024        # CasADi's map(B) takes ~20 s to build and its VM ~30 s per call at B = 16384
-CA_VM_MAX_B = 64       # the VM's throughput is flat in B (~0.5e6 steps/s): 2 s per call at B = 1024
+CA_JIT = {
+    "jit": True,
+    "compiler": "shell",
+    "jit_options": {"flags": ["-O2"], "verbose": False},
+    "jit_temp_suffix": True,
+}
+CA_MAX_B = 1024  # CasADi's map(B) takes ~20 s to build and its VM ~30 s per call at B = 16384
+CA_VM_MAX_B = 64  # the VM's throughput is flat in B (~0.5e6 steps/s): 2 s per call at B = 1024
 
 
 class Setup:
@@ -117,26 +121,35 @@ class Setup:
         self.cart = jaxlag.models.cart_pendulum()
         self.params = dict(self.cart.defaults)
         self.ts = jnp.asarray(np.arange(N_STEPS + 1) * DT)
-        self.U = jnp.asarray(self.cart.metadata["excitation"](self.ts))     # (N+1, 2): F1, F2 = 0
+        self.U = jnp.asarray(self.cart.metadata["excitation"](self.ts))  # (N+1, 2): F1, F2 = 0
         self.F = self.U[:, 0]
         self.sig = jaxlag.Signal(self.ts, self.U)
         self.qd0 = jnp.zeros(2)
         rng = np.random.default_rng(0)
-        self.q0_bank = np.stack([0.05 + 0.05 * rng.uniform(-1, 1, max_batch),
-                                 0.2 + 0.3 * rng.uniform(-1, 1, max_batch)], axis=1)
+        self.q0_bank = np.stack(
+            [0.05 + 0.05 * rng.uniform(-1, 1, max_batch), 0.2 + 0.3 * rng.uniform(-1, 1, max_batch)], axis=1
+        )
         self.notes: list[str] = []
         self.signal_inside = self._signal_inside_jit_ok()
 
     def _signal_inside_jit_ok(self) -> bool:
         """Whether ``jaxlag.Signal(ts, u)`` can be built inside the traced function (the issue's form)."""
         try:
-            jax.eval_shape(lambda q0: jaxlag.simulate_core(self.cart, self.params, q0, self.qd0, self.ts,
-                                                           jaxlag.Signal(self.ts, self.U)).q, jnp.zeros(2))
+            jax.eval_shape(
+                lambda q0: (
+                    jaxlag.simulate_core(
+                        self.cart, self.params, q0, self.qd0, self.ts, jaxlag.Signal(self.ts, self.U)
+                    ).q
+                ),
+                jnp.zeros(2),
+            )
             return True
         except Exception as err:  # noqa: BLE001
-            self.notes.append(f"jaxlag.Signal(ts, u) built inside the jitted function fails ({type(err).__name__}: "
-                              f"{str(err).splitlines()[0][:120]}); the benchmark builds the Signal outside "
-                              "and closes over it (same program)")
+            self.notes.append(
+                f"jaxlag.Signal(ts, u) built inside the jitted function fails ({type(err).__name__}: "
+                f"{str(err).splitlines()[0][:120]}); the benchmark builds the Signal outside "
+                "and closes over it (same program)"
+            )
             return False
 
     def signal(self):
@@ -171,9 +184,12 @@ def diffrax_rk4(dfx):
     if _DFX_RK4 is None:
         from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
-        tab = dfx.ButcherTableau(a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
-                                     b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]), b_error=np.zeros(4),
-                                     c=np.array([0.5, 0.5, 1.0]))
+        tab = dfx.ButcherTableau(
+            a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+            b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+            b_error=np.zeros(4),
+            c=np.array([0.5, 0.5, 1.0]),
+        )
 
         class RK4(dfx.AbstractERK):
             tableau: ClassVar = tab
@@ -201,8 +217,18 @@ def diffrax_fn(s: Setup, dfx, eom: str, adaptive: bool):
 
     def one(q0):
         y0 = jnp.concatenate([q0, s.qd0])
-        sol = dfx.diffeqsolve(term, solver, t0=t0, t1=t1, dt0=DT, y0=y0, saveat=saveat,
-                              stepsize_controller=ctrl, max_steps=max_steps, throw=False)
+        sol = dfx.diffeqsolve(
+            term,
+            solver,
+            t0=t0,
+            t1=t1,
+            dt0=DT,
+            y0=y0,
+            saveat=saveat,
+            stepsize_controller=ctrl,
+            max_steps=max_steps,
+            throw=False,
+        )
         return sol.ys[:, :2], sol.stats["num_steps"]
 
     return one
@@ -272,7 +298,7 @@ class CasadiPeer:
         self.build_s = time.perf_counter() - t0
 
     def x0(self, q0s):
-        return self.ca.DM(np.concatenate([q0s, np.zeros_like(q0s)], axis=1).T)        # (4, B)
+        return self.ca.DM(np.concatenate([q0s, np.zeros_like(q0s)], axis=1).T)  # (4, B)
 
     def mapped(self, q0s, jit: bool):
         """``(call, build seconds)``: ``traj.map(B)`` (VM) or the same as one C-compiled Function."""
@@ -296,13 +322,18 @@ class CasadiPeer:
         t0 = time.perf_counter()
         x, t = ca.MX.sym("x", 4), ca.MX.sym("t")
         F1 = ca.interpolant("F1", "linear", [self.ts], self.U[:, 0])
-        u = ca.vertcat(F1(t), *[ca.interpolant(f"u{j}", "linear", [self.ts], self.U[:, j])(t)
-                                 for j in range(1, self.U.shape[1])])
+        u = ca.vertcat(
+            F1(t), *[ca.interpolant(f"u{j}", "linear", [self.ts], self.U[:, j])(t) for j in range(1, self.U.shape[1])]
+        )
         ode = self.model.rhs(t, x, self.p, u)
-        opts = ({"number_of_finite_elements": 1} if plugin == "rk" else
-                {"reltol": 1e-8, "abstol": 1e-10, "max_num_steps": 200_000})
-        integ = ca.integrator(f"{plugin}_int", plugin, {"x": x, "t": t, "ode": ode}, float(self.ts[0]),
-                              self.ts[1:], opts)
+        opts = (
+            {"number_of_finite_elements": 1}
+            if plugin == "rk"
+            else {"reltol": 1e-8, "abstol": 1e-10, "max_num_steps": 200_000}
+        )
+        integ = ca.integrator(
+            f"{plugin}_int", plugin, {"x": x, "t": t, "ode": ode}, float(self.ts[0]), self.ts[1:], opts
+        )
         x0 = self.x0(q0[None, :])
         build = time.perf_counter() - t0
         info: dict[str, Any] = {}
@@ -345,16 +376,29 @@ def _maxdiff(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
 
 
-def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | None = None,
-        out_dir: str | None = None) -> dict[str, Any]:
+def run(
+    quick: bool = False, sizes=None, write: bool = True, settings: dict | None = None, out_dir: str | None = None
+) -> dict[str, Any]:
     t_start = time.perf_counter()
     doc = environment()
     sizes = tuple(sizes or (SIZES_QUICK if quick else SIZES_FULL))
     cfg = dict(QUICK if quick else FULL, **(settings or {}))
-    doc.update(name=NAME, quick=quick, sizes=list(sizes), timing=cfg,
-               problem={"model": "cart_pendulum", "duration_s": N_STEPS * DT, "dt": DT, "steps": N_STEPS,
-                        "solver": "rk4", "saved": "q at every step", "dtype": "float64",
-                        "input": "multisine F1 (cart.metadata['excitation'])"})
+    doc.update(
+        name=NAME,
+        quick=quick,
+        sizes=list(sizes),
+        timing=cfg,
+        problem={
+            "model": "cart_pendulum",
+            "duration_s": N_STEPS * DT,
+            "dt": DT,
+            "steps": N_STEPS,
+            "solver": "rk4",
+            "saved": "q at every step",
+            "dtype": "float64",
+            "input": "multisine F1 (cart.metadata['excitation'])",
+        },
+    )
     s = Setup(max(sizes))
     numba = optional_import("numba")
     dfx = optional_import("diffrax")
@@ -373,9 +417,11 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     else:
         log(f"CasADi model and RK4 step built in {cap.build_s:.2f} s (translation {cap.translate_s:.3f} s)")
         if max(sizes) > CA_MAX_B:
-            notes.append(f"CasADi RK4 peers run up to B = {CA_MAX_B} (the VM up to B = {CA_VM_MAX_B}, its throughput "
-                         "is flat in B): at B = 16384 building CasADi's map(B) alone takes ~20 s and the VM needs "
-                         "~30 s per call")
+            notes.append(
+                f"CasADi RK4 peers run up to B = {CA_MAX_B} (the VM up to B = {CA_VM_MAX_B}, its throughput "
+                "is flat in B): at B = 16384 building CasADi's map(B) alone takes ~20 s and the VM needs "
+                "~30 s per call"
+            )
 
     results: dict[str, dict[int, dict[str, Any]]] = {}
     checks: dict[int, dict[str, float]] = {}
@@ -386,8 +432,11 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     for B in sizes:
         log(f"B = {B}: compiling ...")
         q0s = s.q0(B)
-        jax_cands: dict[str, tuple] = {JAXLAG: (jax.vmap(jaxlag_fn(s)), q0s), CF: (jax.vmap(closed_form_fn(s)), q0s),
-                                       CF_VEC: (jax.vmap(closed_form_fn(s, "vector")), q0s)}
+        jax_cands: dict[str, tuple] = {
+            JAXLAG: (jax.vmap(jaxlag_fn(s)), q0s),
+            CF: (jax.vmap(closed_form_fn(s)), q0s),
+            CF_VEC: (jax.vmap(closed_form_fn(s, "vector")), q0s),
+        }
         if B == 1:
             jax_cands[JAXLAG_B1] = (jaxlag_fn(s), q0s[0])
             jax_cands[CF_B1] = (closed_form_fn(s), q0s[0])
@@ -395,13 +444,12 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
         if B == 1 and not quick:
             pj = {k: jnp.asarray(v) for k, v in s.params.items()}
             jax_cands[JAXLAG_TP] = (lambda q0, p: jaxlag_fn(s, params=p)(q0), q0s[0], pj)
-            jax_cands[CF_VEC_TP] = (lambda q0, p: cf.jax_positions(p, q0, s.qd0, s.F, s.ts, state="vector"),
-                                    q0s[0], pj)
+            jax_cands[CF_VEC_TP] = (lambda q0, p: cf.jax_positions(p, q0, s.qd0, s.F, s.ts, state="vector"), q0s[0], pj)
         # the quick run keeps only what the targets need; the biggest batch skips the slow extras
         extras = not quick and B <= 1024
         if extras:
             jax_cands[NOSCALAR] = (jax.vmap(jaxlag_fn(s, scalar=False)), q0s)
-        if dfx is not None and not quick:          # the quick run skips diffrax (its compile: 2-4 s)
+        if dfx is not None and not quick:  # the quick run skips diffrax (its compile: 2-4 s)
             jax_cands[DFX_RK4] = (jax.vmap(diffrax_fn(s, dfx, "autodiff", False)), q0s)
             if extras:
                 jax_cands[DFX_RK4_CF] = (jax.vmap(diffrax_fn(s, dfx, "closed", False)), q0s)
@@ -422,7 +470,8 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
             jax.block_until_ready(tr.q)
             first_call = time.perf_counter() - t0
             cands[PUBLIC] = lambda q0=q0np, qd0=qd0np, ts=tsnp, U=Unp: jax.block_until_ready(
-                jaxlag.simulate(system=s.cart, params=s.params, q0=q0, qd0=qd0, ts=ts, inputs=U).q)
+                jaxlag.simulate(system=s.cart, params=s.params, q0=q0, qd0=qd0, ts=ts, inputs=U).q
+            )
         q0np_b = np.asarray(q0s)
         if nb is not None:
             if B == 1:
@@ -449,9 +498,15 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
                 cands[name], sp_info[name] = scipy_fn(s, method)
         log(f"B = {B}: timing {len(cands)} candidates interleaved ...")
         outs: dict[str, Any] = {}
-        timings = time_interleaved(cands, repeats=cfg["repeats"],
-                                   min_repeats=cfg["min_repeats"] if B < 16384 else cfg["min_repeats_big"],
-                                   min_time=cfg["min_time"], budget=cfg["budget"], seed=B, outputs=outs)
+        timings = time_interleaved(
+            cands,
+            repeats=cfg["repeats"],
+            min_repeats=cfg["min_repeats"] if B < 16384 else cfg["min_repeats_big"],
+            min_time=cfg["min_time"],
+            budget=cfg["budget"],
+            seed=B,
+            outputs=outs,
+        )
         for name, tm in timings.items():
             per_call = tm.median
             extra: dict[str, Any] = {}
@@ -463,9 +518,12 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
             elif name in (NB_SCALAR, NB_AOS, NB_SOA) and nb is not None:
                 extra.update(compile_s=nb.build_s, compile_note="numba build of all kernels (first calls)")
             elif name in ca_build:
-                extra.update(compile_s=cap.build_s + ca_build[name], build_s=ca_build[name],
-                             model_and_step_build_s=cap.build_s,
-                             compile_note="CasadiModel + RK4 step (once) + map(B) [+ C compile] for this B")
+                extra.update(
+                    compile_s=cap.build_s + ca_build[name],
+                    build_s=ca_build[name],
+                    model_and_step_build_s=cap.build_s,
+                    compile_note="CasadiModel + RK4 step (once) + map(B) [+ C compile] for this B",
+                )
             if name in sp_info:
                 extra.update(sp_info[name], extrapolated="B trajectories cost B times as much (serial loop)")
             put(name, B, seconds=per_call, steps_per_s=B * N_STEPS / per_call, timing=tm, **extra)
@@ -474,7 +532,7 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
         ref = np.asarray(outs.pop(JAXLAG))
         chk: dict[str, float] = {}
         for name, out in outs.items():
-            if isinstance(out, tuple):                    # diffrax: (ys, num_steps)
+            if isinstance(out, tuple):  # diffrax: (ys, num_steps)
                 out, nsteps = out
                 results[name][B]["mean_steps"] = float(np.mean(np.asarray(nsteps)))
             if name in CASADI:
@@ -491,8 +549,12 @@ def run(quick: bool = False, sizes=None, write: bool = True, settings: dict | No
     doc["max_abs_diff_vs_jaxlag"] = checks
     doc["numba_build_s"] = nb.build_s if nb is not None else None
     if cap is not None:
-        doc["casadi"] = {"model_and_step_build_s": cap.build_s, "translate_s": cap.translate_s,
-                         "step_instructions": cap.step_instructions, "max_batch": CA_MAX_B}
+        doc["casadi"] = {
+            "model_and_step_build_s": cap.build_s,
+            "translate_s": cap.translate_s,
+            "step_instructions": cap.step_instructions,
+            "max_batch": CA_MAX_B,
+        }
     doc["notes"] = notes
     doc["ratios"] = ratios(results, sizes)
     doc["targets"] = targets(doc, quick)
@@ -538,12 +600,17 @@ def ratios(results, sizes) -> dict[int, dict[str, Any]]:
             r["numba_reference"] = nbn
             if B == 1 and _get(results, JAXLAG_B1, B):
                 r["jaxlag_novmap_pct_of_numba"] = 100.0 * _get(results, JAXLAG_B1, B, "steps_per_s") / nbt
-        for key, name in (("jaxlag_over_diffrax_rk4_autodiff", DFX_RK4), ("jaxlag_over_diffrax_rk4_closed_form",
-                                                                          DFX_RK4_CF)):
+        for key, name in (
+            ("jaxlag_over_diffrax_rk4_autodiff", DFX_RK4),
+            ("jaxlag_over_diffrax_rk4_closed_form", DFX_RK4_CF),
+        ):
             if _get(results, name, B):
-                r[key] = _get(results, name, B) / jl      # throughput ratio = inverse time ratio
-        for key, name in (("jaxlag_over_casadi_vm", CA_VM), ("jaxlag_over_casadi_c", CA_C),
-                          ("jaxlag_over_casadi_rk", CA_RK)):
+                r[key] = _get(results, name, B) / jl  # throughput ratio = inverse time ratio
+        for key, name in (
+            ("jaxlag_over_casadi_vm", CA_VM),
+            ("jaxlag_over_casadi_c", CA_C),
+            ("jaxlag_over_casadi_rk", CA_RK),
+        ):
             if _get(results, name, B):
                 r[key] = _get(results, name, B) / jl
         if _get(results, NOSCALAR, B):
@@ -564,45 +631,108 @@ def targets(doc, quick: bool) -> list[Target]:
     r = rat.get(Bmax, {})
     pct = r.get("jaxlag_pct_of_numba")
     vs = f"vs {r.get('numba_reference')}" if pct else ""
-    t.append(Target("simulate B=16384 throughput", "≥ 25 % of numba", fmt_pct(pct), pct / 100 if pct else None,
-                    None if pct is None else pct >= 25.0, "; ".join(x for x in (vs, note_big) if x)))
+    t.append(
+        Target(
+            "simulate B=16384 throughput",
+            "≥ 25 % of numba",
+            fmt_pct(pct),
+            pct / 100 if pct else None,
+            None if pct is None else pct >= 25.0,
+            "; ".join(x for x in (vs, note_big) if x),
+        )
+    )
     r1 = rat.get(1, {})
     p1 = r1.get("jaxlag_novmap_pct_of_numba", r1.get("jaxlag_pct_of_numba"))
-    t.append(Target("simulate B=1 throughput", "≥ 25 % of scalar numba", fmt_pct(p1), p1 / 100 if p1 else None,
-                    None if p1 is None else p1 >= 25.0, "un-vmapped jaxlag vs numba scalar loop"))
+    t.append(
+        Target(
+            "simulate B=1 throughput",
+            "≥ 25 % of scalar numba",
+            fmt_pct(p1),
+            p1 / 100 if p1 else None,
+            None if p1 is None else p1 >= 25.0,
+            "un-vmapped jaxlag vs numba scalar loop",
+        )
+    )
     big = [B for B in sizes if B >= 64]
     worst = max((rat[B]["jaxlag_over_closed_form_time"], B) for B in big) if big else None
     if worst:
-        t.append(Target("autodiff EOM vs closed form, B ≥ 64", "time ≤ 1.1× closed form",
-                        f"{worst[0]:.2f}× (worst, at B={worst[1]})", worst[0], worst[0] <= 1.1,
-                        "; ".join(f"B={B}: {rat[B]['jaxlag_over_closed_form_time']:.2f}× vs "
-                                  f"{rat[B]['closed_form_reference'].split(',')[1].split('(')[0].strip()}"
-                                  for B in big)))
+        t.append(
+            Target(
+                "autodiff EOM vs closed form, B ≥ 64",
+                "time ≤ 1.1× closed form",
+                f"{worst[0]:.2f}× (worst, at B={worst[1]})",
+                worst[0],
+                worst[0] <= 1.1,
+                "; ".join(
+                    f"B={B}: {rat[B]['jaxlag_over_closed_form_time']:.2f}× vs "
+                    f"{rat[B]['closed_form_reference'].split(',')[1].split('(')[0].strip()}"
+                    for B in big
+                ),
+            )
+        )
     if 1 in rat:
         x = rat[1].get("jaxlag_novmap_over_closed_form_time", rat[1]["jaxlag_over_closed_form_time"])
-        t.append(Target("autodiff EOM vs closed form, B=1", "time ≤ 1.5× closed form", f"{x:.2f}×", x, x <= 1.5,
-                        f"un-vmapped, vs {rat[1].get('closed_form_novmap_reference')}; vmapped: "
-                        f"{rat[1]['jaxlag_over_closed_form_time']:.2f}×"))
+        t.append(
+            Target(
+                "autodiff EOM vs closed form, B=1",
+                "time ≤ 1.5× closed form",
+                f"{x:.2f}×",
+                x,
+                x <= 1.5,
+                f"un-vmapped, vs {rat[1].get('closed_form_novmap_reference')}; vmapped: "
+                f"{rat[1]['jaxlag_over_closed_form_time']:.2f}×",
+            )
+        )
     comp = [(res[JAXLAG][B]["compile_s"], B) for B in sizes if B in res.get(JAXLAG, {})]
     if 1 in res.get(JAXLAG_B1, {}):
         comp.append((res[JAXLAG_B1][1]["compile_s"], "1 (no vmap)"))
     if comp:
         worst_c = max(comp, key=lambda c: c[0])
-        t.append(Target("simulate compile", "≤ 1 s", f"{worst_c[0]:.2f} s (worst, B={worst_c[1]})", worst_c[0],
-                        worst_c[0] <= 1.0, "; ".join(f"B={b}: {c:.2f} s" for c, b in comp)))
+        t.append(
+            Target(
+                "simulate compile",
+                "≤ 1 s",
+                f"{worst_c[0]:.2f} s (worst, B={worst_c[1]})",
+                worst_c[0],
+                worst_c[0] <= 1.0,
+                "; ".join(f"B={b}: {c:.2f} s" for c, b in comp),
+            )
+        )
     d = r.get("jaxlag_over_diffrax_rk4_autodiff")
     dcf = r.get("jaxlag_over_diffrax_rk4_closed_form")
-    t.append(Target("jaxlag vs diffrax fixed-step, B=16384", "≥ 10× throughput",
-                    f"{d:.1f}×" if d else "not run", d, None if d is None else d >= 10.0,
-                    "skipped in the quick run" if quick and d is None else
-                    "; ".join(x for x in ("diffrax on the same autodiff EOM (cart.rhs)", note_big,
-                                          f"diffrax on the closed form: {dcf:.1f}×" if dcf else "") if x)))
+    t.append(
+        Target(
+            "jaxlag vs diffrax fixed-step, B=16384",
+            "≥ 10× throughput",
+            f"{d:.1f}×" if d else "not run",
+            d,
+            None if d is None else d >= 10.0,
+            "skipped in the quick run"
+            if quick and d is None
+            else "; ".join(
+                x
+                for x in (
+                    "diffrax on the same autodiff EOM (cart.rhs)",
+                    note_big,
+                    f"diffrax on the closed form: {dcf:.1f}×" if dcf else "",
+                )
+                if x
+            ),
+        )
+    )
     chk = doc["max_abs_diff_vs_jaxlag"]
     peers = (CF, CF_VEC, CF_B1, CF_VEC_B1, NB_SCALAR, NB_AOS, NB_SOA)
     worst = max((v for c in chk.values() for k, v in c.items() if k in peers), default=None)
-    t.append(Target("trajectories agree: jaxlag, closed form, numba", "max abs Δq < 1e-10",
-                    "—" if worst is None else f"{worst:.2e}", None if worst is None else worst / 1e-10,
-                    None if worst is None else worst < 1e-10, "all B, all trajectories, all samples"))
+    t.append(
+        Target(
+            "trajectories agree: jaxlag, closed form, numba",
+            "max abs Δq < 1e-10",
+            "—" if worst is None else f"{worst:.2e}",
+            None if worst is None else worst / 1e-10,
+            None if worst is None else worst < 1e-10,
+            "all B, all trajectories, all samples",
+        )
+    )
     return t
 
 
@@ -610,8 +740,31 @@ def fmt_pct(p):
     return "—" if p is None else f"{p:.1f} %"
 
 
-ORDER = (JAXLAG, JAXLAG_B1, PUBLIC, CF, CF_VEC, CF_B1, CF_VEC_B1, JAXLAG_TP, CF_VEC_TP, NB_SCALAR, NB_AOS, NB_SOA,
-         NOSCALAR, DFX_RK4, DFX_RK4_CF, DFX_DP5, JL_DP5, SP_RK45, SP_DOP853, CA_VM, CA_C, CA_RK, CA_CVODES)
+ORDER = (
+    JAXLAG,
+    JAXLAG_B1,
+    PUBLIC,
+    CF,
+    CF_VEC,
+    CF_B1,
+    CF_VEC_B1,
+    JAXLAG_TP,
+    CF_VEC_TP,
+    NB_SCALAR,
+    NB_AOS,
+    NB_SOA,
+    NOSCALAR,
+    DFX_RK4,
+    DFX_RK4_CF,
+    DFX_DP5,
+    JL_DP5,
+    SP_RK45,
+    SP_DOP853,
+    CA_VM,
+    CA_C,
+    CA_RK,
+    CA_CVODES,
+)
 
 
 def tables(doc) -> dict[str, str]:
@@ -619,8 +772,9 @@ def tables(doc) -> dict[str, str]:
     names = [n for n in ORDER if n in res]
     thr = [[n] + [_get(res, n, B, "steps_per_s") for B in sizes] for n in names]
     per = [[n] + [fmt_time(_get(res, n, B)) for B in sizes] for n in names]
-    comp = [[n] + [fmt_time(_get(res, n, B, "compile_s")) for B in sizes] for n in names
-            if n not in (SP_RK45, SP_DOP853)]
+    comp = [
+        [n] + [fmt_time(_get(res, n, B, "compile_s")) for B in sizes] for n in names if n not in (SP_RK45, SP_DOP853)
+    ]
     hdr = ["candidate"] + [f"B={B}" for B in sizes]
     ratio_rows = []
     for B in sizes:
@@ -628,15 +782,36 @@ def tables(doc) -> dict[str, str]:
         c = chk.get(B, {})
         nbdiff = max((c[k] for k in (NB_SCALAR, NB_AOS, NB_SOA) if k in c), default=None)
         cfdiff = max((c[k] for k in CF_VMAP + CF_NOVMAP if k in c), default=None)
-        ratio_rows.append([f"B={B}", r.get("jaxlag_over_closed_form_time"),
-                           r.get("jaxlag_novmap_over_closed_form_time"),
-                           fmt_pct(r.get("jaxlag_pct_of_numba")), fmt_pct(r.get("jaxlag_novmap_pct_of_numba")),
-                           r.get("jaxlag_over_diffrax_rk4_autodiff"),
-                           r.get("jaxlag_over_diffrax_rk4_closed_form"), r.get("jaxlag_over_casadi_vm"),
-                           r.get("jaxlag_over_casadi_c"), r.get("scalarize_speedup"), cfdiff, nbdiff])
-    ratio_hdr = ["B", "jaxlag / best closed-form time", "(no vmap)", "jaxlag % of numba", "(no vmap)",
-                 "× diffrax RK4 (autodiff EOM)", "× diffrax RK4 (closed form)", "× CasADi RK4", "× CasADi RK4 (C)",
-                 "scalarize speed-up", "max abs Δq vs closed form", "max abs Δq vs numba"]
+        ratio_rows.append(
+            [
+                f"B={B}",
+                r.get("jaxlag_over_closed_form_time"),
+                r.get("jaxlag_novmap_over_closed_form_time"),
+                fmt_pct(r.get("jaxlag_pct_of_numba")),
+                fmt_pct(r.get("jaxlag_novmap_pct_of_numba")),
+                r.get("jaxlag_over_diffrax_rk4_autodiff"),
+                r.get("jaxlag_over_diffrax_rk4_closed_form"),
+                r.get("jaxlag_over_casadi_vm"),
+                r.get("jaxlag_over_casadi_c"),
+                r.get("scalarize_speedup"),
+                cfdiff,
+                nbdiff,
+            ]
+        )
+    ratio_hdr = [
+        "B",
+        "jaxlag / best closed-form time",
+        "(no vmap)",
+        "jaxlag % of numba",
+        "(no vmap)",
+        "× diffrax RK4 (autodiff EOM)",
+        "× diffrax RK4 (closed form)",
+        "× CasADi RK4",
+        "× CasADi RK4 (C)",
+        "scalarize speed-up",
+        "max abs Δq vs closed form",
+        "max abs Δq vs numba",
+    ]
     other = []
     for B in sizes:
         for n, v in chk.get(B, {}).items():
@@ -647,26 +822,44 @@ def tables(doc) -> dict[str, str]:
     r1 = rat.get(1, {})
     tp = ""
     if "traced_params_jaxlag_over_closed_form_time" in r1:
-        tp = ("Parameters as constants (the rows above) or as runtime arguments (as inside a fit), B = 1, no "
-              "vmap\n\n" + md_table(
-                  ["", "params constant", "params traced", "slow-down"],
-                  [["jaxlag", fmt_time(_get(res, JAXLAG_B1, 1)), fmt_time(_get(res, JAXLAG_TP, 1)),
-                    r1["traced_params_slowdown_jaxlag"]],
-                   ["closed-form JAX, vector state", fmt_time(_get(res, CF_VEC_B1, 1)),
-                    fmt_time(_get(res, CF_VEC_TP, 1)), r1["traced_params_slowdown_closed_form"]],
-                   ["jaxlag / closed form", r1.get("jaxlag_novmap_over_closed_form_time"),
-                    r1["traced_params_jaxlag_over_closed_form_time"], "—"]]))
+        tp = (
+            "Parameters as constants (the rows above) or as runtime arguments (as inside a fit), B = 1, no "
+            "vmap\n\n"
+            + md_table(
+                ["", "params constant", "params traced", "slow-down"],
+                [
+                    [
+                        "jaxlag",
+                        fmt_time(_get(res, JAXLAG_B1, 1)),
+                        fmt_time(_get(res, JAXLAG_TP, 1)),
+                        r1["traced_params_slowdown_jaxlag"],
+                    ],
+                    [
+                        "closed-form JAX, vector state",
+                        fmt_time(_get(res, CF_VEC_B1, 1)),
+                        fmt_time(_get(res, CF_VEC_TP, 1)),
+                        r1["traced_params_slowdown_closed_form"],
+                    ],
+                    [
+                        "jaxlag / closed form",
+                        r1.get("jaxlag_novmap_over_closed_form_time"),
+                        r1["traced_params_jaxlag_over_closed_form_time"],
+                        "—",
+                    ],
+                ],
+            )
+        )
     return {
         "params_traced": tp,
         "throughput": "Throughput, trajectory-steps/s (median; higher is better)\n\n" + md_table(hdr, thr),
         "per_call": "Time per call (median after warm-up)\n\n" + md_table(hdr, per),
         "compile": "Compile time (jit lower+compile; numba: build of all kernels; public simulate: first call "
-                   "minus a steady call; CasADi: model, step, map(B) and C compile)\n\n" + md_table(hdr, comp),
+        "minus a steady call; CasADi: model, step, map(B) and C compile)\n\n" + md_table(hdr, comp),
         "ratios": "Ratios (same run) and correctness (max abs difference of q, all trajectories)\n\n"
-                  + md_table(ratio_hdr, ratio_rows),
+        + md_table(ratio_hdr, ratio_rows),
         "other_diffs": "Other candidates vs jaxlag RK4 (max abs Δq; adaptive solvers differ by RK4's own error; "
-                       "last column: mean steps (diffrax/jaxlag dopri5, cvodes) or nfev (scipy))\n\n"
-                       + md_table(["B", "candidate", "max abs Δq", "steps / nfev"], other, align="llrr"),
+        "last column: mean steps (diffrax/jaxlag dopri5, cvodes) or nfev (scipy))\n\n"
+        + md_table(["B", "candidate", "max abs Δq", "steps / nfev"], other, align="llrr"),
     }
 
 
@@ -675,8 +868,12 @@ def print_report(doc) -> None:
 
 
 def main(argv=None) -> dict:
-    ap = benchmark_parser("python -m benchmarks.simulate", __doc__.splitlines()[0],
-                          "B = 1, 64, fewer repeats, no diffrax", "simulate.json")
+    ap = benchmark_parser(
+        "python -m benchmarks.simulate",
+        __doc__.splitlines()[0],
+        "B = 1, 64, fewer repeats, no diffrax",
+        "simulate.json",
+    )
     ap.add_argument("--sizes", type=int, nargs="+", help="override the batch sizes")
     a = ap.parse_args(argv)
     wait_for_load(a.max_load, a.max_wait)
@@ -687,4 +884,3 @@ def main(argv=None) -> dict:
 
 if __name__ == "__main__":
     main()
-

@@ -24,16 +24,31 @@ RUN_OPTIONS = ("quick", "out", "no_write", "max_load", "max_wait")
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the suite's options to ``ap`` (``python -m benchmarks`` and the ``jaxlag bench`` subcommand)."""
-    ap.add_argument("--quick", action="store_true",
-                    help="short run (a minute or two on 2 cores); writes to the quick/ subfolder, never the docs")
-    ap.add_argument("--out", metavar="DIR", default=None,
-                    help="results directory (default: ./benchmarks/results under the current directory)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="short run (a minute or two on 2 cores); writes to the quick/ subfolder, never the docs",
+    )
+    ap.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="results directory (default: ./benchmarks/results under the current directory)",
+    )
     ap.add_argument("--no-write", action="store_true", help="write no JSON (print the tables only)")
-    ap.add_argument("--update-docs", action="store_true",
-                    help="also rewrite the results sections of benchmarks/README.md and README.md "
-                         "(full runs only; run from the repository root)")
-    ap.add_argument("--from", dest="from_json", metavar="ALL_JSON", default=None,
-                    help="with --update-docs: take the figures from this stored full run (all.json), run nothing")
+    ap.add_argument(
+        "--update-docs",
+        action="store_true",
+        help="also rewrite the results sections of benchmarks/README.md and README.md "
+        "(full runs only; run from the repository root)",
+    )
+    ap.add_argument(
+        "--from",
+        dest="from_json",
+        metavar="ALL_JSON",
+        default=None,
+        help="with --update-docs: take the figures from this stored full run (all.json), run nothing",
+    )
     ap.add_argument("--max-load", type=float, default=None, help="wait until the 1-min load is below this")
     ap.add_argument("--max-wait", type=float, default=0.0, help="wait at most this many seconds for --max-load")
     return ap
@@ -107,11 +122,23 @@ def _run_suite(a: argparse.Namespace) -> dict:
     print(targets_table(targets))
     passed = sum(t.passed is True for t in targets)
     failed = sum(t.passed is False for t in targets)
-    print(f"\n{passed} PASS, {failed} FAIL, {len(targets) - passed - failed} SKIP; total wall time {wall:.1f} s "
-          f"({'quick' if a.quick else 'full'} run)")
-    doc = dict(env, name="all", quick=a.quick, waited_for_load_s=waited, wall_s=wall, load_average_end=load_average(),
-               finished=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), targets=targets,
-               simulate=sim, fit=ft, grad=gr)
+    print(
+        f"\n{passed} PASS, {failed} FAIL, {len(targets) - passed - failed} SKIP; total wall time {wall:.1f} s "
+        f"({'quick' if a.quick else 'full'} run)"
+    )
+    doc = dict(
+        env,
+        name="all",
+        quick=a.quick,
+        waited_for_load_s=waited,
+        wall_s=wall,
+        load_average_end=load_average(),
+        finished=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        targets=targets,
+        simulate=sim,
+        fit=ft,
+        grad=gr,
+    )
     if write:
         out = results_dir(a.quick, a.out)
         write_json(os.path.join(out, "all.json"), doc)

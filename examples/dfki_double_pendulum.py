@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # use this checkout's jaxlag/identification
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # use this checkout's jaxlag/identification
 
 import numpy as np  # noqa: E402
 
@@ -54,7 +54,7 @@ from jaxlag.models.rigs.dfki import (  # noqa: E402
 FREE = ("I1", "I2", "m1", "r2", "Ir", "b1", "b2", "cf1", "cf2")
 EXCITATION = ("20230629-143339", "20230629-143524", "20230629-143601", "20230629-143704", "20230629-144115")
 SWING_UP = ("20230629-154220", "20230629-154548")
-PASSIVE = {"20230629-143704": 0, "20230629-144115": 1}      # run -> index of the passive joint
+PASSIVE = {"20230629-143704": 0, "20230629-144115": 1}  # run -> index of the passive joint
 OE_RUN = "20230629-143601"
 
 
@@ -80,8 +80,11 @@ def scores(system, params, data):
         row = {}
         for j in range(2):
             if PASSIVE.get(run) == j:
-                row[f"tau{j + 1}"] = {"passive": True, "rms_pred": float(np.sqrt(np.mean(tau_hat[:, j] ** 2))),
-                                      "rms_meas": float(np.sqrt(np.mean(e.info["u_raw"][:, j] ** 2)))}
+                row[f"tau{j + 1}"] = {
+                    "passive": True,
+                    "rms_pred": float(np.sqrt(np.mean(tau_hat[:, j] ** 2))),
+                    "rms_meas": float(np.sqrt(np.mean(e.info["u_raw"][:, j] ** 2))),
+                }
             else:
                 row[f"tau{j + 1}"] = {"passive": False, "r2": float(r2[j])}
         out[run] = row
@@ -102,11 +105,23 @@ def fit_ee(system, data, runs):
 
 def fit_oe(system, ee_params, run, source=None, segments=20, max_iter=40):
     d = load_run(run, source)
-    exp = idf.Experiment(t=d["time"], observations={"q1": d["pos_meas1"], "q2": d["pos_meas2"]},
-                         inputs={"tau1": d["tau_meas1"], "tau2": d["tau_meas2"]})
-    return idf.fit(system, exp, guess={k: ee_params[k] for k in FREE}, fixed=fixed_parameters(),
-                   shooting="multiple", segments=segments, polish=False, max_iter=max_iter, positive=FREE,
-                   options={"ftol": 1e-7})
+    exp = idf.Experiment(
+        t=d["time"],
+        observations={"q1": d["pos_meas1"], "q2": d["pos_meas2"]},
+        inputs={"tau1": d["tau_meas1"], "tau2": d["tau_meas2"]},
+    )
+    return idf.fit(
+        system,
+        exp,
+        guess={k: ee_params[k] for k in FREE},
+        fixed=fixed_parameters(),
+        shooting="multiple",
+        segments=segments,
+        polish=False,
+        max_iter=max_iter,
+        positive=FREE,
+        options={"ftol": 1e-7},
+    )
 
 
 def free_run_error(system, params, run, data, source=None, duration=2.0):
@@ -167,33 +182,40 @@ def main(argv=None):
     system = dfki_double_pendulum()
     data = {r: ee_data(system, r, args.source, args.window, args.order) for r in RUNS}
     fixed = fixed_parameters()
-    print(f"DFKI design C.1, 7 runs, SG window {args.window} samples (median step "
-          f"{np.median(np.diff(data[EXCITATION[0]].t)) * 1e3:.2f} ms, non-uniform), degree {args.order}")
-    print(f"fixed: m2 = {fixed['m2']:.4f} kg, r1 = {fixed['r1']:.3f} m (model_2.0), l1 = {fixed['l1']}, "
-          f"gr = {fixed['gr']:.0f}, g = {fixed['g']}")
+    print(
+        f"DFKI design C.1, 7 runs, SG window {args.window} samples (median step "
+        f"{np.median(np.diff(data[EXCITATION[0]].t)) * 1e3:.2f} ms, non-uniform), degree {args.order}"
+    )
+    print(
+        f"fixed: m2 = {fixed['m2']:.4f} kg, r1 = {fixed['r1']:.3f} m (model_2.0), l1 = {fixed['l1']}, "
+        f"gr = {fixed['gr']:.0f}, g = {fixed['g']}"
+    )
 
     ee = fit_ee(system, data, EXCITATION)
     print(f"\n[1] equation error on the 5 excitation runs ({ee.method}, {ee.n_samples} samples)")
     print(ee.summary(PUBLISHED["model_2.0"], "model_2.0"))
 
     sets = {"equation error": ee.params, "model_1.0": PUBLISHED["model_1.0"], "model_2.0": PUBLISHED["model_2.0"]}
-    results = {"window": args.window, "order": args.order, "equation_error": {"params": ee.params,
-                                                                               "stderr": ee.stderr}}
+    results = {"window": args.window, "order": args.order, "equation_error": {"params": ee.params, "stderr": ee.stderr}}
     oe = None
     if not args.no_oe:
         t0 = time.perf_counter()
         oe = fit_oe(system, ee.params, OE_RUN, args.source)
         oe_params = {**fixed, **oe.params}
         sets["output error"] = oe_params
-        print(f"\n[2] output error, multiple shooting (20 x 0.5 s) on run {OE_RUN[-6:]}, warm-started: "
-              f"{oe.reason} after {oe.iterations} iterations ({time.perf_counter() - t0:.0f} s)")
+        print(
+            f"\n[2] output error, multiple shooting (20 x 0.5 s) on run {OE_RUN[-6:]}, warm-started: "
+            f"{oe.reason} after {oe.iterations} iterations ({time.perf_counter() - t0:.0f} s)"
+        )
         results["output_error"] = {"params": oe_params, "reason": oe.reason, "iterations": oe.iterations}
 
     print("\n[3] measured-torque R² on the swing-up runs (not used by any fit), joint 1 / joint 2")
     sc = {name: scores(system, p, {r: data[r] for r in SWING_UP}) for name, p in sets.items()}
     for name in sets:
-        print(f"  {name:>15}: " + "   ".join(f"{r[-6:]}: {fmt(sc[name][r]['tau1'])} / {fmt(sc[name][r]['tau2'])}"
-                                            for r in SWING_UP))
+        print(
+            f"  {name:>15}: "
+            + "   ".join(f"{r[-6:]}: {fmt(sc[name][r]['tau1'])} / {fmt(sc[name][r]['tau2'])}" for r in SWING_UP)
+        )
     results["swing_up_scores"] = sc
 
     print("\n[4] leave-one-run-out: each run predicted by an equation-error fit on the other six")
@@ -207,8 +229,10 @@ def main(argv=None):
         cells = [f"{fmt(c['tau1'])} / {fmt(c['tau2'])}" for c in (loo[r], pub["model_1.0"][r], pub["model_2.0"][r])]
         print(f"  {r[-6:]:>8} {RUNS[r]:<58} " + " ".join(f"{c:>34}" for c in cells))
     driven = [c["r2"] for r in RUNS for c in loo[r].values() if not c["passive"]]
-    print(f"  driven joints, LOO: median R² {np.median(driven):.3f}, min {np.min(driven):.3f}, "
-          f"{sum(v >= 0.85 for v in driven)}/{len(driven)} at or above 0.85")
+    print(
+        f"  driven joints, LOO: median R² {np.median(driven):.3f}, min {np.min(driven):.3f}, "
+        f"{sum(v >= 0.85 for v in driven)}/{len(driven)} at or above 0.85"
+    )
     results["leave_one_out"] = loo
     results["published_scores"] = pub
 
@@ -237,15 +261,18 @@ def main(argv=None):
             fw = fit_ee(system, dw, EXCITATION)
             s = scores(system, fw.params, {r: dw[r] for r in SWING_UP})
             b = base_parameters(fw.params)
-            print(f"  window {w:3d} ({w * 2} ms): R² " + "  ".join(f"{s[r]['tau1']['r2']:.3f}/{s[r]['tau2']['r2']:.3f}"
-                                                              for r in SWING_UP)
-                  + f"   I1+m2 l1² {b['I1+m2*l1^2']:.4f}  I2 {b['I2']:.4f}  m2 r2 {b['m2*r2']:.4f}")
+            print(
+                f"  window {w:3d} ({w * 2} ms): R² "
+                + "  ".join(f"{s[r]['tau1']['r2']:.3f}/{s[r]['tau2']['r2']:.3f}" for r in SWING_UP)
+                + f"   I1+m2 l1² {b['I1+m2*l1^2']:.4f}  I2 {b['I2']:.4f}  m2 r2 {b['m2*r2']:.4f}"
+            )
 
     styles = {"equation error": "C0-", "output error": "C3--", "model_2.0": "C2:"}
     path = plot(system, [(k, v, styles[k]) for k, v in sets.items() if k in styles], data, out)
     (out / "dfki_double_pendulum.json").write_text(json.dumps(results, indent=1, default=float))
-    print(f"\nfigure: {path}\nsummary: {out / 'dfki_double_pendulum.json'}\n"
-          f"total {time.perf_counter() - t_start:.0f} s")
+    print(
+        f"\nfigure: {path}\nsummary: {out / 'dfki_double_pendulum.json'}\ntotal {time.perf_counter() - t_start:.0f} s"
+    )
     return results
 
 

@@ -39,7 +39,7 @@ import time
 from functools import partial
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # use this checkout's jaxlag/identification
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # use this checkout's jaxlag/identification
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -51,10 +51,24 @@ from jaxlag.models.rigs.multiarm import PUBLISHED, identifiable, load_segments, 
 from jaxlag.simulate import simulate_core  # noqa: E402
 
 CONFIG = {
-    1: {"fixed": ("m1", "a1"), "free": ("I1", "k1"), "train": (0, 1), "every": 5, "substeps": 1,
-        "windows_per_segment": 4, "extra_fixed": {}},
-    2: {"fixed": ("m1", "m2", "a2"), "free": ("a1", "I1", "k1", "L1", "I2"), "train": tuple(range(8)),
-        "every": 10, "substeps": 2, "windows_per_segment": 1, "extra_fixed": {"k2": 0.0}},
+    1: {
+        "fixed": ("m1", "a1"),
+        "free": ("I1", "k1"),
+        "train": (0, 1),
+        "every": 5,
+        "substeps": 1,
+        "windows_per_segment": 4,
+        "extra_fixed": {},
+    },
+    2: {
+        "fixed": ("m1", "m2", "a2"),
+        "free": ("a1", "I1", "k1", "L1", "I2"),
+        "train": tuple(range(8)),
+        "every": 10,
+        "substeps": 2,
+        "windows_per_segment": 1,
+        "extra_fixed": {"k2": 0.0},
+    },
 }
 #: output-error weights: 1/σ with σ = 1 mrad for angles and 50 mrad/s for the measured velocities (the
 #: spread of the rig's θ̇ around the SG derivative of its θ)
@@ -81,14 +95,15 @@ def simulate_segments(system, params, segments, substeps=1):
     Y0 = np.stack([Y[0] for _, Y in segments])
     T = np.stack([t for t, _ in segments])
     P = {k: jnp.asarray(float(v)) for k, v in params.items()}
-    return np.asarray(_simulate_segments(system, P, jnp.asarray(Y0[:, :n]), jnp.asarray(Y0[:, n:]),
-                                         jnp.asarray(T), int(substeps)))
+    return np.asarray(
+        _simulate_segments(system, P, jnp.asarray(Y0[:, :n]), jnp.asarray(Y0[:, n:]), jnp.asarray(T), int(substeps))
+    )
 
 
 def segment_rms(system, params, segments):
     """RMS angle error per segment and arm, shape (S, n) [rad]."""
     Q = simulate_segments(system, params, segments)
-    Y = np.stack([Y[:, :system.n] for _, Y in segments])
+    Y = np.stack([Y[:, : system.n] for _, Y in segments])
     return np.sqrt(np.mean((Q - Y) ** 2, axis=1))
 
 
@@ -100,8 +115,9 @@ def identify(n, segments, verbose=True):
     train = [segments[i] for i in cfg["train"]]
     ee_data = [equation_error_data(system, t=t, q=Y[:, :n], window=SG_WINDOW, order=4) for t, Y in train]
     t0 = time.perf_counter()
-    ee = fit_equation_error(system, ee_data, guess={k: PUBLISHED[n][k] for k in cfg["free"]}, fixed=fixed,
-                            positive=cfg["free"])
+    ee = fit_equation_error(
+        system, ee_data, guess={k: PUBLISHED[n][k] for k in cfg["free"]}, fixed=fixed, positive=cfg["free"]
+    )
     t_ee = time.perf_counter() - t0
     T = np.concatenate([t for t, _ in train])
     Y = np.concatenate([Y for _, Y in train])
@@ -112,23 +128,40 @@ def identify(n, segments, verbose=True):
     exp = idf.Experiment(t=T[::k], observations=obs, noise=noise)
     windows = cfg["windows_per_segment"] * len(train)
     t0 = time.perf_counter()
-    oe = idf.fit(system, exp, guess=ee.guess(), fixed=fixed, shooting="multiple", segments=windows, polish=False,
-                 substeps=cfg["substeps"], positive=cfg["free"], max_iter=60, options={"ftol": 1e-7})
+    oe = idf.fit(
+        system,
+        exp,
+        guess=ee.guess(),
+        fixed=fixed,
+        shooting="multiple",
+        segments=windows,
+        polish=False,
+        substeps=cfg["substeps"],
+        positive=cfg["free"],
+        max_iter=60,
+        options={"ftol": 1e-7},
+    )
     t_oe = time.perf_counter() - t0
     if verbose:
-        print(f"  equation error ({ee.method}, {ee.n_samples} samples, {t_ee:.0f} s): "
-              + ", ".join(f"{k} = {ee.params[k]:.4g}" for k in cfg["free"]))
-        print(f"  output error, multiple shooting ({windows} windows over {T[-1] - T[0]:.1f} s at "
-              f"{1 / np.median(np.diff(T[::k])):.0f} Hz, RK4 x{cfg['substeps']}): {oe.reason} after "
-              f"{oe.iterations} iterations ({t_oe:.0f} s, compile {oe.timings['compile_s']:.0f} s)")
+        print(
+            f"  equation error ({ee.method}, {ee.n_samples} samples, {t_ee:.0f} s): "
+            + ", ".join(f"{k} = {ee.params[k]:.4g}" for k in cfg["free"])
+        )
+        print(
+            f"  output error, multiple shooting ({windows} windows over {T[-1] - T[0]:.1f} s at "
+            f"{1 / np.median(np.diff(T[::k])):.0f} Hz, RK4 x{cfg['substeps']}): {oe.reason} after "
+            f"{oe.iterations} iterations ({t_oe:.0f} s, compile {oe.timings['compile_s']:.0f} s)"
+        )
     return system, ee, {**fixed, **oe.params}, oe
 
 
 def report(n, segments, out: Path, verbose=True):
     cfg = CONFIG[n]
     label = {1: "single", 2: "double"}[n]
-    print(f"\n=== {label} pendulum: {len(segments)} segments of {segments[0][0][-1] - segments[0][0][0]:.2f} s; "
-          f"fit on {list(cfg['train'])}; fixed {fixed_parameters(n)}")
+    print(
+        f"\n=== {label} pendulum: {len(segments)} segments of {segments[0][0][-1] - segments[0][0][0]:.2f} s; "
+        f"fit on {list(cfg['train'])}; fixed {fixed_parameters(n)}"
+    )
     system, ee, oe_params, oe = identify(n, segments, verbose)
     sets = {"output error": oe_params, "equation error": ee.params, "published": PUBLISHED[n]}
     rms = {name: segment_rms(system, p, segments) for name, p in sets.items()}
@@ -140,24 +173,37 @@ def report(n, segments, out: Path, verbose=True):
         print(f"    {name[:14]:>14} " + " ".join(f"{1e3 * v:6.1f}" for v in r.mean(axis=1)))
     summary = {}
     for name, r in rms.items():
-        summary[name] = {"validation_mean_mrad": (1e3 * r[val].mean(axis=0)).tolist(),
-                         "validation_median_mrad": (1e3 * np.median(r[val], axis=0)).tolist(),
-                         "fit_segments_mean_mrad": (1e3 * r[list(cfg["train"])].mean(axis=0)).tolist()}
-    print("  validation segments, mean RMS per arm [mrad]: " + "   ".join(
-        f"{name}: " + " / ".join(f"{v:.2f}" for v in s["validation_mean_mrad"]) for name, s in summary.items()))
+        summary[name] = {
+            "validation_mean_mrad": (1e3 * r[val].mean(axis=0)).tolist(),
+            "validation_median_mrad": (1e3 * np.median(r[val], axis=0)).tolist(),
+            "fit_segments_mean_mrad": (1e3 * r[list(cfg["train"])].mean(axis=0)).tolist(),
+        }
+    print(
+        "  validation segments, mean RMS per arm [mrad]: "
+        + "   ".join(
+            f"{name}: " + " / ".join(f"{v:.2f}" for v in s["validation_mean_mrad"]) for name, s in summary.items()
+        )
+    )
     print("  identifiable combinations:")
     combos = {name: identifiable(p, n) for name, p in sets.items()}
     for key in combos["published"]:
         print(f"    {key:<42} " + "  ".join(f"{name}: {combos[name][key]:.5g}" for name in sets))
-    print("  parameters (output error vs published): " + ", ".join(
-        f"{k} {oe_params[k]:.4g}/{PUBLISHED[n][k]:.4g}" for k in cfg["free"]))
+    print(
+        "  parameters (output error vs published): "
+        + ", ".join(f"{k} {oe_params[k]:.4g}/{PUBLISHED[n][k]:.4g}" for k in cfg["free"])
+    )
     path = plot(system, n, segments, sets, rms, val, out)
     print(f"  figure: {path}")
-    return {"params": {k: {name: float(p[k]) for name, p in sets.items()} for k in PUBLISHED[n]},
-            "oe_stderr": oe.stderr,
-            "rms": summary, "per_segment_mrad": {name: (1e3 * r).tolist() for name, r in rms.items()},
-            "identifiable": combos, "fit_segments": list(cfg["train"]), "validation_segments": val,
-            "oe_reason": oe.reason}
+    return {
+        "params": {k: {name: float(p[k]) for name, p in sets.items()} for k in PUBLISHED[n]},
+        "oe_stderr": oe.stderr,
+        "rms": summary,
+        "per_segment_mrad": {name: (1e3 * r).tolist() for name, r in rms.items()},
+        "identifiable": combos,
+        "fit_segments": list(cfg["train"]),
+        "validation_segments": val,
+        "oe_reason": oe.reason,
+    }
 
 
 def plot(system, n, segments, sets, rms, val, out: Path):
@@ -169,13 +215,20 @@ def plot(system, n, segments, sets, rms, val, out: Path):
     show = val[0]
     t, Y = segments[show]
     fig, axes = plt.subplots(3, 1, figsize=(11, 8))
-    sims = {name: simulate_segments(system, p, [segments[show]])[0] for name, p in sets.items()
-            if name != "equation error"}
+    sims = {
+        name: simulate_segments(system, p, [segments[show]])[0] for name, p in sets.items() if name != "equation error"
+    }
     ax = axes[0]
     for i in range(n):
         ax.plot(t, Y[:, i], color=f"C{i}", lw=2.5, alpha=0.35, label=f"theta{i + 1} measured")
-        ax.plot(t, sims["output error"][:, i], color=f"C{i}", ls="--", lw=1.0,
-                label=f"theta{i + 1} simulated (output-error parameters)")
+        ax.plot(
+            t,
+            sims["output error"][:, i],
+            color=f"C{i}",
+            ls="--",
+            lw=1.0,
+            label=f"theta{i + 1} simulated (output-error parameters)",
+        )
     ax.set_ylabel("angle [rad] (π = hanging)")
     ax.set_xlabel("time [s]")
     ax.legend(fontsize=8, loc="upper right")
@@ -183,8 +236,9 @@ def plot(system, n, segments, sets, rms, val, out: Path):
     ax = axes[1]
     for (name, q), ls in zip(sims.items(), ("-", ":"), strict=False):
         for i in range(n):
-            ax.plot(t, 1e3 * (q[:, i] - Y[:, i]), color=f"C{i}", ls=ls, lw=1.0,
-                    label=f"theta{i + 1}, {name} parameters")
+            ax.plot(
+                t, 1e3 * (q[:, i] - Y[:, i]), color=f"C{i}", ls=ls, lw=1.0, label=f"theta{i + 1}, {name} parameters"
+            )
     ax.set_ylabel("simulated − measured [mrad]")
     ax.set_xlabel("time [s]")
     ax.legend(fontsize=8, loc="upper left")

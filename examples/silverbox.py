@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # use this checkout's jaxlag/identification
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # use this checkout's jaxlag/identification
 
 import numpy as np  # noqa: E402
 
@@ -48,17 +48,17 @@ def equation_error(system, t, u, y, window=11, order=6):
 def output_error(system, t, u, y, guess, substeps=2, shooting="single", segments=None):
     exp = idf.Experiment(t=t, observations={"y": y}, inputs={"u": u})
     kw = {"shooting": "multiple", "segments": segments or max(2, len(t) // 1000)} if shooting == "multiple" else {}
-    return idf.fit(system, exp, guess=dict(guess), fixed={}, positive=("a", "b", "c", "gain"), substeps=substeps,
-                   **kw)
+    return idf.fit(system, exp, guess=dict(guess), fixed={}, positive=("a", "b", "c", "gain"), substeps=substeps, **kw)
 
 
 def free_run(system, params, t, u, y, substeps=2):
     """Simulate from the measured state at the first sample; returns the simulated output."""
-    yd0 = (y[1] - y[0]) * FS if len(y) < 3 else (y[2] - y[0]) * FS / 2     # central difference at sample 1
+    yd0 = (y[1] - y[0]) * FS if len(y) < 3 else (y[2] - y[0]) * FS / 2  # central difference at sample 1
     y0 = y[0] if len(y) < 3 else y[1]
     k = 0 if len(y) < 3 else 1
-    tr = jaxlag.simulate(system=system, params=params, q0=[y0], qd0=[yd0], ts=t[k:], inputs=u[k:, None],
-                         substeps=substeps)
+    tr = jaxlag.simulate(
+        system=system, params=params, q0=[y0], qd0=[yd0], ts=t[k:], inputs=u[k:, None], substeps=substeps
+    )
     ys = np.asarray(tr.q[:, 0])
     return np.concatenate([y[:k], ys])
 
@@ -94,8 +94,11 @@ def plot(t, y, ysim, name, out: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--source", default=None,
-                    help="a Silverbox .csv or .npz, or a folder with SNLS80mV.csv (default: shipped data/)")
+    ap.add_argument(
+        "--source",
+        default=None,
+        help="a Silverbox .csv or .npz, or a folder with SNLS80mV.csv (default: shipped data/)",
+    )
     ap.add_argument("--train-samples", type=int, default=None, help="fit on the first N training samples")
     ap.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval")
     ap.add_argument("--shooting", choices=("single", "multiple"), default="single")
@@ -118,8 +121,10 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     oe = output_error(system, t[tr], u[tr], y[tr], ee.guess(), args.substeps, args.shooting)
-    print(f"[2] output error ({args.shooting} shooting, RK4 x{args.substeps}): {oe.reason} after "
-          f"{oe.iterations} iterations ({time.perf_counter() - t0:.1f} s; compile {oe.timings['compile_s']:.1f} s)")
+    print(
+        f"[2] output error ({args.shooting} shooting, RK4 x{args.substeps}): {oe.reason} after "
+        f"{oe.iterations} iterations ({time.perf_counter() - t0:.1f} s; compile {oe.timings['compile_s']:.1f} s)"
+    )
     ref = {"a": 41.0, "b": 1.85e5, "c": 7.5e5, "gain": 1.95e5}
     print(f"    {'param':>7} {'equation error':>15} {'output error':>15} {'README reference':>17}")
     for k in FREE:
@@ -128,8 +133,13 @@ def main(argv=None):
     q = oe.fit_quality["y"]
     print(f"    training fit: RMS {1e3 * q['rms']:.3f} mV ({q['fit_percent']:.2f} %)")
 
-    results = {"train": [a, b], "equation_error": ee.params, "output_error": oe.params,
-               "output_error_stderr": oe.stderr, "free_run_rms_mV": {}}
+    results = {
+        "train": [a, b],
+        "equation_error": ee.params,
+        "output_error": oe.params,
+        "output_error_stderr": oe.stderr,
+        "free_run_rms_mV": {},
+    }
     print("\n[3] free-run RMS error [mV] (target <= 1.5 mV; README reference fit ~1 mV)")
     for name in ("test", "arrow"):
         lo, hi = SPLIT[name]
@@ -139,10 +149,15 @@ def main(argv=None):
         dt_sim = time.perf_counter() - t1
         ysim_ee = free_run(system, ee.params, t[s], u[s], y[s], args.substeps)
         e = y[s] - ysim
-        results["free_run_rms_mV"][name] = {"output_error": rms_mv(e), "equation_error": rms_mv(y[s] - ysim_ee),
-                                            "signal_rms": rms_mv(y[s])}
-        print(f"  {name:>5} ({hi - lo} samples, signal RMS {rms_mv(y[s]):.1f} mV): output error {rms_mv(e):.3f} mV"
-              f"  (equation-error parameters: {rms_mv(y[s] - ysim_ee):.2f} mV; simulate {dt_sim:.2f} s)")
+        results["free_run_rms_mV"][name] = {
+            "output_error": rms_mv(e),
+            "equation_error": rms_mv(y[s] - ysim_ee),
+            "signal_rms": rms_mv(y[s]),
+        }
+        print(
+            f"  {name:>5} ({hi - lo} samples, signal RMS {rms_mv(y[s]):.1f} mV): output error {rms_mv(e):.3f} mV"
+            f"  (equation-error parameters: {rms_mv(y[s] - ysim_ee):.2f} mV; simulate {dt_sim:.2f} s)"
+        )
         path = plot(t[s], y[s], ysim, name, out)
         print(f"        figure: {path}")
     (out / "silverbox.json").write_text(json.dumps(results, indent=1, default=float))

@@ -35,6 +35,24 @@ from .status import RESULTS  # noqa: E402
 from .synthetic import synthetic_experiment  # noqa: E402
 from .transforms import Bounded, Identity, Log  # noqa: E402
 
-__all__ = ["Experiment", "stack", "fit", "fit_batch", "FitResult", "BatchFitResult", "METHODS",
-           "synthetic_experiment", "optimizers", "LevenbergMarquardt", "GradientDescent", "Adam", "Ipopt",
-           "SingleShooting", "MultipleShooting", "Log", "Bounded", "Identity", "RESULTS"]
+__all__ = [
+    "Experiment",
+    "stack",
+    "fit",
+    "fit_batch",
+    "FitResult",
+    "BatchFitResult",
+    "METHODS",
+    "synthetic_experiment",
+    "optimizers",
+    "LevenbergMarquardt",
+    "GradientDescent",
+    "Adam",
+    "Ipopt",
+    "SingleShooting",
+    "MultipleShooting",
+    "Log",
+    "Bounded",
+    "Identity",
+    "RESULTS",
+]

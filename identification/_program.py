@@ -39,8 +39,9 @@ from .uncertainty import reduce_jacobian
 __all__ = ["solve", "compiled_fit", "compile_cached", "run_compiled", "compile_count", "COMPILER_OPTIONS"]
 
 
-def solve(problem: Problem, method: Method, polish: bool, progress: bool, batched: bool, z0, data,
-          fixed) -> SolveOutput:
+def solve(
+    problem: Problem, method: Method, polish: bool, progress: bool, batched: bool, z0, data, fixed
+) -> SolveOutput:
     """Trace-level fit: the optimisation, and for multiple shooting the polish by single shooting.
 
     Returns the :class:`~identification.result.SolveOutput` with the reduced ``(p, p)`` factor ``R`` of
@@ -61,30 +62,41 @@ def solve(problem: Problem, method: Method, polish: bool, progress: bool, batche
         if polish:
             # the polish is LM with its default options, on the method's linear solver when it is LM; in a
             # batched program always without LAPACK (batched=True)
-            lm = LevenbergMarquardt(linear_solver=method.linear_solver if isinstance(method, LevenbergMarquardt)
-                                    else None)
-            res = minimize(lm.optimizer(ss.residual_size(), batched=batched), fun, z_ss, max_iter=lm.max_iter,
-                           cost_floor=floor)
+            lm = LevenbergMarquardt(
+                linear_solver=method.linear_solver if isinstance(method, LevenbergMarquardt) else None
+            )
+            res = minimize(
+                lm.optimizer(ss.residual_size(), batched=batched), fun, z_ss, max_iter=lm.max_iter, cost_floor=floor
+            )
         else:
             res = res._replace(z=z_ss)
         problem = ss
     z = res.z
     if isinstance(res.state, LMState):
-        r, J = res.state.r, res.state.J       # already evaluated at the accepted point
+        r, J = res.state.r, res.state.J  # already evaluated at the accepted point
     else:
         r, J = residual_and_jacobian(fun, z)
     sims, x0s = [], []
     off_z, off_r = problem.spec.n_free, 0
     for e, d, size in zip(problem.experiments, data, problem.nuisance_sizes(), strict=True):
-        x0s.append(d["x0"] if e.x0_known else z[off_z:off_z + size])
+        x0s.append(d["x0"] if e.x0_known else z[off_z : off_z + size])
         off_z += size
         m = e.n_samples * len(e.obs_index)
-        sims.append(d["y"] - r[off_r:off_r + m].reshape(e.n_samples, -1) / d["w"][None, :])   # simulated observations
+        sims.append(d["y"] - r[off_r : off_r + m].reshape(e.n_samples, -1) / d["w"][None, :])  # simulated observations
         off_r += m
-    return SolveOutput(z=z, cost=0.5 * jnp.sum(r * r), iterations=res.iterations, reason=res.reason,
-                       converged=res.converged, history=res.history._asdict(), sims=tuple(sims), x0s=tuple(x0s),
-                       R=reduce_jacobian(J, problem.spec.n_free), history_multiple=hist_ms,
-                       iterations_multiple=it_ms)
+    return SolveOutput(
+        z=z,
+        cost=0.5 * jnp.sum(r * r),
+        iterations=res.iterations,
+        reason=res.reason,
+        converged=res.converged,
+        history=res.history._asdict(),
+        sims=tuple(sims),
+        x0s=tuple(x0s),
+        R=reduce_jacobian(J, problem.spec.n_free),
+        history_multiple=hist_ms,
+        iterations_multiple=it_ms,
+    )
 
 
 def _with_progress(fun):
@@ -109,14 +121,16 @@ def _with_progress(fun):
 
 
 @lru_cache(maxsize=64)
-def compiled_fit(problem: Problem, method: Method, polish: bool, progress: bool, batched: bool, chunk: int = 0,
-                 devices: int = 1):
+def compiled_fit(
+    problem: Problem, method: Method, polish: bool, progress: bool, batched: bool, chunk: int = 0, devices: int = 1
+):
     """The jitted program for one problem structure and method (cached: no retrace for new data).
 
     ``batched``: the fit over a leading batch axis, ``vmap``-ed in chunks of ``chunk`` elements run one
     after another (``lax.map(..., batch_size=chunk)``; ``chunk=0``: the whole batch in one ``vmap``);
     ``devices > 1``: the same on every device's shard of the batch (``shard_map``).
     """
+
     def run(z0, data, fixed):
         return solve(problem, method, polish, progress, batched, z0, data, fixed)
 
@@ -132,13 +146,19 @@ def compiled_fit(problem: Problem, method: Method, polish: bool, progress: bool,
         # each device fits its own shard, chunk after chunk, with no communication (the scalarized
         # programs bind primitives without varying-axis annotations, hence check_vma=False)
         mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
-        return jax.jit(jax.shard_map(batch_run, mesh=mesh, in_specs=(PartitionSpec("batch"), PartitionSpec("batch"),
-                                                                     PartitionSpec()),
-                                     out_specs=PartitionSpec("batch"), check_vma=False))
+        return jax.jit(
+            jax.shard_map(
+                batch_run,
+                mesh=mesh,
+                in_specs=(PartitionSpec("batch"), PartitionSpec("batch"), PartitionSpec()),
+                out_specs=PartitionSpec("batch"),
+                check_vma=False,
+            )
+        )
     return jax.jit(batch_run)
 
 
-_COMPILED: OrderedDict = OrderedDict()     # bounded: least recently used executables are dropped
+_COMPILED: OrderedDict = OrderedDict()  # bounded: least recently used executables are dropped
 _COMPILED_MAX = 64
 _COUNT = {"compilations": 0}
 
@@ -150,8 +170,10 @@ _COUNT = {"compilations": 0}
 #: compiles in 1.43-1.55 against 1.90-2.01 s of XLA time with the same run time (7.25-7.53 against
 #: 7.03-7.87 ms), and fit_batch at B = 256 compiles in 2.1 against 5.3 s and runs at 333 against
 #: 311 fits/s. (Two sessions ago, before the loop option, they ran the fit 30 % slower.)
-COMPILER_OPTIONS: dict[str, Any] = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion",
-                                    "xla_cpu_use_fusion_emitters": False}
+COMPILER_OPTIONS: dict[str, Any] = {
+    "xla_disable_hlo_passes": "while-loop-invariant-code-motion",
+    "xla_cpu_use_fusion_emitters": False,
+}
 
 
 def compile_count() -> int:
@@ -171,9 +193,12 @@ def compile_cached(prog, *args):
     """``(compiled, seconds spent compiling)`` for ``prog`` at these argument shapes/shardings (cached)."""
     leaves = jax.tree_util.tree_leaves(args)
     options = dict(COMPILER_OPTIONS)
-    key = (prog, jax.tree_util.tree_structure(args),
-           tuple((a.shape, str(a.dtype), str(getattr(a, "sharding", ""))) for a in leaves),
-           tuple(sorted(options.items())))
+    key = (
+        prog,
+        jax.tree_util.tree_structure(args),
+        tuple((a.shape, str(a.dtype), str(getattr(a, "sharding", ""))) for a in leaves),
+        tuple(sorted(options.items())),
+    )
     t0 = time.perf_counter()
     compiled = _COMPILED.get(key)
     if compiled is None:

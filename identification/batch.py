@@ -72,16 +72,32 @@ def _mesh_put(tree, n_dev):
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), tree)
 
 
-def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] | None = None,
-              fixed: Mapping[str, float] | None = None, method: Method | str = "lm",
-              shooting: SingleShooting | MultipleShooting | str | None = None,
-              solver: jaxlag.solvers.Solver | str = "rk4", transforms=None, positive="auto", bounds=None,
-              estimate_initial_state: bool | None = None, identifiability_rtol: float = 1e-7,
-              fast_math: bool = False, sensitivity: str | None = None, chunk: int = 4,
-              workers: int | None = None, shard: bool | None = None,
-              segments: int | None = None, polish: bool | None = None, continuity_weight: float | None = None,
-              substeps: int | None = None, max_iter: int | None = None,
-              options: Mapping[str, Any] | None = None) -> BatchFitResult:
+def fit_batch(
+    system,
+    batch: Sequence[Experiment],
+    *,
+    guess: Mapping[str, Any] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    method: Method | str = "lm",
+    shooting: SingleShooting | MultipleShooting | str | None = None,
+    solver: jaxlag.solvers.Solver | str = "rk4",
+    transforms=None,
+    positive="auto",
+    bounds=None,
+    estimate_initial_state: bool | None = None,
+    identifiability_rtol: float = 1e-7,
+    fast_math: bool = False,
+    sensitivity: str | None = None,
+    chunk: int = 4,
+    workers: int | None = None,
+    shard: bool | None = None,
+    segments: int | None = None,
+    polish: bool | None = None,
+    continuity_weight: float | None = None,
+    substeps: int | None = None,
+    max_iter: int | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring.
 
     Args:
@@ -116,11 +132,15 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     """
     method = as_method(method, options, max_iter)
     if isinstance(method, Ipopt):
-        raise ValueError("fit_batch runs the JAX estimators (LevenbergMarquardt, GradientDescent, Adam); for IPOPT "
-                         "call identification.fit(..., method=Ipopt()) per experiment")
+        raise ValueError(
+            "fit_batch runs the JAX estimators (LevenbergMarquardt, GradientDescent, Adam); for IPOPT "
+            "call identification.fit(..., method=Ipopt()) per experiment"
+        )
     if getattr(method, "linear_solver", None) == "lapack":
-        raise ValueError("fit_batch refuses LevenbergMarquardt(linear_solver='lapack'): a vmapped LAPACK call "
-                         "deadlocks batched programs run concurrently; leave linear_solver=None (the jnp Cholesky)")
+        raise ValueError(
+            "fit_batch refuses LevenbergMarquardt(linear_solver='lapack'): a vmapped LAPACK call "
+            "deadlocks batched programs run concurrently; leave linear_solver=None (the jnp Cholesky)"
+        )
     shooting = as_shooting(shooting, segments=segments, polish=polish, continuity_weight=continuity_weight)
     solver = jaxlag.as_solver(solver, substeps=substeps)
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
@@ -145,14 +165,27 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
         g = {k: float(v[i]) for k, v in per_elem.items()} if guess is not None else None
         try:
             problem, _, fixed_v, data, z0 = prepare(
-                system, [e], guess=g, fixed=fixed, positive=positive, bounds=bounds, transforms=transforms,
-                shooting=shooting, solver=solver, estimate_initial_state=estimate_initial_state,
-                fast_math=fast_math, sensitivity=sensitivity, host=True)
+                system,
+                [e],
+                guess=g,
+                fixed=fixed,
+                positive=positive,
+                bounds=bounds,
+                transforms=transforms,
+                shooting=shooting,
+                solver=solver,
+                estimate_initial_state=estimate_initial_state,
+                fast_math=fast_math,
+                sensitivity=sensitivity,
+                host=True,
+            )
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None
         if probs and problem != probs[0]:
-            raise ValueError(f"batch element {i} differs in structure (observed channels, samples or known "
-                             "initial state) from element 0; fit_batch needs equal shapes")
+            raise ValueError(
+                f"batch element {i} differs in structure (observed channels, samples or known "
+                "initial state) from element 0; fit_batch needs equal shapes"
+            )
         probs.append(problem)
         z0s.append(z0)
         datas.append(data)
@@ -174,8 +207,10 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     if pad:
         z0 = np.concatenate([z0, np.repeat(z0[:1], pad, axis=0)])
         data = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:1], pad, axis=0)]), data)
-    parts = [jax.tree_util.tree_map(lambda a, i=i: jnp.asarray(a[i * size:(i + 1) * size]), (z0, data))
-             for i in range(n_parts)]
+    parts = [
+        jax.tree_util.tree_map(lambda a, i=i: jnp.asarray(a[i * size : (i + 1) * size]), (z0, data))
+        for i in range(n_parts)
+    ]
     if use_shard:
         parts = [_mesh_put(parts[0], n_dev)]
     compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
@@ -190,11 +225,20 @@ def fit_batch(system, batch: Sequence[Experiment], *, guess: Mapping[str, Any] |
     t0 = time.perf_counter()
     ss = problem.single_shooting()
     an = host_analysis(ss, out, noise_known, float(identifiability_rtol))
-    timings["run_s"] += time.perf_counter() - t0       # the run time includes the batch's analysis
-    settings = {"method": method.name, "solver": solver.name, "solver_options": solver.options,
-                "substeps": getattr(solver, "substeps", None), "shooting": shooting.name,
-                "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
-                "max_iter": method.max_iter, "options": method.options(), "devices": n_dev if use_shard else 1,
-                "sensitivity": sensitivity, "chunk": int(chunk), "workers": n_parts,
-                "transforms": ss.spec.transform_names}
+    timings["run_s"] += time.perf_counter() - t0  # the run time includes the batch's analysis
+    settings = {
+        "method": method.name,
+        "solver": solver.name,
+        "solver_options": solver.options,
+        "substeps": getattr(solver, "substeps", None),
+        "shooting": shooting.name,
+        "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
+        "max_iter": method.max_iter,
+        "options": method.options(),
+        "devices": n_dev if use_shard else 1,
+        "sensitivity": sensitivity,
+        "chunk": int(chunk),
+        "workers": n_parts,
+        "transforms": ss.spec.transform_names,
+    }
     return package_batch(ss, out, an, fixed_v, settings, timings)

@@ -78,7 +78,7 @@ def _write_json(path: str, payload) -> None:
 
 # ---------------------------------------------------------------------- demo
 DEMO_TRUTH = {"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3, "l": 0.8, "g": 9.81}
-DEMO_GUESS = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}     # 30–40 % off
+DEMO_GUESS = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}  # 30–40 % off
 
 
 def _plot(path, system, data, res, title):
@@ -109,8 +109,12 @@ def _plot(path, system, data, res, title):
     ax = axes[-1]
     for k in obs:
         j = names.index(k)
-        ax.plot(data.t, data.observations[k] - np.asarray(tr.q[:, j]), lw=0.8,
-                label=f"residual {k} [{system.units.get(k, '')}]")
+        ax.plot(
+            data.t,
+            data.observations[k] - np.asarray(tr.q[:, j]),
+            lw=0.8,
+            label=f"residual {k} [{system.units.get(k, '')}]",
+        )
     ax.set_ylabel("residual")
     ax.set_xlabel("time t [s]")
     ax.legend(loc="upper right", fontsize=8)
@@ -127,8 +131,7 @@ def cmd_demo(args) -> int:
 
     t_start = time.perf_counter()
     cart = jaxlag.models.cart_pendulum()
-    data = synthetic_experiment(cart, DEMO_TRUTH, duration=10.0, rate=100.0, noise=1e-3, seed=args.seed,
-                                substeps=4)
+    data = synthetic_experiment(cart, DEMO_TRUTH, duration=10.0, rate=100.0, noise=1e-3, seed=args.seed, substeps=4)
     # no progress callback: the fit takes ~0.1 s, and host callbacks keep JAX from caching the executable
     res = fit(cart, data, guess=DEMO_GUESS, fixed={"l": 0.8, "g": 9.81}, method=args.method)
     os.makedirs(args.out, exist_ok=True)
@@ -147,8 +150,10 @@ def cmd_demo(args) -> int:
         print("jaxlag demo: cart-pendulum (MIT 2.003), 10 s at 100 Hz, multisine F1, noise σ = 1e-3 on x and θ")
         print(f"fit m1, m2, k, b by {args.method} from a guess 30-40 % off; l and g fixed\n")
         print(res.summary(DEMO_TRUTH))
-        print(f"\nidentifiable: {res.identifiable}   compile {res.timings['compile_s']:.2f} s   "
-              f"fit {res.timings['run_s'] * 1e3:.1f} ms   total {total:.1f} s")
+        print(
+            f"\nidentifiable: {res.identifiable}   compile {res.timings['compile_s']:.2f} s   "
+            f"fit {res.timings['run_s'] * 1e3:.1f} ms   total {total:.1f} s"
+        )
         print(f"wrote {js}" + ("" if args.no_plot else f" and {png}"))
     return 0 if res.converged else 1
 
@@ -173,15 +178,24 @@ def cmd_simulate(args) -> int:
             raise CLIError(f"{nm} needs {system.n} values for coordinates {list(system.coordinates)}")
     observe = args.observe.split(",") if args.observe else None
     try:
-        data = synthetic_experiment(system, params, duration=args.duration, rate=args.rate, noise=args.noise,
-                                    seed=args.seed, q0=q0, qd0=qd0, observe=observe,
-                                    free_response=args.free_response, substeps=args.substeps)
+        data = synthetic_experiment(
+            system,
+            params,
+            duration=args.duration,
+            rate=args.rate,
+            noise=args.noise,
+            seed=args.seed,
+            q0=q0,
+            qd0=qd0,
+            observe=observe,
+            free_response=args.free_response,
+            substeps=args.substeps,
+        )
     except (ValueError, KeyError, RuntimeError) as e:
         raise CLIError(str(e).strip("'\"")) from None
     data.to_csv(args.out)
     if args.json:
-        print(json.dumps({"out": args.out, "samples": data.n_samples, "columns": ["t", *data.observed,
-                                                                                  *data.inputs]}))
+        print(json.dumps({"out": args.out, "samples": data.n_samples, "columns": ["t", *data.observed, *data.inputs]}))
     else:
         print(f"wrote {args.out}: {data.n_samples} samples, columns t,{','.join([*data.observed, *data.inputs])}")
     return 0
@@ -214,8 +228,17 @@ def cmd_fit(args) -> int:
     guess = {k: guess_given.get(k, defaults[k]) for k in free}
     try:
         data = Experiment.from_csv(args.data, system=system)
-        res = fit(system, data, guess=guess, fixed=fixed, method=args.method, shooting=args.shooting,
-                  segments=args.segments, substeps=args.substeps, progress=not args.json)
+        res = fit(
+            system,
+            data,
+            guess=guess,
+            fixed=fixed,
+            method=args.method,
+            shooting=args.shooting,
+            segments=args.segments,
+            substeps=args.substeps,
+            progress=not args.json,
+        )
     except (ValueError, KeyError) as e:
         raise CLIError(str(e).strip("'\"")) from None
     payload = res.to_dict()
@@ -225,8 +248,10 @@ def cmd_fit(args) -> int:
         print(json.dumps(payload))
     else:
         print(res.summary())
-        print(f"identifiable: {res.identifiable}   compile {res.timings['compile_s']:.2f} s   "
-              f"fit {res.timings['run_s'] * 1e3:.1f} ms")
+        print(
+            f"identifiable: {res.identifiable}   compile {res.timings['compile_s']:.2f} s   "
+            f"fit {res.timings['run_s'] * 1e3:.1f} ms"
+        )
         if args.out:
             print(f"wrote {args.out}")
     return 0 if res.converged else 1
@@ -237,8 +262,10 @@ def cmd_bench(args) -> int:
     try:
         from benchmarks import suite
     except ImportError:
-        raise CLIError("the benchmarks package is not installed with jaxlag: reinstall it, "
-                       "pip install '.[bench]' from the repository") from None
+        raise CLIError(
+            "the benchmarks package is not installed with jaxlag: reinstall it, "
+            "pip install '.[bench]' from the repository"
+        ) from None
 
     err = suite.check(args)
     if err is not None:
@@ -253,8 +280,11 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxlag", description="Equations of motion from JAX Lagrangians and "
-                                "identification of physical parameters from trajectories.")
+    p = argparse.ArgumentParser(
+        prog="jaxlag",
+        description="Equations of motion from JAX Lagrangians and "
+        "identification of physical parameters from trajectories.",
+    )
     p.add_argument("--version", action="version", version="jaxlag 0.1.0")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -291,8 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fixed", help="fixed values, e.g. l=0.8,g=9.81 (others not free take the model defaults)")
     f.add_argument("--guess", help="starting values (default: the model defaults)")
     f.add_argument("--method", default="lm", choices=["lm", "gd", "adam", "ipopt"])
-    f.add_argument("--shooting", default=None, choices=["single", "multiple"],
-                   help="default: single for lm/gd/adam, multiple for ipopt")
+    f.add_argument(
+        "--shooting",
+        default=None,
+        choices=["single", "multiple"],
+        help="default: single for lm/gd/adam, multiple for ipopt",
+    )
     f.add_argument("--segments", type=int)
     f.add_argument("--substeps", type=int, default=1)
     f.add_argument("--out", help="write the result as JSON to this file")
@@ -300,10 +334,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--no-cache", action="store_true")
     f.set_defaults(func=cmd_fit)
 
-    b = sub.add_parser("bench", help="run the benchmark suite (= python -m benchmarks); results in "
-                       "./benchmarks/results", description="Run the benchmark suite (benchmarks.suite), as "
-                       "`python -m benchmarks` does. The JSON goes to ./benchmarks/results/ under the current "
-                       "directory (--quick: its quick/ subfolder); the READMEs change only with --update-docs.")
+    b = sub.add_parser(
+        "bench",
+        help="run the benchmark suite (= python -m benchmarks); results in ./benchmarks/results",
+        description="Run the benchmark suite (benchmarks.suite), as "
+        "`python -m benchmarks` does. The JSON goes to ./benchmarks/results/ under the current "
+        "directory (--quick: its quick/ subfolder); the READMEs change only with --update-docs.",
+    )
     try:
         from benchmarks.suite import add_arguments  # argparse only: no JAX import here
     except ImportError:  # cmd_bench then says how to reinstall

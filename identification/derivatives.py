@@ -80,12 +80,12 @@ def savgol_weights(t, *, window: int, order: int, derivs=(0, 1, 2)):
     h = W // 2
     start = np.clip(np.arange(N) - h, 0, N - W)
     idx = start[:, None] + np.arange(W)[None, :]
-    tau = t[idx] - t[:, None]                                  # (N, W)
-    scale = np.maximum(np.max(np.abs(tau), axis=1), 1e-300)    # per-sample scaling to [-1, 1]
+    tau = t[idx] - t[:, None]  # (N, W)
+    scale = np.maximum(np.max(np.abs(tau), axis=1), 1e-300)  # per-sample scaling to [-1, 1]
     s = tau / scale[:, None]
-    V = s[:, :, None] ** np.arange(d + 1)[None, None, :]       # (N, W, d+1)
+    V = s[:, :, None] ** np.arange(d + 1)[None, None, :]  # (N, W, d+1)
     A = np.einsum("nwi,nwj->nij", V, V)
-    P = np.linalg.solve(A, np.transpose(V, (0, 2, 1)))         # (N, d+1, W): rows of the pseudo-inverse
+    P = np.linalg.solve(A, np.transpose(V, (0, 2, 1)))  # (N, d+1, W): rows of the pseudo-inverse
     weights = {int(k): factorial(int(k)) * P[:, int(k), :] / scale[:, None] ** int(k) for k in derivs}
     return idx, weights
 
@@ -102,7 +102,7 @@ def savgol(t, y, *, window: int, order: int = 3, derivs=(0, 1, 2)):
     if not np.all(np.isfinite(y)):
         raise ValueError("y contains NaN or inf; fill or drop those samples first")
     idx, w = savgol_weights(t, window=window, order=order, derivs=derivs)
-    Y = y[idx]                                                  # (N, W) or (N, W, m)
+    Y = y[idx]  # (N, W) or (N, W, m)
     out = []
     for k in derivs:
         wk = w[int(k)]

@@ -68,8 +68,16 @@ from .experiment import Experiment
 from .optimizers import REASONS, levenberg_marquardt, minimize
 from .parameters import make_spec
 
-__all__ = ["EquationErrorData", "EquationErrorResult", "equation_error_data", "required_forces",
-           "equation_residuals", "predict_inputs", "fit_equation_error", "r2_score"]
+__all__ = [
+    "EquationErrorData",
+    "EquationErrorResult",
+    "equation_error_data",
+    "required_forces",
+    "equation_residuals",
+    "predict_inputs",
+    "fit_equation_error",
+    "r2_score",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,14 +115,27 @@ class EquationErrorData:
     def window(self, start: int, stop: int) -> EquationErrorData:
         """Samples ``start:stop`` (per-sample arrays in ``info``, such as ``u_raw``, are cut too)."""
         s = slice(start, stop)
-        info = {k: (v[s] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_samples,) else v)
-                for k, v in self.info.items()}
+        info = {
+            k: (v[s] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_samples,) else v)
+            for k, v in self.info.items()
+        }
         return EquationErrorData(self.t[s], self.q[s], self.qd[s], self.qdd[s], self.u[s], info)
 
 
-def equation_error_data(system, data=None, *, t=None, q=None, u=None, qd=None, window: int = 21,
-                        order: int = 4, smooth_inputs: bool = True, velocity: str = "filter",
-                        trim: bool = True) -> EquationErrorData:
+def equation_error_data(
+    system,
+    data=None,
+    *,
+    t=None,
+    q=None,
+    u=None,
+    qd=None,
+    window: int = 21,
+    order: int = 4,
+    smooth_inputs: bool = True,
+    velocity: str = "filter",
+    trim: bool = True,
+) -> EquationErrorData:
     """Positions → ``(q, q̇, q̈)`` by the Savitzky–Golay filter of :mod:`identification.derivatives`.
 
     Give an :class:`~identification.Experiment` (positions observed under the coordinate names,
@@ -133,8 +154,11 @@ def equation_error_data(system, data=None, *, t=None, q=None, u=None, qd=None, w
             raise ValueError(f"equation error needs every coordinate observed; missing {missing}")
         t = data.t
         q = np.stack([data.observations[c] for c in system.coordinates], axis=1)
-        u = np.stack([data.inputs.get(nm, np.zeros(data.n_samples)) for nm in system.inputs], axis=1) \
-            if m else np.zeros((data.n_samples, 0))
+        u = (
+            np.stack([data.inputs.get(nm, np.zeros(data.n_samples)) for nm in system.inputs], axis=1)
+            if m
+            else np.zeros((data.n_samples, 0))
+        )
         if velocity == "measured":
             qd = np.stack([data.observations[c + "_dot"] for c in system.coordinates], axis=1)
     t = np.asarray(t, dtype=float)
@@ -151,8 +175,7 @@ def equation_error_data(system, data=None, *, t=None, q=None, u=None, qd=None, w
     else:
         raise ValueError(f"velocity must be 'filter' or 'measured', got {velocity!r}")
     us = savgol(t, u, window=window, order=order, derivs=(0,))[0] if (smooth_inputs and m) else u
-    d = EquationErrorData(t, qs, qds, qdds, us, {"window": window, "order": order, "velocity": velocity,
-                                                  "u_raw": u})
+    d = EquationErrorData(t, qs, qds, qdds, us, {"window": window, "order": order, "velocity": velocity, "u_raw": u})
     if trim:
         d = d.trim(window // 2)
     return d
@@ -185,14 +208,21 @@ def _checked_arrays(system, params, data, caller: str):
         raise TypeError(f"{caller} needs a jaxlag.LagrangianSystem as system, got {type(system).__name__}")
     system.check_params(params, caller)
     if not isinstance(data, EquationErrorData):
-        raise TypeError(f"{caller}: data must be an EquationErrorData (see equation_error_data), "
-                        f"got {type(data).__name__}")
-    for nm, width, names in (("q", system.n, system.coordinates), ("qd", system.n, system.coordinates),
-                             ("qdd", system.n, system.coordinates), ("u", system.n_inputs, system.inputs)):
+        raise TypeError(
+            f"{caller}: data must be an EquationErrorData (see equation_error_data), got {type(data).__name__}"
+        )
+    for nm, width, names in (
+        ("q", system.n, system.coordinates),
+        ("qd", system.n, system.coordinates),
+        ("qdd", system.n, system.coordinates),
+        ("u", system.n_inputs, system.inputs),
+    ):
         got = getattr(data, nm).shape[1]
         if got != width:
-            raise ValueError(f"{caller}: data.{nm} has {got} column(s) but system {system.name!r} has {width} "
-                             f"{names}: is this the data of another system?")
+            raise ValueError(
+                f"{caller}: data.{nm} has {got} column(s) but system {system.name!r} has {width} "
+                f"{names}: is this the data of another system?"
+            )
     return _arrays(data)
 
 
@@ -306,8 +336,8 @@ def _standard_errors(J, sigma2: float, rtol: float = 1e-10) -> np.ndarray:
 def _predict_jit_impl(system, t, q, qd, qdd, params):
     req, _, bmap = _per_sample(system)
     R = jax.vmap(req, in_axes=(0, 0, 0, 0, None))(t, q, qd, qdd, params)
-    B = jax.vmap(bmap, in_axes=(0, 0, 0, None))(t, q, qd, params)          # (N, n, m)
-    return jax.vmap(lambda B_, r_: jnp.linalg.lstsq(B_, r_)[0])(B, R)        # least squares: û = argmin ‖B û − τ‖
+    B = jax.vmap(bmap, in_axes=(0, 0, 0, None))(t, q, qd, params)  # (N, n, m)
+    return jax.vmap(lambda B_, r_: jnp.linalg.lstsq(B_, r_)[0])(B, R)  # least squares: û = argmin ‖B û − τ‖
 
 
 _required_jit = jax.jit(_required_jit_impl, static_argnums=0)
@@ -355,8 +385,10 @@ class EquationErrorResult:
         for k in self.free:
             ref = f" {reference[k]:12.5g}" if reference and k in reference else ""
             lines.append(f"{k:>8} {self.params[k]:12.5g} {self.stderr[k]:10.2g}{ref}")
-        lines.append(f"equation error ({self.method}, {self.n_samples} samples): cost {self.cost:.4g}; "
-                     + ", ".join(f"RMS {k} {v:.3g}" for k, v in self.rms.items()))
+        lines.append(
+            f"equation error ({self.method}, {self.n_samples} samples): cost {self.cost:.4g}; "
+            + ", ".join(f"RMS {k} {v:.3g}" for k, v in self.rms.items())
+        )
         return "\n".join(lines)
 
 
@@ -373,9 +405,18 @@ def _concat(ds):
     return cat("t"), cat("q"), cat("qd"), cat("qdd"), cat("u")
 
 
-def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None,
-                       fixed: Mapping[str, float] | None = None, weights=None, method: str = "auto",
-                       positive="auto", bounds=None, max_iter: int = 100) -> EquationErrorResult:
+def fit_equation_error(
+    system,
+    data,
+    *,
+    guess: Mapping[str, float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    weights=None,
+    method: str = "auto",
+    positive="auto",
+    bounds=None,
+    max_iter: int = 100,
+) -> EquationErrorResult:
     """Least-squares fit of the equation-error residual (see the module docstring).
 
     ``weights`` — per-coordinate scalars ``(n,)`` (e.g. 1/noise of each joint's torque); default 1.
@@ -413,8 +454,10 @@ def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None
     lin = r0 + J @ (p1 - p0)
     affine = bool(np.linalg.norm(np.asarray(r1 - lin)) <= 1e-8 * max(float(np.linalg.norm(np.asarray(r1))), 1e-300))
     if method == "linear" and not affine:
-        raise ValueError(f"{system.name}: the equation-error residual is not affine in the free parameters "
-                         f"{list(free)}; use method='lm'")
+        raise ValueError(
+            f"{system.name}: the equation-error residual is not affine in the free parameters "
+            f"{list(free)}; use method='lm'"
+        )
     result_p = None
     how, iters, converged, reason = "linear", 1, True, "exact linear least squares"
     if affine and method in ("auto", "linear"):
@@ -424,8 +467,10 @@ def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None
         result_p = np.asarray(p0) + dp
         bad = [k for i, k in enumerate(free) if k in positive_names and result_p[i] <= 0]
         if bad and method == "auto":
-            guess_v = {k: (float(result_p[i]) if result_p[i] > 0 else max(1e-3 * abs(guess_v[k]), 1e-12))
-                       for i, k in enumerate(free)}
+            guess_v = {
+                k: (float(result_p[i]) if result_p[i] > 0 else max(1e-3 * abs(guess_v[k]), 1e-12))
+                for i, k in enumerate(free)
+            }
             result_p = None
             reason = f"linear solution had non-positive {bad}; refined by LM on a log scale"
     if result_p is None:
@@ -452,7 +497,17 @@ def fit_equation_error(system, data, *, guess: Mapping[str, float] | None = None
     R = r.reshape(N, system.n) / w[None, :]
     params = {**fixed_v, **{k: float(result_p[i]) for i, k in enumerate(free)}}
     return EquationErrorResult(
-        params=params, free=free, fixed=fixed_v, stderr={k: float(se[i]) for i, k in enumerate(free)},
-        method=how, affine=affine, cost=cost,
+        params=params,
+        free=free,
+        fixed=fixed_v,
+        stderr={k: float(se[i]) for i, k in enumerate(free)},
+        method=how,
+        affine=affine,
+        cost=cost,
         rms={c: float(np.sqrt(np.mean(R[:, j] ** 2))) for j, c in enumerate(system.coordinates)},
-        iterations=iters, converged=converged, reason=reason, n_samples=N, weights=w)
+        iterations=iters,
+        converged=converged,
+        reason=reason,
+        n_samples=N,
+        weights=w,
+    )

@@ -126,18 +126,18 @@ class Experiment:
         valid = list(system.coordinates) + [c + "_dot" for c in system.coordinates]
         for k in self.observations:
             if k not in valid:
-                raise ValueError(
-                    f"observed column {k!r} is not a coordinate of {system.name}; valid names: {valid}"
-                )
+                raise ValueError(f"observed column {k!r} is not a coordinate of {system.name}; valid names: {valid}")
         for k in self.inputs:
             if k not in system.inputs:
-                raise ValueError(f"input column {k!r} is not an input of {system.name}; valid inputs: "
-                                 f"{list(system.inputs)}")
+                raise ValueError(
+                    f"input column {k!r} is not an input of {system.name}; valid inputs: {list(system.inputs)}"
+                )
         for nm in ("q0", "qd0"):
             v = getattr(self, nm)
             if v is not None and v.shape != (system.n,):
-                raise ValueError(f"{nm} must have shape ({system.n},) for coordinates {system.coordinates}; "
-                                 f"got {v.shape}")
+                raise ValueError(
+                    f"{nm} must have shape ({system.n},) for coordinates {system.coordinates}; got {v.shape}"
+                )
 
     def arrays(self, system) -> dict[str, np.ndarray]:
         """Dense arrays in the system's order: ``t (N,)``, ``y (N, n_obs)``, ``u (N, n_inputs)``,
@@ -173,8 +173,10 @@ class Experiment:
                 if not row or all(not c.strip() for c in row):
                     continue
                 if len(row) != len(header):
-                    raise ValueError(f"{path}: line {lineno} has {len(row)} fields but the header has "
-                                     f"{len(header)}; every row needs one value per column")
+                    raise ValueError(
+                        f"{path}: line {lineno} has {len(row)} fields but the header has "
+                        f"{len(header)}; every row needs one value per column"
+                    )
                 try:
                     rows.append([float(c) for c in row])
                 except ValueError:
@@ -192,8 +194,10 @@ class Experiment:
             valid = list(system.coordinates) + [c + "_dot" for c in system.coordinates]
             unknown = [h for h in cols if h not in valid and h not in system.inputs]
             if unknown:
-                raise ValueError(f"{path}: column(s) {unknown} are neither coordinates {valid} nor inputs "
-                                 f"{list(system.inputs)} of {system.name}")
+                raise ValueError(
+                    f"{path}: column(s) {unknown} are neither coordinates {valid} nor inputs "
+                    f"{list(system.inputs)} of {system.name}"
+                )
             obs = {h: v for h, v in cols.items() if h in valid}
             inp = {h: v for h, v in cols.items() if h in system.inputs}
         return cls(t=t, observations=obs, inputs=inp, noise=noise, input_kind=input_kind)
@@ -212,7 +216,7 @@ class Experiment:
     @classmethod
     def from_npz(cls, path) -> Experiment:
         with np.load(path, allow_pickle=False) as z:
-            files = list(z.files)          # in the order written: column order is preserved
+            files = list(z.files)  # in the order written: column order is preserved
             if "t" not in files:
                 raise ValueError(f"{path}: no 't' array; expected arrays t, obs:<name>, input:<name>")
             obs = {k[4:]: z[k] for k in files if k.startswith("obs:")}
@@ -245,9 +249,11 @@ def stack(experiments: Sequence[Experiment], system) -> dict[str, np.ndarray]:
     first = arrs[0]
     for i, a in enumerate(arrs[1:], start=1):
         if a["y"].shape != first["y"].shape or not np.array_equal(a["obs_index"], first["obs_index"]):
-            raise ValueError(f"experiment {i} has observations {experiments[i].observed} with "
-                             f"{experiments[i].n_samples} samples, but experiment 0 has {experiments[0].observed} "
-                             f"with {experiments[0].n_samples}; fit_batch needs equal shapes (use fit for mixed)")
+            raise ValueError(
+                f"experiment {i} has observations {experiments[i].observed} with "
+                f"{experiments[i].n_samples} samples, but experiment 0 has {experiments[0].observed} "
+                f"with {experiments[0].n_samples}; fit_batch needs equal shapes (use fit for mixed)"
+            )
         if ("x0" in a) != ("x0" in first):
             raise ValueError(f"experiment {i} and experiment 0 differ in whether the initial state is known")
     out = {k: np.stack([a[k] for a in arrs]) for k in first if k != "obs_index"}
@@ -265,7 +271,7 @@ def atomic_write(path, write, *, text: bool) -> None:
             write(fh)
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes 0600; give the file ordinary permissions
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

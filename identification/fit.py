@@ -69,14 +69,30 @@ from .result import FitResult, host_analysis, package
 __all__ = ["fit"]
 
 
-def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
-        method: Method | str = "lm", shooting: SingleShooting | MultipleShooting | str | None = None,
-        solver: jaxlag.solvers.Solver | str = "rk4", transforms=None, positive="auto", bounds=None,
-        estimate_initial_state: bool | None = None, identifiability_rtol: float = 1e-7, progress: bool = False,
-        fast_math: bool = False, sensitivity: str = "variational",
-        segments: int | None = None, polish: bool | None = None, continuity_weight: float | None = None,
-        substeps: int | None = None, max_iter: int | None = None,
-        options: Mapping[str, Any] | None = None) -> FitResult:
+def fit(
+    system,
+    data,
+    *,
+    guess: Mapping[str, float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    method: Method | str = "lm",
+    shooting: SingleShooting | MultipleShooting | str | None = None,
+    solver: jaxlag.solvers.Solver | str = "rk4",
+    transforms=None,
+    positive="auto",
+    bounds=None,
+    estimate_initial_state: bool | None = None,
+    identifiability_rtol: float = 1e-7,
+    progress: bool = False,
+    fast_math: bool = False,
+    sensitivity: str = "variational",
+    segments: int | None = None,
+    polish: bool | None = None,
+    continuity_weight: float | None = None,
+    substeps: int | None = None,
+    max_iter: int | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> FitResult:
     """Fit the free parameters of ``system`` to ``data``.
 
     Args:
@@ -113,21 +129,46 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
         TypeError: ``data`` is not an experiment or a list of them.
     """
     method = as_method(method, options, max_iter)
-    shooting = as_shooting(shooting, default="multiple" if isinstance(method, Ipopt) else "single",
-                           segments=segments, polish=polish, continuity_weight=continuity_weight)
+    shooting = as_shooting(
+        shooting,
+        default="multiple" if isinstance(method, Ipopt) else "single",
+        segments=segments,
+        polish=polish,
+        continuity_weight=continuity_weight,
+    )
     solver = jaxlag.as_solver(solver, substeps=substeps)
     if isinstance(method, Ipopt):
         from .ipopt import fit_ipopt  # lazy: CasADi is imported only when asked for
 
-        return fit_ipopt(system, data, guess=guess, fixed=fixed, positive=positive, bounds=bounds,
-                         transforms=transforms, solver=solver, shooting=shooting,
-                         estimate_initial_state=estimate_initial_state, method=method,
-                         identifiability_rtol=identifiability_rtol)
+        return fit_ipopt(
+            system,
+            data,
+            guess=guess,
+            fixed=fixed,
+            positive=positive,
+            bounds=bounds,
+            transforms=transforms,
+            solver=solver,
+            shooting=shooting,
+            estimate_initial_state=estimate_initial_state,
+            method=method,
+            identifiability_rtol=identifiability_rtol,
+        )
     exps = as_experiments(data)
     problem, guess_v, fixed_v, arrays, z0 = prepare(
-        system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, transforms=transforms,
-        shooting=shooting, solver=solver, estimate_initial_state=estimate_initial_state, fast_math=fast_math,
-        sensitivity=sensitivity)
+        system,
+        exps,
+        guess=guess,
+        fixed=fixed,
+        positive=positive,
+        bounds=bounds,
+        transforms=transforms,
+        shooting=shooting,
+        solver=solver,
+        estimate_initial_state=estimate_initial_state,
+        fast_math=fast_math,
+        sensitivity=sensitivity,
+    )
     noise_known = known_noise(exps)
     polish_ = isinstance(shooting, MultipleShooting) and shooting.polish
     prog = compiled_fit(problem, method, polish_, bool(progress), False)
@@ -135,14 +176,22 @@ def fit(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mappin
     out, timings = run_compiled(prog, z0, arrays, fixed_j)
     t0 = time.perf_counter()
     an = host_analysis(problem.single_shooting(), out, noise_known, float(identifiability_rtol))
-    timings["run_s"] += time.perf_counter() - t0       # the fit's run time includes its analysis
-    settings = {"method": method.name, "solver": solver.name, "solver_options": solver.options,
-                "substeps": getattr(solver, "substeps", None), "shooting": shooting.name,
-                "segments": [e.n_segments for e in problem.experiments],
-                "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
-                "max_iter": method.max_iter, "options": method.options(),
-                "estimate_initial_state": [not e.x0_known for e in problem.experiments],
-                "transforms": problem.spec.transform_names,
-                "identifiability_rtol": float(identifiability_rtol), "known_noise": noise_known,
-                "fast_math": bool(fast_math), "sensitivity": sensitivity}
+    timings["run_s"] += time.perf_counter() - t0  # the fit's run time includes its analysis
+    settings = {
+        "method": method.name,
+        "solver": solver.name,
+        "solver_options": solver.options,
+        "substeps": getattr(solver, "substeps", None),
+        "shooting": shooting.name,
+        "segments": [e.n_segments for e in problem.experiments],
+        "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
+        "max_iter": method.max_iter,
+        "options": method.options(),
+        "estimate_initial_state": [not e.x0_known for e in problem.experiments],
+        "transforms": problem.spec.transform_names,
+        "identifiability_rtol": float(identifiability_rtol),
+        "known_noise": noise_known,
+        "fast_math": bool(fast_math),
+        "sensitivity": sensitivity,
+    }
     return package(problem.single_shooting(), out, an, fixed_v, exps, settings, timings)

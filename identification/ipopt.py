@@ -105,8 +105,12 @@ from .uncertainty import analyse
 __all__ = ["fit_ipopt", "CONVERGED_STATUSES", "build_interval_map", "clear_cache", "cache_info", "JIT_OPTIONS"]
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False},
-               "jit_temp_suffix": True}
+JIT_OPTIONS = {
+    "jit": True,
+    "compiler": "shell",
+    "jit_options": {"flags": ["-O1"], "verbose": False},
+    "jit_temp_suffix": True,
+}
 """``nlpsol`` options of ``fit_ipopt(..., jit=True)``: the NLP functions compiled to C by the system compiler."""
 _LIMIT_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
@@ -129,7 +133,7 @@ def build_interval_map(model: CasadiModel, substeps: int) -> ca.Function:
     for k in range(substeps):
         t = t0 + k * h
         base = 3 * m * k
-        u0, um, u1 = (U[base + j * m:base + (j + 1) * m] for j in range(3))
+        u0, um, u1 = (U[base + j * m : base + (j + 1) * m] for j in range(3))
         k1 = f(t, y, p, u0)
         k2 = f(t + 0.5 * h, y + (0.5 * h) * k1, p, um)
         k3 = f(t + 0.5 * h, y + (0.5 * h) * k2, p, um)
@@ -143,7 +147,7 @@ def _stage_inputs_jit(ts, u, n_inputs: int, substeps: int, kind: str):
     sig = jaxlag.Signal(ts, u, kind=kind)
     u_fn = as_input_fn(sig, n_inputs)
     t_st, t_ref = stage_times(ts, substeps)
-    return jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel())    # (N-1)*substeps*3 rows of (m,)
+    return jax.vmap(u_fn)(t_st.ravel(), t_ref.ravel())  # (N-1)*substeps*3 rows of (m,)
 
 
 def _stage_inputs(a, n_inputs: int, substeps: int, kind: str) -> np.ndarray:
@@ -152,8 +156,9 @@ def _stage_inputs(a, n_inputs: int, substeps: int, kind: str) -> np.ndarray:
     N = a["t"].shape[0]
     if n_inputs == 0:
         return np.zeros((N - 1, 0))
-    U = _stage_inputs_jit(jnp.asarray(a["t"], dtype=jnp.float64), jnp.asarray(a["u"], dtype=jnp.float64),
-                          n_inputs, substeps, kind)
+    U = _stage_inputs_jit(
+        jnp.asarray(a["t"], dtype=jnp.float64), jnp.asarray(a["u"], dtype=jnp.float64), n_inputs, substeps, kind
+    )
     return np.asarray(U).reshape(N - 1, substeps * 3 * n_inputs)
 
 
@@ -184,8 +189,14 @@ def _transform_sx(spec, theta, how: str):
 
 
 def _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol):
-    opts: dict[str, Any] = {"print_time": False, "show_eval_warnings": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                            "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol)}
+    opts: dict[str, Any] = {
+        "print_time": False,
+        "show_eval_warnings": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.tol": float(tol),
+    }
     for k, v in (ipopt_options or {}).items():
         opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v
     opts.update(nlpsol_options or {})
@@ -196,8 +207,8 @@ def _ipopt_options(ipopt_options, nlpsol_options, max_iter, tol):
 class _Built:
     """The NLP of one problem structure, built once: data and fixed values are NLP parameters."""
 
-    solver: ca.Function           # nlpsol(x=w, p=data) with IPOPT
-    rj: ca.Function               # (z, data) -> (r, dr/dz, X_1, ..., X_E): single-shooting residual at the solution
+    solver: ca.Function  # nlpsol(x=w, p=data) with IPOPT
+    rj: ca.Function  # (z, data) -> (r, dr/dz, X_1, ..., X_E): single-shooting residual at the solution
     n_w: int
     n_g: int
     n_p: int
@@ -205,8 +216,8 @@ class _Built:
     solves: int = 0
 
 
-_BUILT: OrderedDict = OrderedDict()           # structure key -> _Built (least recently used last out)
-_MODELS: OrderedDict = OrderedDict()          # system -> CasadiModel
+_BUILT: OrderedDict = OrderedDict()  # structure key -> _Built (least recently used last out)
+_MODELS: OrderedDict = OrderedDict()  # system -> CasadiModel
 _CACHE_SIZE = 16
 
 
@@ -284,8 +295,13 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
         d, lay = layout[i], problem.experiments[i]
         N, no = lay.n_samples, len(lay.obs_index)
         sl = {k: pv[a:b] for k, (a, b) in d.items()}
-        return (ca.reshape(sl["Y"], no, N), sl["W"], ca.reshape(sl["U"], nU, N - 1), ca.reshape(sl["T"], 1, N),
-                sl["X0"])
+        return (
+            ca.reshape(sl["Y"], no, N),
+            sl["W"],
+            ca.reshape(sl["U"], nU, N - 1),
+            ca.reshape(sl["T"], 1, N),
+            sl["X0"],
+        )
 
     def param_vector(free_vals):
         return ca.vertcat(*[free_vals[k] if k in free_vals else fixed_sym[k] for k in model.params_names])
@@ -301,7 +317,7 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
         Y, W, U, T, _ = data(i)
         obs = list(lay.obs_index)
         b = _segment_bounds(lay.n_samples, S)
-        Xn = ca.reshape(w[off_w:off_w + (S + 1) * ns], ns, S + 1)
+        Xn = ca.reshape(w[off_w : off_w + (S + 1) * ns], ns, S + 1)
         off_w += (S + 1) * ns
 
         def weighted(states, cols, Y=Y, W=W, obs=obs):
@@ -312,7 +328,7 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
         lengths = np.diff(b)
         cur = Xn[:, :S]
         for j in range(int(lengths.max())):
-            A = int(np.sum(lengths > j))                      # active segments: a prefix
+            A = int(np.sum(lengths > j))  # active segments: a prefix
             k = [int(v) for v in b[:A] + j]
             k1 = [v + 1 for v in k]
             nxt = fmap(A)(cur[:, :A], ca.repmat(P, 1, A), U[:, k], T[:, k], T[:, k1])
@@ -338,26 +354,43 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
         if lay.x0_known:
             x0 = X0
         else:
-            x0 = zs[off:off + ns]
+            x0 = zs[off : off + ns]
             off += ns
         K = lay.n_samples - 1
         X = F.mapaccum(K)(x0, ca.repmat(Ps, 1, K), U, T[:, :K], T[:, 1:])
         Xall = ca.horzcat(x0, X)
         R = ca.mtimes(ca.diag(W), Y - Xall[list(lay.obs_index), :])
-        r_parts.append(ca.vec(R))                              # sample-major, as make_residual
+        r_parts.append(ca.vec(R))  # sample-major, as make_residual
         state_parts.append(Xall)
     r_sym = ca.vertcat(*r_parts)
     rj = ca.Function("rj", [zs, pv], [r_sym, ca.jacobian(r_sym, zs)] + state_parts)
     return _Built(solver, rj, int(nw), int(g.numel()), int(n_p), time.perf_counter() - t0)
 
 
-def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: Mapping[str, float] | None = None,
-              positive="auto", bounds=None, transforms=None, solver: jaxlag.solvers.Solver | str = "rk4",
-              substeps: int | None = None, shooting: SingleShooting | MultipleShooting | str = "multiple",
-              segments: int | None = None, estimate_initial_state: bool | None = None, method: Ipopt | None = None,
-              ipopt_options: Mapping[str, Any] | None = None, max_iter: int | None = None, tol: float | None = None,
-              nlpsol_options: Mapping[str, Any] | None = None, identifiability_rtol: float = 1e-7,
-              model: CasadiModel | None = None, cache: bool | None = None, jit: bool | None = None) -> FitResult:
+def fit_ipopt(
+    system,
+    data,
+    *,
+    guess: Mapping[str, float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    positive="auto",
+    bounds=None,
+    transforms=None,
+    solver: jaxlag.solvers.Solver | str = "rk4",
+    substeps: int | None = None,
+    shooting: SingleShooting | MultipleShooting | str = "multiple",
+    segments: int | None = None,
+    estimate_initial_state: bool | None = None,
+    method: Ipopt | None = None,
+    ipopt_options: Mapping[str, Any] | None = None,
+    max_iter: int | None = None,
+    tol: float | None = None,
+    nlpsol_options: Mapping[str, Any] | None = None,
+    identifiability_rtol: float = 1e-7,
+    model: CasadiModel | None = None,
+    cache: bool | None = None,
+    jit: bool | None = None,
+) -> FitResult:
     """Fit the free parameters of ``system`` to ``data`` with CasADi + IPOPT; see the module docstring.
 
     Args:
@@ -379,29 +412,53 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
             ``method=``), a segment count that does not fit, or ``model=`` for another system.
     """
     t_start = time.perf_counter()
-    flat = {"ipopt_options": ipopt_options, "max_iter": max_iter, "tol": tol, "nlpsol_options": nlpsol_options,
-            "cache": cache, "jit": jit}
+    flat = {
+        "ipopt_options": ipopt_options,
+        "max_iter": max_iter,
+        "tol": tol,
+        "nlpsol_options": nlpsol_options,
+        "cache": cache,
+        "jit": jit,
+    }
     given = sorted(k for k, v in flat.items() if v is not None)
     if method is None:
-        method = Ipopt(options=ipopt_options, max_iter=500 if max_iter is None else max_iter,
-                       tol=1e-10 if tol is None else tol, nlpsol_options=nlpsol_options,
-                       jit=bool(jit), cache=True if cache is None else cache)
+        method = Ipopt(
+            options=ipopt_options,
+            max_iter=500 if max_iter is None else max_iter,
+            tol=1e-10 if tol is None else tol,
+            nlpsol_options=nlpsol_options,
+            jit=bool(jit),
+            cache=True if cache is None else cache,
+        )
     elif given:
         raise ValueError(f"{given} given beside method={method!r}; give them to the Ipopt object instead")
     solver = jaxlag.as_solver(solver, substeps=substeps)
     if not isinstance(solver, jaxlag.RK4):
-        raise ValueError(f"fit_ipopt integrates with the JAX path's fixed-step RK4 only; got solver={solver!r} "
-                         "(use identification.fit for Dopri5 or ImplicitMidpoint)")
+        raise ValueError(
+            f"fit_ipopt integrates with the JAX path's fixed-step RK4 only; got solver={solver!r} "
+            "(use identification.fit for Dopri5 or ImplicitMidpoint)"
+        )
     substeps = solver.substeps
     shooting = as_shooting(shooting, default="multiple", segments=segments)
-    if isinstance(shooting, MultipleShooting) and (shooting.continuity_weight != MultipleShooting().continuity_weight
-                                                   or not shooting.polish):
-        raise ValueError("continuity_weight and polish do not apply to IPOPT, whose continuity is an exact "
-                         "constraint; use MultipleShooting(segments=...) only")
+    if isinstance(shooting, MultipleShooting) and (
+        shooting.continuity_weight != MultipleShooting().continuity_weight or not shooting.polish
+    ):
+        raise ValueError(
+            "continuity_weight and polish do not apply to IPOPT, whose continuity is an exact "
+            "constraint; use MultipleShooting(segments=...) only"
+        )
     exps = as_experiments(data)
     problem, guess_v, fixed_v, _, z0 = prepare(
-        system, exps, guess=guess, fixed=fixed, positive=positive, bounds=bounds, transforms=transforms,
-        solver=solver, estimate_initial_state=estimate_initial_state)
+        system,
+        exps,
+        guess=guess,
+        fixed=fixed,
+        positive=positive,
+        bounds=bounds,
+        transforms=transforms,
+        solver=solver,
+        estimate_initial_state=estimate_initial_state,
+    )
     spec = problem.spec
     z0 = np.asarray(z0)
     n, ns = system.n, 2 * system.n
@@ -425,11 +482,17 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         else:
             S = shooting.segments
             if not 1 <= S <= K:
-                raise ValueError(f"segments={S} does not fit experiment {i} with {e.n_samples} samples; "
-                                 f"use 1..{K} (None: one shooting node per sample interval)")
+                raise ValueError(
+                    f"segments={S} does not fit experiment {i} with {e.n_samples} samples; "
+                    f"use 1..{K} (None: one shooting node per sample interval)"
+                )
         n_segs.append(S)
-    opts = _ipopt_options(method.ipopt_options, dict(JIT_OPTIONS if method.jit else {}, **method.nlpsol_options),
-                          method.max_iter, method.tol)
+    opts = _ipopt_options(
+        method.ipopt_options,
+        dict(JIT_OPTIONS if method.jit else {}, **method.nlpsol_options),
+        method.max_iter,
+        method.tol,
+    )
     key = (model, problem, tuple(n_segs), repr(sorted(opts.items())))
     built = _BUILT.get(key) if method.cache else None
     solver_cached = built is not None
@@ -464,11 +527,15 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     off_z = nf
     for a, lay, S, d in zip(arrays, problem.experiments, n_segs, layout, strict=True):
         N = lay.n_samples
-        Ustage = _stage_inputs(a, system.n_inputs, substeps, problem.input_kind)   # (N-1, 3 m substeps)
+        Ustage = _stage_inputs(a, system.n_inputs, substeps, problem.input_kind)  # (N-1, 3 m substeps)
         x0_known = np.asarray(a["x0"], dtype=float) if lay.x0_known else np.zeros(ns)
-        for name, val in (("Y", np.asarray(a["y"], dtype=float)),           # (N, n_obs): column-major (n_obs, N)
-                          ("W", np.asarray(a["w"], dtype=float)), ("U", Ustage),
-                          ("T", np.asarray(a["t"], dtype=float)), ("X0", x0_known)):
+        for name, val in (
+            ("Y", np.asarray(a["y"], dtype=float)),  # (N, n_obs): column-major (n_obs, N)
+            ("W", np.asarray(a["w"], dtype=float)),
+            ("U", Ustage),
+            ("T", np.asarray(a["t"], dtype=float)),
+            ("X0", x0_known),
+        ):
             lo_, hi_ = d[name]
             p[lo_:hi_] = np.ravel(val)
         b = _segment_bounds(N, S)
@@ -476,7 +543,7 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         if lay.x0_known:
             x0_guess = x0_known
         else:
-            x0_guess = z0[off_z:off_z + ns]
+            x0_guess = z0[off_z : off_z + ns]
             off_z += ns
         w0.append(np.concatenate([x0_guess, initial_state_guesses(a, n, b[1:]).ravel()]))
         lo = np.full((S + 1) * ns, -np.inf)
@@ -486,8 +553,7 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         lbw.append(lo)
         ubw.append(hi)
     t_prepared = time.perf_counter()
-    sol = built.solver(x0=np.concatenate(w0), p=p, lbx=np.concatenate(lbw), ubx=np.concatenate(ubw), lbg=0.0,
-                       ubg=0.0)
+    sol = built.solver(x0=np.concatenate(w0), p=p, lbx=np.concatenate(lbw), ubx=np.concatenate(ubw), lbg=0.0, ubg=0.0)
     t_solved = time.perf_counter()
     built.solves += 1
     stats = built.solver.stats()
@@ -510,7 +576,7 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     off_w = nf
     for lay, S in zip(problem.experiments, n_segs, strict=True):
         if not lay.x0_known:
-            z_parts.append(w_opt[off_w:off_w + ns])
+            z_parts.append(w_opt[off_w : off_w + ns])
         off_w += (S + 1) * ns
     z = np.concatenate(z_parts)
 
@@ -521,8 +587,16 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
     cost = 0.5 * float(r @ r)
     n_data = problem.n_data
     noise_known = known_noise(exps)
-    an = _analyse_jit(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(cost), n_data, noise_known,
-                      float(identifiability_rtol))
+    an = _analyse_jit(
+        spec,
+        jnp.asarray(z),
+        jnp.asarray(r),
+        jnp.asarray(J),
+        jnp.asarray(cost),
+        n_data,
+        noise_known,
+        float(identifiability_rtol),
+    )
     sims, x0s = [], []
     for lay, Xall in zip(problem.experiments, outs[2:], strict=True):
         Xall = np.asarray(Xall)
@@ -535,22 +609,52 @@ def fit_ipopt(system, data, *, guess: Mapping[str, float] | None = None, fixed: 
         if key_ in hist:
             history[name] = np.asarray(hist[key_], dtype=float)
     t_end = time.perf_counter()
-    out = SolveOutput(z=z, cost=cost, iterations=it, reason=code, converged=converged, history=history,
-                      sims=tuple(sims), x0s=tuple(x0s))
+    out = SolveOutput(
+        z=z,
+        cost=cost,
+        iterations=it,
+        reason=code,
+        converged=converged,
+        history=history,
+        sims=tuple(sims),
+        x0s=tuple(x0s),
+    )
     ipopt_opts = {k[6:]: v for k, v in opts.items() if k.startswith("ipopt.")}
-    settings = {"method": "ipopt", "solver": "rk4", "solver_options": solver.options, "substeps": substeps,
-                "shooting": shooting.name, "segments": n_segs, "polish": None, "max_iter": method.max_iter,
-                "options": ipopt_opts,
-                "estimate_initial_state": [not e.x0_known for e in problem.experiments],
-                "transforms": spec.transform_names,
-                "identifiability_rtol": float(identifiability_rtol), "known_noise": noise_known,
-                "ipopt_return_status": status_text, "n_variables": built.n_w, "n_constraints": built.n_g,
-                "ipopt_evaluations": {k[7:]: {"calls": int(stats.get("n_call_" + k[7:], 0)), "wall_s": float(v)}
-                                      for k, v in stats.items() if k.startswith("t_wall_nlp")}}
-    timings = {"model_s": t_model - t_start, "build_s": t_built - t_model,
-               "compile_s": t_built - t_start, "prepare_s": t_prepared - t_built, "run_s": t_solved - t_prepared,
-               "analysis_s": t_end - t_solved, "translate_s": model.timings["total_s"],
-               "nlp_build_s": built.build_s, "model_cached": model_cached, "solver_cached": solver_cached,
-               "ipopt_wall_s": float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp")))}
+    settings = {
+        "method": "ipopt",
+        "solver": "rk4",
+        "solver_options": solver.options,
+        "substeps": substeps,
+        "shooting": shooting.name,
+        "segments": n_segs,
+        "polish": None,
+        "max_iter": method.max_iter,
+        "options": ipopt_opts,
+        "estimate_initial_state": [not e.x0_known for e in problem.experiments],
+        "transforms": spec.transform_names,
+        "identifiability_rtol": float(identifiability_rtol),
+        "known_noise": noise_known,
+        "ipopt_return_status": status_text,
+        "n_variables": built.n_w,
+        "n_constraints": built.n_g,
+        "ipopt_evaluations": {
+            k[7:]: {"calls": int(stats.get("n_call_" + k[7:], 0)), "wall_s": float(v)}
+            for k, v in stats.items()
+            if k.startswith("t_wall_nlp")
+        },
+    }
+    timings = {
+        "model_s": t_model - t_start,
+        "build_s": t_built - t_model,
+        "compile_s": t_built - t_start,
+        "prepare_s": t_prepared - t_built,
+        "run_s": t_solved - t_prepared,
+        "analysis_s": t_end - t_solved,
+        "translate_s": model.timings["total_s"],
+        "nlp_build_s": built.build_s,
+        "model_cached": model_cached,
+        "solver_cached": solver_cached,
+        "ipopt_wall_s": float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp"))),
+    }
     res = package(problem, out, an, fixed_v, exps, settings, timings)
     return dataclasses.replace(res, reason=status_text, status=code)

@@ -51,8 +51,18 @@ from typing import Any
 
 from . import optimizers as _opt
 
-__all__ = ["Method", "LevenbergMarquardt", "GradientDescent", "Adam", "Ipopt", "SingleShooting", "MultipleShooting",
-           "as_method", "as_shooting", "METHODS"]
+__all__ = [
+    "Method",
+    "LevenbergMarquardt",
+    "GradientDescent",
+    "Adam",
+    "Ipopt",
+    "SingleShooting",
+    "MultipleShooting",
+    "as_method",
+    "as_shooting",
+    "METHODS",
+]
 
 
 def _positive_int(owner: str, name: str, v) -> int:
@@ -117,16 +127,18 @@ class LevenbergMarquardt(Method):
         object.__setattr__(self, "final_step", _positive("LevenbergMarquardt", "final_step", self.final_step, True))
         object.__setattr__(self, "max_iter", _positive_int("LevenbergMarquardt", "max_iter", self.max_iter))
         if self.linear_solver not in (None, "lapack", "jnp"):
-            raise ValueError(f"LevenbergMarquardt: linear_solver must be None, 'lapack' or 'jnp', got "
-                             f"{self.linear_solver!r}")
+            raise ValueError(
+                f"LevenbergMarquardt: linear_solver must be None, 'lapack' or 'jnp', got {self.linear_solver!r}"
+            )
 
     def optimizer(self, residual_size: int | None = None, *, batched: bool = False) -> _opt.Optimizer:
         """The :class:`~identification.optimizers.Optimizer`; ``batched``: for a vmapped program (the
         ``jax.numpy`` Cholesky unless ``linear_solver`` says otherwise)."""
         lin = self.linear_solver or ("jnp" if batched else "lapack")
         kw = {k: v for k, v in self.options().items() if k != "linear_solver"}
-        return _opt.levenberg_marquardt(residual_shape=(residual_size,) if residual_size else None,
-                                        linear_solver=lin, **kw)
+        return _opt.levenberg_marquardt(
+            residual_shape=(residual_size,) if residual_size else None, linear_solver=lin, **kw
+        )
 
 
 @dataclass(frozen=True)
@@ -238,8 +250,15 @@ class Ipopt(Method):
     cache: bool = True
     name = "ipopt"
 
-    def __init__(self, options: Mapping[str, Any] | None = None, max_iter: int = 500, tol: float = 1e-10,
-                 nlpsol_options: Mapping[str, Any] | None = None, jit: bool = False, cache: bool = True):
+    def __init__(
+        self,
+        options: Mapping[str, Any] | None = None,
+        max_iter: int = 500,
+        tol: float = 1e-10,
+        nlpsol_options: Mapping[str, Any] | None = None,
+        jit: bool = False,
+        cache: bool = True,
+    ):
         object.__setattr__(self, "options_", tuple(sorted(dict(options or {}).items())))
         object.__setattr__(self, "max_iter", _positive_int("Ipopt", "max_iter", max_iter))
         object.__setattr__(self, "tol", _positive("Ipopt", "tol", tol))
@@ -256,15 +275,21 @@ class Ipopt(Method):
         return dict(self.nlpsol_options_)
 
     def options(self) -> dict[str, Any]:
-        return {"options": self.ipopt_options, "tol": self.tol, "nlpsol_options": self.nlpsol_options,
-                "jit": self.jit, "cache": self.cache}
+        return {
+            "options": self.ipopt_options,
+            "tol": self.tol,
+            "nlpsol_options": self.nlpsol_options,
+            "jit": self.jit,
+            "cache": self.cache,
+        }
 
 
 METHODS = {"lm": LevenbergMarquardt, "gd": GradientDescent, "adam": Adam, "ipopt": Ipopt}
 
 
-def as_method(method: Method | str = "lm", options: Mapping[str, Any] | None = None,
-              max_iter: int | None = None) -> Method:
+def as_method(
+    method: Method | str = "lm", options: Mapping[str, Any] | None = None, max_iter: int | None = None
+) -> Method:
     """A method object from an object or a string alias with the older ``options``/``max_iter``.
 
     Args:
@@ -284,12 +309,16 @@ def as_method(method: Method | str = "lm", options: Mapping[str, Any] | None = N
     """
     if isinstance(method, Method):
         if options or max_iter is not None:
-            raise ValueError(f"options=/max_iter= are for a string method; give them to the method object instead, "
-                             f"e.g. {type(method).__name__}(max_iter=...)")
+            raise ValueError(
+                f"options=/max_iter= are for a string method; give them to the method object instead, "
+                f"e.g. {type(method).__name__}(max_iter=...)"
+            )
         return method
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)} or an object such as "
-                         "identification.LevenbergMarquardt()")
+        raise ValueError(
+            f"unknown method {method!r}; choose one of {list(METHODS)} or an object such as "
+            "identification.LevenbergMarquardt()"
+        )
     cls = METHODS[method]
     kw = {} if max_iter is None else {"max_iter": max_iter}
     if method == "ipopt":
@@ -297,8 +326,9 @@ def as_method(method: Method | str = "lm", options: Mapping[str, Any] | None = N
     names = [f.name for f in dataclasses.fields(cls)]
     for k in options or {}:
         if k not in names:
-            raise ValueError(f"option {k!r} does not apply to method {method!r} ({cls.__name__}); its options are "
-                             f"{names}")
+            raise ValueError(
+                f"option {k!r} does not apply to method {method!r} ({cls.__name__}); its options are {names}"
+            )
     return cls(**{**dict(options or {}), **kw})
 
 
@@ -332,13 +362,15 @@ class MultipleShooting:
     def __post_init__(self):
         if self.segments is not None:
             object.__setattr__(self, "segments", _positive_int("MultipleShooting", "segments", self.segments))
-        object.__setattr__(self, "continuity_weight",
-                           _positive("MultipleShooting", "continuity_weight", self.continuity_weight))
+        object.__setattr__(
+            self, "continuity_weight", _positive("MultipleShooting", "continuity_weight", self.continuity_weight)
+        )
         object.__setattr__(self, "polish", bool(self.polish))
 
 
-def as_shooting(shooting: SingleShooting | MultipleShooting | str | None = None, *, default: str = "single",
-                **given) -> SingleShooting | MultipleShooting:
+def as_shooting(
+    shooting: SingleShooting | MultipleShooting | str | None = None, *, default: str = "single", **given
+) -> SingleShooting | MultipleShooting:
     """A shooting object from an object or a string alias with the older flat keywords.
 
     Args:
@@ -359,16 +391,21 @@ def as_shooting(shooting: SingleShooting | MultipleShooting | str | None = None,
     given = {k: v for k, v in given.items() if v is not None}
     if isinstance(shooting, SingleShooting | MultipleShooting):
         if given:
-            raise ValueError(f"{sorted(given)} given together with shooting={shooting!r}; give them to the "
-                             "MultipleShooting object instead")
+            raise ValueError(
+                f"{sorted(given)} given together with shooting={shooting!r}; give them to the "
+                "MultipleShooting object instead"
+            )
         return shooting
     shooting = default if shooting is None else shooting
     if shooting == "single":
         if given:
-            raise ValueError(f"{sorted(given)} apply to multiple shooting only; with shooting='single' they would "
-                             "be ignored (use shooting=MultipleShooting(...))")
+            raise ValueError(
+                f"{sorted(given)} apply to multiple shooting only; with shooting='single' they would "
+                "be ignored (use shooting=MultipleShooting(...))"
+            )
         return SingleShooting()
     if shooting == "multiple":
         return MultipleShooting(**given)
-    raise ValueError(f"shooting must be 'single', 'multiple' or a SingleShooting/MultipleShooting object, got "
-                     f"{shooting!r}")
+    raise ValueError(
+        f"shooting must be 'single', 'multiple' or a SingleShooting/MultipleShooting object, got {shooting!r}"
+    )

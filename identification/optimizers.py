@@ -60,9 +60,21 @@ from jaxlag.linalg import cholesky_solve, spd_solve
 
 from .status import REASONS, RESULTS
 
-__all__ = ["Optimizer", "StepInfo", "LMState", "GDState", "AdamState", "levenberg_marquardt",
-           "gradient_descent", "adam", "minimize", "MinimizeResult", "REASONS", "RESULTS", "residual_and_jacobian"]
-
+__all__ = [
+    "Optimizer",
+    "StepInfo",
+    "LMState",
+    "GDState",
+    "AdamState",
+    "levenberg_marquardt",
+    "gradient_descent",
+    "adam",
+    "minimize",
+    "MinimizeResult",
+    "REASONS",
+    "RESULTS",
+    "residual_and_jacobian",
+]
 
 
 class Optimizer(NamedTuple):
@@ -73,14 +85,15 @@ class Optimizer(NamedTuple):
 
 
 class StepInfo(NamedTuple):
-    cost: jax.Array        # cost after the step
-    grad_norm: jax.Array   # ‖g‖∞ at the point after the step
-    damping: jax.Array     # λ for LM, step size α / learning rate for GD and Adam
-    accepted: jax.Array    # the step changed z
+    cost: jax.Array  # cost after the step
+    grad_norm: jax.Array  # ‖g‖∞ at the point after the step
+    damping: jax.Array  # λ for LM, step size α / learning rate for GD and Adam
+    accepted: jax.Array  # the step changed z
 
 
 def residual_and_jacobian(fun, z):
     """``(r, J)`` in one forward-mode pass (``jacfwd`` with the residual as auxiliary output)."""
+
     def f(z_):
         r = fun(z_)
         return r, r
@@ -112,26 +125,35 @@ def _normal_solve(M, b, linear_solver: str = "lapack"):
 
 
 class LMState(NamedTuple):
-    z: jax.Array            # accepted point (after a final unevaluated step: that step's end)
-    r: jax.Array            # residual at the last accepted evaluated point (z, except after a final step)
-    J: jax.Array            # Jacobian there
+    z: jax.Array  # accepted point (after a final unevaluated step: that step's end)
+    r: jax.Array  # residual at the last accepted evaluated point (z, except after a final step)
+    J: jax.Array  # Jacobian there
     cost: jax.Array
-    z_trial: jax.Array      # the next point to evaluate
-    pred: jax.Array         # predicted reduction of the trial step
+    z_trial: jax.Array  # the next point to evaluate
+    pred: jax.Array  # predicted reduction of the trial step
     damping: jax.Array
     nu: jax.Array
-    scale: jax.Array        # running max of diag(JᵀJ)
-    cost0: jax.Array        # cost at the starting point
-    cost_floor: jax.Array   # absolute "zero residual" level (see minimize's cost_floor)
-    iteration: jax.Array    # evaluations so far (the first is the starting point)
+    scale: jax.Array  # running max of diag(JᵀJ)
+    cost0: jax.Array  # cost at the starting point
+    cost_floor: jax.Array  # absolute "zero residual" level (see minimize's cost_floor)
+    iteration: jax.Array  # evaluations so far (the first is the starting point)
     reason: jax.Array
-    step_prev: jax.Array    # norm of the last accepted step (inf before the first)
+    step_prev: jax.Array  # norm of the last accepted step (inf before the first)
 
 
-def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: float = 1e-12,
-                        xtol: float = 1e-10, max_damping: float = 1e16, min_decrease: float = 0.1,
-                        stationary: float = 1e-4, final_step: float = 1e-6,
-                        residual_shape: tuple[int, ...] | None = None, linear_solver: str = "lapack") -> Optimizer:
+def levenberg_marquardt(
+    *,
+    damping: float = 1.0,
+    gtol: float = 1e-10,
+    ftol: float = 1e-12,
+    xtol: float = 1e-10,
+    max_damping: float = 1e16,
+    min_decrease: float = 0.1,
+    stationary: float = 1e-4,
+    final_step: float = 1e-6,
+    residual_shape: tuple[int, ...] | None = None,
+    linear_solver: str = "lapack",
+) -> Optimizer:
     """Levenberg–Marquardt with Marquardt scaling and Nielsen damping updates (see module docstring).
 
     Each ``step`` evaluates the residual and Jacobian exactly once, at the trial point, so the
@@ -153,11 +175,22 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
     def init(fun, z0):
         r = jax.ShapeDtypeStruct(residual_shape, z0.dtype) if residual_shape else jax.eval_shape(fun, z0)
         nan = jnp.asarray(jnp.nan, z0.dtype)
-        return LMState(z0, jnp.full(r.shape, jnp.nan, z0.dtype), jnp.full(r.shape + z0.shape, jnp.nan, z0.dtype),
-                       jnp.asarray(jnp.inf, z0.dtype), z0, nan, jnp.asarray(damping, z0.dtype),
-                       jnp.asarray(2.0, z0.dtype), jnp.full(z0.shape, 1e-300, z0.dtype),
-                       jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(-jnp.inf, z0.dtype), jnp.zeros((), jnp.int32),
-                       jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
+        return LMState(
+            z0,
+            jnp.full(r.shape, jnp.nan, z0.dtype),
+            jnp.full(r.shape + z0.shape, jnp.nan, z0.dtype),
+            jnp.asarray(jnp.inf, z0.dtype),
+            z0,
+            nan,
+            jnp.asarray(damping, z0.dtype),
+            jnp.asarray(2.0, z0.dtype),
+            jnp.full(z0.shape, 1e-300, z0.dtype),
+            jnp.asarray(jnp.inf, z0.dtype),
+            jnp.asarray(-jnp.inf, z0.dtype),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+            jnp.asarray(jnp.inf, z0.dtype),
+        )
 
     def step(fun, s: LMState):
         first = s.iteration == 0
@@ -168,11 +201,13 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         rho = jnp.where(ok & (s.pred > 0), actual / jnp.where(s.pred > 0, s.pred, 1.0), -1.0)
         # When the predicted decrease is below the roundoff of the summed cost, the gain ratio is noise:
         # accept a trial that does not raise the cost beyond that roundoff (so jit and vmap agree).
-        tiny = 4.0 * (r_t.size ** 0.5) * jnp.finfo(s.cost.dtype).eps * s.cost
+        tiny = 4.0 * (r_t.size**0.5) * jnp.finfo(s.cost.dtype).eps * s.cost
         accept = ok & (first | (rho > 1e-4) | ((s.pred <= tiny) & (cost_t <= s.cost + tiny)))
-        lam = jnp.where(first, s.damping,
-                        jnp.where(accept, s.damping * jnp.maximum(min_decrease, 1.0 - (2.0 * rho - 1.0) ** 3),
-                                  s.damping * s.nu))
+        lam = jnp.where(
+            first,
+            s.damping,
+            jnp.where(accept, s.damping * jnp.maximum(min_decrease, 1.0 - (2.0 * rho - 1.0) ** 3), s.damping * s.nu),
+        )
         nu = jnp.where(accept | first, 2.0, 2.0 * s.nu)
         pick = lambda a, b: jnp.where(accept, a, b)
         z, r, J, cost = pick(s.z_trial, s.z), pick(r_t, s.r), pick(J_t, s.J), pick(cost_t, s.cost)
@@ -193,8 +228,9 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         # predicted decrease and the trial step shrink to roundoff. Growing damping also shrinks them
         # far from an optimum, so these tests also ask for a near-stationary point (gradient cosine).
         near = gcos <= stationary
-        reason = jnp.where((reason == 0) & ~first & near & (f_rel <= ftol) &
-                           (s.pred / jnp.maximum(s.cost, 1e-300) <= ftol), 2, reason)
+        reason = jnp.where(
+            (reason == 0) & ~first & near & (f_rel <= ftol) & (s.pred / jnp.maximum(s.cost, 1e-300) <= ftol), 2, reason
+        )
         reason = jnp.where((reason == 0) & ~first & near & (x_rel <= xtol), 3, reason)
         reason = jnp.where((reason == 0) & (lam > max_damping), 7, reason).astype(jnp.int32)
         # propose the next trial point from the accepted one
@@ -210,12 +246,20 @@ def levenberg_marquardt(*, damping: float = 1.0, gtol: float = 1e-10, ftol: floa
         # xtol: take it without evaluating the residual there, and stop
         step_prev = jnp.where(accept & ~first, jnp.linalg.norm(s.z_trial - s.z), s.step_prev)
         c = dnorm / jnp.maximum(step_prev, 1e-300)
-        last = (reason == 0) & accept & ~first & near & (dnorm <= final_step * znorm) & (c <= 0.5) & \
-            (c / (1.0 - c) * dnorm <= xtol * znorm)
+        last = (
+            (reason == 0)
+            & accept
+            & ~first
+            & near
+            & (dnorm <= final_step * znorm)
+            & (c <= 0.5)
+            & (c / (1.0 - c) * dnorm <= xtol * znorm)
+        )
         reason = jnp.where(last, 3, reason).astype(jnp.int32)
         z_out = jnp.where(last, z + delta, z)
-        new = LMState(z_out, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1,
-                      reason, step_prev)
+        new = LMState(
+            z_out, r, J, cost, z + delta, pred, lam, nu, scale, cost0, s.cost_floor, s.iteration + 1, reason, step_prev
+        )
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), lam, accept)
 
     def terminate(s):
@@ -243,9 +287,18 @@ def _value_grad_precond(fun, z):
     return _cost(r), J.T @ r, jnp.sum(J * J, axis=0), _finite(r) & _finite(J)
 
 
-def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", precondition: bool = True,
-                     gtol: float = 1e-12, xtol: float = 1e-13, armijo: float = 1e-4,
-                     max_backtracks: int = 30, patience: int = 3, stationary: float = 1e-4) -> Optimizer:
+def gradient_descent(
+    *,
+    step_size: float = 1.0,
+    line_search: str = "armijo",
+    precondition: bool = True,
+    gtol: float = 1e-12,
+    xtol: float = 1e-13,
+    armijo: float = 1e-4,
+    max_backtracks: int = 30,
+    patience: int = 3,
+    stationary: float = 1e-4,
+) -> Optimizer:
     """Preconditioned steepest descent with Barzilai–Borwein steps and Armijo backtracking.
 
     The Jacobi preconditioner ``D = diag(JᵀJ)`` is taken at the starting point and kept fixed, so the
@@ -262,9 +315,18 @@ def gradient_descent(*, step_size: float = 1.0, line_search: str = "armijo", pre
 
     def init(fun, z0):
         nan = jnp.asarray(jnp.nan, z0.dtype)
-        return GDState(z0, nan, jnp.zeros_like(z0), jnp.ones_like(z0), jnp.asarray(step_size, z0.dtype), z0,
-                       jnp.zeros_like(z0), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
-                       jnp.zeros((), jnp.int32))
+        return GDState(
+            z0,
+            nan,
+            jnp.zeros_like(z0),
+            jnp.ones_like(z0),
+            jnp.asarray(step_size, z0.dtype),
+            z0,
+            jnp.zeros_like(z0),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+        )
 
     def step(fun, s: GDState):
         first = s.iteration == 0
@@ -337,8 +399,16 @@ class AdamState(NamedTuple):
     reason: jax.Array
 
 
-def adam(*, learning_rate: float = 0.1, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-12,
-         decay_steps: float = 400.0, gtol: float = 1e-12, xtol: float = 1e-13) -> Optimizer:
+def adam(
+    *,
+    learning_rate: float = 0.1,
+    b1: float = 0.9,
+    b2: float = 0.999,
+    eps: float = 1e-12,
+    decay_steps: float = 400.0,
+    gtol: float = 1e-12,
+    xtol: float = 1e-13,
+) -> Optimizer:
     """Adam with bias correction and learning rate ``lr·2^(-k/decay_steps)``; keeps the best iterate."""
 
     def init(fun, z0):
@@ -381,12 +451,12 @@ def adam(*, learning_rate: float = 0.1, b1: float = 0.9, b2: float = 0.999, eps:
 # ---------------------------------------------------------------------- the loop
 class MinimizeResult(NamedTuple):
     state: Any
-    z: jax.Array            # best point (Adam: best iterate; others: final)
+    z: jax.Array  # best point (Adam: best iterate; others: final)
     cost: jax.Array
     iterations: jax.Array
     reason: jax.Array
     converged: jax.Array
-    history: StepInfo       # arrays of length max_iter + 1 (entry 0: the start); NaN past the end
+    history: StepInfo  # arrays of length max_iter + 1 (entry 0: the start); NaN past the end
 
 
 def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_floor=None) -> MinimizeResult:
@@ -413,8 +483,12 @@ def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_flo
         s, h = c
         i = s.iteration
         s, info = opt.step(fun, s)
-        h = StepInfo(h.cost.at[i].set(info.cost), h.grad_norm.at[i].set(info.grad_norm),
-                     h.damping.at[i].set(info.damping), h.accepted.at[i].set(info.accepted))
+        h = StepInfo(
+            h.cost.at[i].set(info.cost),
+            h.grad_norm.at[i].set(info.grad_norm),
+            h.damping.at[i].set(info.damping),
+            h.accepted.at[i].set(info.accepted),
+        )
         return s, h
 
     s, hist = jax.lax.while_loop(cond, body, (s0, hist0))
@@ -422,7 +496,7 @@ def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_flo
     if isinstance(s, AdamState):
         z, cost = s.best_z, s.best_cost
     elif isinstance(s, GDState):
-        z, cost = s.z_prev, s.cost      # the last evaluated point
+        z, cost = s.z_prev, s.cost  # the last evaluated point
     else:
         z, cost = s.z, s.cost
     converged = (reason == 1) | (reason == 2) | (reason == 3) | (reason == 4)

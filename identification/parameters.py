@@ -49,8 +49,9 @@ class ParameterSpec:
         return {k: t.name for k, t in zip(self.free, self.transforms, strict=True)}
 
     def to_z(self, values: Mapping[str, float]) -> np.ndarray:
-        return np.asarray([t.to_z(float(values[k])) for k, t in zip(self.free, self.transforms, strict=True)],
-                          dtype=float)
+        return np.asarray(
+            [t.to_z(float(values[k])) for k, t in zip(self.free, self.transforms, strict=True)], dtype=float
+        )
 
     def from_z(self, z):
         """Physical values of the free parameters (a JAX function of ``z``; NumPy for a NumPy ``z``)."""
@@ -66,11 +67,14 @@ class ParameterSpec:
         return {**fixed_values, **self.from_z(z)}
 
 
-def make_spec(system, guess: Mapping[str, float], fixed: Mapping[str, float] | None,
-              positive: Sequence[str] | str | None = "auto",
-              bounds: Mapping[str, tuple[float, float]] | None = None,
-              transforms: Mapping[str, Transform | str | tuple[float, float]] | None = None,
-              ) -> tuple[ParameterSpec, dict, dict]:
+def make_spec(
+    system,
+    guess: Mapping[str, float],
+    fixed: Mapping[str, float] | None,
+    positive: Sequence[str] | str | None = "auto",
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    transforms: Mapping[str, Transform | str | tuple[float, float]] | None = None,
+) -> tuple[ParameterSpec, dict, dict]:
     """Validate names and build the spec.
 
     Args:
@@ -106,8 +110,10 @@ def make_spec(system, guess: Mapping[str, float], fixed: Mapping[str, float] | N
         raise ValueError(f"parameter(s) {both} are in both bounds= and transforms=; give each one transform")
     missing = [k for k in valid if k not in guess and k not in fixed]
     if missing:
-        raise ValueError(f"parameter(s) {missing} are neither free (guess=) nor fixed (fixed=); every one of "
-                         f"{valid} needs a value in one of them")
+        raise ValueError(
+            f"parameter(s) {missing} are neither free (guess=) nor fixed (fixed=); every one of "
+            f"{valid} needs a value in one of them"
+        )
     free = tuple(k for k in valid if k in guess)
     if not free:
         raise ValueError(f"no free parameters: give at least one of {valid} in guess=")

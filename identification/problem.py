@@ -44,8 +44,19 @@ from .experiment import Experiment
 from .methods import MultipleShooting, SingleShooting
 from .parameters import ParameterSpec, make_spec
 
-__all__ = ["Problem", "ExperimentLayout", "Prepared", "prepare", "as_experiments", "segment_layout",
-           "single_shooting_z", "initial_state_guess", "initial_state_guesses", "known_noise", "SENSITIVITIES"]
+__all__ = [
+    "Problem",
+    "ExperimentLayout",
+    "Prepared",
+    "prepare",
+    "as_experiments",
+    "segment_layout",
+    "single_shooting_z",
+    "initial_state_guess",
+    "initial_state_guesses",
+    "known_noise",
+    "SENSITIVITIES",
+]
 
 SENSITIVITIES = ("variational", "autodiff")
 
@@ -58,8 +69,8 @@ class ExperimentLayout:
     obs_index: tuple[int, ...]
     x0_known: bool
     n_samples: int
-    n_segments: int = 1          # 1: single shooting
-    segment_length: int = 0      # intervals per segment (multiple shooting)
+    n_segments: int = 1  # 1: single shooting
+    segment_length: int = 0  # intervals per segment (multiple shooting)
 
 
 @dataclass(frozen=True)
@@ -73,8 +84,8 @@ class Problem:
     input_kind: str = "linear"
     continuity_weight: float = 10.0
     fast_math: bool = False
-    sensitivity: str = "variational"     # how the RK4 path is differentiated (see jaxlag.simulate_core)
-    step_jacobians: str = "loop"         # their layout: "fused" in fit_batch's vmapped program
+    sensitivity: str = "variational"  # how the RK4 path is differentiated (see jaxlag.simulate_core)
+    step_jacobians: str = "loop"  # their layout: "fused" in fit_batch's vmapped program
 
     @property
     def n_state(self) -> int:
@@ -132,7 +143,7 @@ def single_shooting_z(problem: Problem, z):
     off = p
     for e, size in zip(problem.experiments, problem.nuisance_sizes(), strict=True):
         if not e.x0_known:
-            parts.append(z[off:off + ns])
+            parts.append(z[off : off + ns])
         off += size
     return jnp.concatenate(parts)
 
@@ -152,19 +163,19 @@ def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
     w = min(window, N)
     deg = min(2, w - 1)
     lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
-    rows = lo[:, None] + np.arange(w)[None, :]                         # (nodes, w)
+    rows = lo[:, None] + np.arange(w)[None, :]  # (nodes, w)
     tt = t[rows] - t[nodes][:, None]
-    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]         # polyfit's order: highest power first
-    scale = np.sqrt(np.sum(V * V, axis=1))                            # (nodes, deg+1)
+    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]  # polyfit's order: highest power first
+    scale = np.sqrt(np.sum(V * V, axis=1))  # (nodes, deg+1)
     scale[scale == 0] = 1.0
     Vs = V / scale[:, None, :]
-    Qv, Rv = np.linalg.qr(Vs)                                          # least squares by QR, all nodes at once
+    Qv, Rv = np.linalg.qr(Vs)  # least squares by QR, all nodes at once
     for j, k in enumerate(idx):
         rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
-        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale    # (nodes, deg+1)
-        x[:, k] = coef[:, -1]                                          # value at the node
+        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale  # (nodes, deg+1)
+        x[:, k] = coef[:, -1]  # value at the node
         if k < n and (k + n) not in idx:
-            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0            # slope at the node
+            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0  # slope at the node
     return x
 
 
@@ -183,8 +194,7 @@ def as_experiments(data) -> list[Experiment]:
         return [data]
     if isinstance(data, Sequence) and data and all(isinstance(e, Experiment) for e in data):
         return list(data)
-    raise TypeError("data must be an identification.Experiment or a non-empty list of them; "
-                    f"got {type(data).__name__}")
+    raise TypeError(f"data must be an identification.Experiment or a non-empty list of them; got {type(data).__name__}")
 
 
 def known_noise(experiments: Sequence[Experiment]) -> bool:
@@ -197,18 +207,29 @@ class Prepared(NamedTuple):
     """What :func:`prepare` returns."""
 
     problem: Problem
-    guess: dict[str, float]          # starting values of the free parameters
-    fixed: dict[str, float]          # values of the fixed parameters
+    guess: dict[str, float]  # starting values of the free parameters
+    fixed: dict[str, float]  # values of the fixed parameters
     data: tuple[dict[str, Any], ...]  # per-experiment arrays (jax, or NumPy with host=True)
-    z0: Any                          # starting decision vector
+    z0: Any  # starting decision vector
 
 
-def prepare(system, experiments: Sequence[Experiment], *, guess: Mapping[str, float] | None = None,
-            fixed: Mapping[str, float] | None = None, positive="auto", bounds=None, transforms=None,
-            shooting: SingleShooting | MultipleShooting | None = None, solver: Solver | str = "rk4",
-            substeps: int | None = None,
-            estimate_initial_state: bool | None = None, fast_math: bool = False,
-            sensitivity: str = "variational", host: bool = False) -> Prepared:
+def prepare(
+    system,
+    experiments: Sequence[Experiment],
+    *,
+    guess: Mapping[str, float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    positive="auto",
+    bounds=None,
+    transforms=None,
+    shooting: SingleShooting | MultipleShooting | None = None,
+    solver: Solver | str = "rk4",
+    substeps: int | None = None,
+    estimate_initial_state: bool | None = None,
+    fast_math: bool = False,
+    sensitivity: str = "variational",
+    host: bool = False,
+) -> Prepared:
     """Validate the input and build the problem, its data arrays and the starting point.
 
     Args:
@@ -240,8 +261,10 @@ def prepare(system, experiments: Sequence[Experiment], *, guess: Mapping[str, fl
         raise ValueError(f"sensitivity must be one of {SENSITIVITIES}, got {sensitivity!r}")
     shooting = SingleShooting() if shooting is None else shooting
     if not isinstance(shooting, SingleShooting | MultipleShooting):
-        raise TypeError(f"shooting must be a SingleShooting or MultipleShooting object, got {shooting!r} "
-                        "(identification.methods.as_shooting converts the string aliases)")
+        raise TypeError(
+            f"shooting must be a SingleShooting or MultipleShooting object, got {shooting!r} "
+            "(identification.methods.as_shooting converts the string aliases)"
+        )
     fixed = dict(fixed or {})
     if guess is None:
         guess = {k: v for k, v in system.defaults.items() if k not in fixed}
@@ -256,16 +279,20 @@ def prepare(system, experiments: Sequence[Experiment], *, guess: Mapping[str, fl
         known = "x0" in a
         est = (not known) if estimate_initial_state is None else bool(estimate_initial_state)
         if not known and not est:
-            raise ValueError(f"experiment {i} gives no initial state (q0, qd0) and estimate_initial_state=False; "
-                             "give q0= and qd0= or let the fit estimate them")
+            raise ValueError(
+                f"experiment {i} gives no initial state (q0, qd0) and estimate_initial_state=False; "
+                "give q0= and qd0= or let the fit estimate them"
+            )
         x0_known = known and not est
         n_seg = 1
         L = 0
         if multiple:
             n_seg = shooting.segments or max(2, (e.n_samples - 1) // 200)
             if n_seg < 2 or n_seg > (e.n_samples - 1) // 2:
-                raise ValueError(f"segments={shooting.segments} does not fit experiment {i} with {e.n_samples} "
-                                 f"samples; use 2..{(e.n_samples - 1) // 2}")
+                raise ValueError(
+                    f"segments={shooting.segments} does not fit experiment {i} with {e.n_samples} "
+                    f"samples; use 2..{(e.n_samples - 1) // 2}"
+                )
             L, _ = segment_layout(e.n_samples, n_seg)
         layouts.append(ExperimentLayout(tuple(int(k) for k in a["obs_index"]), x0_known, e.n_samples, n_seg, L))
         d = {"t": a["t"], "y": a["y"], "u": a["u"], "w": a["w"]}

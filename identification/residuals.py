@@ -46,10 +46,19 @@ def state_trajectory(problem: Problem, params, x0, d, U=None):
     stage inputs (:func:`_stage_table`), formed here when not given."""
     n = problem.system.n
     sig = jaxlag.Signal(d["t"], d["u"], kind=problem.input_kind)
-    tr = simulate_core(problem.system, params, x0[:n], x0[n:], d["t"], sig, solver=problem.solver,
-                       fast_math=problem.fast_math,
-                       sensitivity=problem.sensitivity, stage_inputs=U,
-                       step_jacobians=problem.step_jacobians)
+    tr = simulate_core(
+        problem.system,
+        params,
+        x0[:n],
+        x0[n:],
+        d["t"],
+        sig,
+        solver=problem.solver,
+        fast_math=problem.fast_math,
+        sensitivity=problem.sensitivity,
+        stage_inputs=U,
+        step_jacobians=problem.step_jacobians,
+    )
     return jnp.concatenate([tr.q, tr.qd], axis=1)
 
 
@@ -83,10 +92,19 @@ def _segments(problem: Problem, e: ExperimentLayout, d, params, starts, U=None):
 
     def one(x0, ts_, us_, U_):
         sig = jaxlag.Signal(ts_, us_, kind=problem.input_kind)
-        tr = simulate_core(problem.system, params, x0[:n], x0[n:], ts_, sig, solver=problem.solver,
-                           fast_math=problem.fast_math,
-                           sensitivity=problem.sensitivity, stage_inputs=U_,
-                           step_jacobians=problem.step_jacobians)
+        tr = simulate_core(
+            problem.system,
+            params,
+            x0[:n],
+            x0[n:],
+            ts_,
+            sig,
+            solver=problem.solver,
+            fast_math=problem.fast_math,
+            sensitivity=problem.sensitivity,
+            stage_inputs=U_,
+            step_jacobians=problem.step_jacobians,
+        )
         return jnp.concatenate([tr.q, tr.qd], axis=1)
 
     X = jax.vmap(one)(starts, ts, us, U)
@@ -105,15 +123,16 @@ def make_residual(problem: Problem, data, fixed):
             tables.append(_stage_table(problem, d["t"], d["u"]))
         else:
             ts, us, _ = _segment_data(e, d)
-            tables.append(None if not problem.solver.fixed_step
-                          else jax.vmap(lambda a, b: _stage_table(problem, a, b))(ts, us))
+            tables.append(
+                None if not problem.solver.fixed_step else jax.vmap(lambda a, b: _stage_table(problem, a, b))(ts, us)
+            )
 
     def fun(z):
         params = problem.spec.params(z[:p], fixed)
         out = []
         off = p
         for e, d, size, U in zip(problem.experiments, data, sizes, tables, strict=True):
-            nz = z[off:off + size]
+            nz = z[off : off + size]
             off += size
             obs = np.asarray(e.obs_index)
             if e.n_segments == 1:

@@ -45,16 +45,16 @@ __all__ = ["SolveOutput", "FitResult", "BatchFitResult", "host_analysis", "packa
 class SolveOutput(NamedTuple):
     """The raw output of an estimator's solve (arrays; a batch has a leading axis on each)."""
 
-    z: Any                      # decision vector at the solution (single-shooting layout)
-    cost: Any                   # ½‖r‖² there
-    iterations: Any             # evaluations (LM/GD/Adam) or IPOPT iterations
-    reason: Any                 # stop code (identification.status.RESULTS)
+    z: Any  # decision vector at the solution (single-shooting layout)
+    cost: Any  # ½‖r‖² there
+    iterations: Any  # evaluations (LM/GD/Adam) or IPOPT iterations
+    reason: Any  # stop code (identification.status.RESULTS)
     converged: Any
-    history: dict[str, Any]     # per-iteration arrays (NaN past the end)
-    sims: tuple                 # per experiment: the simulated observations (N, n_obs)
-    x0s: tuple                  # per experiment: the initial state (2n,)
-    R: Any = None               # the reduced (p, p) Jacobian factor, analysed by host_analysis
-    history_multiple: dict[str, Any] | None = None    # the multiple-shooting stage (before the polish)
+    history: dict[str, Any]  # per-iteration arrays (NaN past the end)
+    sims: tuple  # per experiment: the simulated observations (N, n_obs)
+    x0s: tuple  # per experiment: the initial state (2n,)
+    R: Any = None  # the reduced (p, p) Jacobian factor, analysed by host_analysis
+    history_multiple: dict[str, Any] | None = None  # the multiple-shooting stage (before the polish)
     iterations_multiple: Any = None
 
 
@@ -71,8 +71,18 @@ def host_analysis(problem: Problem, out: SolveOutput, known_noise: bool, rtol: f
         :class:`~identification.uncertainty.Analysis` (NumPy arrays).
     """
     z = np.asarray(out.z)
-    return analyse(problem.spec, z, None, np.asarray(out.R), np.asarray(out.cost), problem.n_data, known_noise,
-                   rtol, xp=np, n_z=z.shape[-1])
+    return analyse(
+        problem.spec,
+        z,
+        None,
+        np.asarray(out.R),
+        np.asarray(out.cost),
+        problem.n_data,
+        known_noise,
+        rtol,
+        xp=np,
+        n_z=z.shape[-1],
+    )
 
 
 def _t975(dof: int) -> float:
@@ -82,7 +92,7 @@ def _t975(dof: int) -> float:
 
 
 def _intervals(spec: ParameterSpec, z, se_z, q):
-    zp = z[..., :spec.n_free]
+    zp = z[..., : spec.n_free]
     lo = spec.from_z(zp - q * se_z)
     hi = spec.from_z(zp + q * se_z)
     return {k: (np.asarray(lo[k]), np.asarray(hi[k])) for k in spec.free}
@@ -93,8 +103,10 @@ def _quality(y, ysim, names):
     for j, nm in enumerate(names):
         e = y[:, j] - ysim[:, j]
         dev = y[:, j] - y[:, j].mean()
-        out[nm] = {"rms": float(np.sqrt(np.mean(e**2))),
-                   "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / max(np.linalg.norm(dev), 1e-300)))}
+        out[nm] = {
+            "rms": float(np.sqrt(np.mean(e**2))),
+            "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / max(np.linalg.norm(dev), 1e-300))),
+        }
     return out
 
 
@@ -150,7 +162,7 @@ class FitResult:
     timings: dict[str, float] = field(default_factory=dict)
     n_data: int = 0
     sigma2: float = float("nan")
-    predicted: list[dict[str, np.ndarray]] = field(default_factory=list)   # simulated observations per experiment
+    predicted: list[dict[str, np.ndarray]] = field(default_factory=list)  # simulated observations per experiment
 
     @property
     def all_params(self) -> dict[str, float]:
@@ -162,14 +174,17 @@ class FitResult:
         msg = self.reason
         if not self.identifiable:
             dirs = "; ".join(_format_direction(d) for d in self.undetermined)
-            msg += (f". The parameters are NOT locally identifiable from these data: the direction {dirs} is "
-                    "undetermined (fix one of these parameters, or excite the system, e.g. with a known input)")
+            msg += (
+                f". The parameters are NOT locally identifiable from these data: the direction {dirs} is "
+                "undetermined (fix one of these parameters, or excite the system, e.g. with a known input)"
+            )
         return msg
 
     def summary(self, truth: Mapping[str, float] | None = None) -> str:
         """A plain-text table of estimates, standard errors and 95 % intervals."""
-        head = f"{'param':>8} " + (f"{'true':>11} " if truth else "") + \
-               f"{'estimate':>12} {'stderr':>11} {'95% CI':>27}"
+        head = (
+            f"{'param':>8} " + (f"{'true':>11} " if truth else "") + f"{'estimate':>12} {'stderr':>11} {'95% CI':>27}"
+        )
         lines = [head, "-" * len(head)]
         for k in self.free:
             lo, hi = self.ci95[k]
@@ -182,16 +197,31 @@ class FitResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready content."""
-        return _jsonable({
-            "params": self.params, "stderr": self.stderr, "ci95": self.ci95, "free": list(self.free),
-            "fixed": self.fixed, "all_params": self.all_params, "correlation": self.correlation,
-            "cost": self.cost, "iterations": self.iterations, "converged": self.converged, "status": self.status,
-            "message": self.message, "identifiable": self.identifiable,
-            "singular_values": self.singular_values, "undetermined": self.undetermined,
-            "fit_quality": self.fit_quality, "initial_states": self.initial_states,
-            "settings": self.settings, "timings": self.timings, "n_data": self.n_data,
-            "history": dict(self.history),
-        })
+        return _jsonable(
+            {
+                "params": self.params,
+                "stderr": self.stderr,
+                "ci95": self.ci95,
+                "free": list(self.free),
+                "fixed": self.fixed,
+                "all_params": self.all_params,
+                "correlation": self.correlation,
+                "cost": self.cost,
+                "iterations": self.iterations,
+                "converged": self.converged,
+                "status": self.status,
+                "message": self.message,
+                "identifiable": self.identifiable,
+                "singular_values": self.singular_values,
+                "undetermined": self.undetermined,
+                "fit_quality": self.fit_quality,
+                "initial_states": self.initial_states,
+                "settings": self.settings,
+                "timings": self.timings,
+                "n_data": self.n_data,
+                "history": dict(self.history),
+            }
+        )
 
 
 @dataclass
@@ -201,7 +231,7 @@ class BatchFitResult:
 
     params: dict[str, np.ndarray]
     stderr: dict[str, np.ndarray]
-    ci95: dict[str, np.ndarray]          # (B, 2)
+    ci95: dict[str, np.ndarray]  # (B, 2)
     cost: np.ndarray
     iterations: np.ndarray
     converged: np.ndarray
@@ -230,13 +260,18 @@ class BatchFitResult:
 
     def coverage(self, truth: Mapping[str, float]) -> dict[str, float]:
         """Fraction of elements whose 95 % interval contains ``truth[name]`` (Monte-Carlo calibration)."""
-        return {k: float(np.mean((self.ci95[k][:, 0] <= truth[k]) & (truth[k] <= self.ci95[k][:, 1])))
-                for k in self.free if k in truth}
+        return {
+            k: float(np.mean((self.ci95[k][:, 0] <= truth[k]) & (truth[k] <= self.ci95[k][:, 1])))
+            for k in self.free
+            if k in truth
+        }
 
     def summary(self) -> str:
-        lines = [f"{len(self)} fits, {int(self.converged.sum())} converged, "
-                 f"{int(self.identifiable.sum())} identifiable, run {self.timings['run_s']:.3f} s "
-                 f"({self.fits_per_second:.1f} fits/s), compile {self.timings['compile_s']:.2f} s"]
+        lines = [
+            f"{len(self)} fits, {int(self.converged.sum())} converged, "
+            f"{int(self.identifiable.sum())} identifiable, run {self.timings['run_s']:.3f} s "
+            f"({self.fits_per_second:.1f} fits/s), compile {self.timings['compile_s']:.2f} s"
+        ]
         for k in self.free:
             v = self.params[k]
             iqr = np.subtract(*np.percentile(v, [75, 25]))
@@ -244,8 +279,15 @@ class BatchFitResult:
         return "\n".join(lines)
 
 
-def package(problem: Problem, out: SolveOutput, an: Analysis, fixed_v: Mapping[str, float],
-            experiments: Sequence, settings: dict[str, Any], timings: dict[str, float]) -> FitResult:
+def package(
+    problem: Problem,
+    out: SolveOutput,
+    an: Analysis,
+    fixed_v: Mapping[str, float],
+    experiments: Sequence,
+    settings: dict[str, Any],
+    timings: dict[str, float],
+) -> FitResult:
     """A :class:`FitResult` from one solve's output and its analysis.
 
     Args:
@@ -264,8 +306,8 @@ def package(problem: Problem, out: SolveOutput, an: Analysis, fixed_v: Mapping[s
     an = Analysis(*(np.asarray(v) for v in an))
     n_data = problem.n_data
     q = _t975(n_data - z.shape[0])
-    pv = {k: float(v) for k, v in spec.from_z(z[:spec.n_free]).items()}
-    dpdz = np.asarray(spec.dp_dz(z[:spec.n_free]))
+    pv = {k: float(v) for k, v in spec.from_z(z[: spec.n_free]).items()}
+    dpdz = np.asarray(spec.dp_dz(z[: spec.n_free]))
     se_z = an.se_z
     stderr = {k: float(dpdz[i] * se_z[i]) for i, k in enumerate(spec.free)}
     ci = {k: (float(a), float(b)) for k, (a, b) in _intervals(spec, z, se_z, q).items()}
@@ -302,16 +344,41 @@ def package(problem: Problem, out: SolveOutput, an: Analysis, fixed_v: Mapping[s
         for k, v in out.history_multiple.items():
             history[f"multiple_shooting_{k}"] = np.asarray(v)[:itm]
     status = int(out.reason)
-    return FitResult(params=pv, stderr=stderr, ci95=ci, correlation=corr, covariance=cov_p, free=spec.free,
-                     fixed=dict(fixed_v), cost=float(out.cost), iterations=it,
-                     converged=bool(out.converged), status=status, reason=RESULTS(status).message,
-                     identifiable=bool(an.identifiable), singular_values=S, undetermined=und,
-                     fit_quality=quality, initial_states=x0s, history=history, settings=settings,
-                     timings=timings, n_data=n_data, sigma2=float(an.sigma2), predicted=predicted)
+    return FitResult(
+        params=pv,
+        stderr=stderr,
+        ci95=ci,
+        correlation=corr,
+        covariance=cov_p,
+        free=spec.free,
+        fixed=dict(fixed_v),
+        cost=float(out.cost),
+        iterations=it,
+        converged=bool(out.converged),
+        status=status,
+        reason=RESULTS(status).message,
+        identifiable=bool(an.identifiable),
+        singular_values=S,
+        undetermined=und,
+        fit_quality=quality,
+        initial_states=x0s,
+        history=history,
+        settings=settings,
+        timings=timings,
+        n_data=n_data,
+        sigma2=float(an.sigma2),
+        predicted=predicted,
+    )
 
 
-def package_batch(problem: Problem, out: SolveOutput, an: Analysis, fixed_v: Mapping[str, float],
-                  settings: dict[str, Any], timings: dict[str, float]) -> BatchFitResult:
+def package_batch(
+    problem: Problem,
+    out: SolveOutput,
+    an: Analysis,
+    fixed_v: Mapping[str, float],
+    settings: dict[str, Any],
+    timings: dict[str, float],
+) -> BatchFitResult:
     """A :class:`BatchFitResult` from a batch's output (leading batch axis) and its analysis.
 
     Args:
@@ -327,12 +394,22 @@ def package_batch(problem: Problem, out: SolveOutput, an: Analysis, fixed_v: Map
     spec = problem.spec
     z = np.asarray(out.z)
     se_z = np.asarray(an.se_z)
-    dpdz = np.asarray(spec.dp_dz(z[:, :spec.n_free]))
+    dpdz = np.asarray(spec.dp_dz(z[:, : spec.n_free]))
     q = _t975(problem.n_data - z.shape[1])
-    pv = {k: np.asarray(v) for k, v in spec.from_z(z[:, :spec.n_free]).items()}
+    pv = {k: np.asarray(v) for k, v in spec.from_z(z[:, : spec.n_free]).items()}
     stderr = {k: dpdz[:, i] * se_z[:, i] for i, k in enumerate(spec.free)}
     ci = {k: np.stack([lo, hi], axis=1) for k, (lo, hi) in _intervals(spec, z, se_z, q).items()}
-    return BatchFitResult(params=pv, stderr=stderr, ci95=ci, cost=np.asarray(out.cost),
-                          iterations=np.asarray(out.iterations), converged=np.asarray(out.converged).astype(bool),
-                          status=np.asarray(out.reason), identifiable=np.asarray(an.identifiable, dtype=bool),
-                          free=spec.free, settings=settings, timings=timings, fixed=dict(fixed_v))
+    return BatchFitResult(
+        params=pv,
+        stderr=stderr,
+        ci95=ci,
+        cost=np.asarray(out.cost),
+        iterations=np.asarray(out.iterations),
+        converged=np.asarray(out.converged).astype(bool),
+        status=np.asarray(out.reason),
+        identifiable=np.asarray(an.identifiable, dtype=bool),
+        free=spec.free,
+        settings=settings,
+        timings=timings,
+        fixed=dict(fixed_v),
+    )

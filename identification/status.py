@@ -59,9 +59,9 @@ _MESSAGES = {
     RESULTS.zero_residual: "converged: residual reduced to roundoff (zero-residual problem)",
     RESULTS.max_iter: "not converged: max_iter reached; raise max_iter or improve the guess",
     RESULTS.nonfinite_start: "not converged: the residual is not finite at the initial guess; check the guess and "
-                             "the data",
+    "the data",
     RESULTS.no_progress: "not converged: no step reduces the cost (damping exhausted); the problem may be "
-                         "non-identifiable or the simulation unstable near the guess",
+    "non-identifiable or the simulation unstable near the guess",
 }
 
 #: ``{code: message}``, the same content as :class:`RESULTS`.

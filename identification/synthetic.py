@@ -21,11 +21,23 @@ from .experiment import Experiment
 __all__ = ["synthetic_experiment"]
 
 
-def synthetic_experiment(system, params: Mapping[str, float] | None = None, *, duration: float = 10.0,
-                         rate: float = 100.0, noise: float = 0.0, seed: int = 0, q0=None, qd0=None,
-                         inputs=None, observe: Sequence[str] | None = None, substeps: int = 1,
-                         free_response: bool = False, give_initial_state: bool = False,
-                         noise_known: bool = False) -> Experiment:
+def synthetic_experiment(
+    system,
+    params: Mapping[str, float] | None = None,
+    *,
+    duration: float = 10.0,
+    rate: float = 100.0,
+    noise: float = 0.0,
+    seed: int = 0,
+    q0=None,
+    qd0=None,
+    inputs=None,
+    observe: Sequence[str] | None = None,
+    substeps: int = 1,
+    free_response: bool = False,
+    give_initial_state: bool = False,
+    noise_known: bool = False,
+) -> Experiment:
     """Simulate ``system`` and return an :class:`Experiment` of noisy observations."""
     params = dict(system.defaults if params is None else {**system.defaults, **params})
     N = int(round(duration * rate)) + 1
@@ -40,8 +52,7 @@ def synthetic_experiment(system, params: Mapping[str, float] | None = None, *, d
             u = np.asarray(exc(jnp.asarray(ts)))
     else:
         u = np.asarray(inputs, dtype=float).reshape(N, system.n_inputs)
-    traj = jaxlag.simulate(system=system, params=params, q0=q0, qd0=qd0, ts=ts, inputs=u, substeps=substeps,
-                           throw=True)
+    traj = jaxlag.simulate(system=system, params=params, q0=q0, qd0=qd0, ts=ts, inputs=u, substeps=substeps, throw=True)
     names = list(system.coordinates) + [c + "_dot" for c in system.coordinates]
     X = np.concatenate([np.asarray(traj.q), np.asarray(traj.qd)], axis=1)
     observe = tuple(system.coordinates) if observe is None else tuple(observe)

@@ -91,9 +91,11 @@ class Log(Transform):
 
     def check(self, name: str, value: float) -> None:
         if not value > 0:
-            raise ValueError(f"guess {name}={value} is not positive, but {name} is a positive parameter (estimated "
-                             f"on a log scale); give a positive guess, or fit it unconstrained "
-                             f"(transforms={{{name!r}: Identity()}} or positive=())")
+            raise ValueError(
+                f"guess {name}={value} is not positive, but {name} is a positive parameter (estimated "
+                f"on a log scale); give a positive guess, or fit it unconstrained "
+                f"(transforms={{{name!r}: Identity()}} or positive=())"
+            )
 
     def to_z(self, p: float) -> float:
         return float(np.log(float(p)))
@@ -125,8 +127,9 @@ class Bounded(Transform):
 
     def check(self, name: str, value: float) -> None:
         if not self.lo < value < self.hi:
-            raise ValueError(f"guess {name}={value} lies outside its bounds ({self.lo}, {self.hi}); start strictly "
-                             "inside")
+            raise ValueError(
+                f"guess {name}={value} lies outside its bounds ({self.lo}, {self.hi}); start strictly inside"
+            )
 
     def to_z(self, p: float) -> float:
         s = (float(p) - self.lo) / (self.hi - self.lo)
@@ -165,11 +168,13 @@ def as_transform(t, name: str = "") -> Transform:
     if isinstance(t, str):
         if t in _BY_NAME:
             return _BY_NAME[t]()
-        raise ValueError(f"unknown transform {t!r} for {name!r}; use identification.transforms.Log(), Identity() "
-                         "or Bounded(lo, hi)")
+        raise ValueError(
+            f"unknown transform {t!r} for {name!r}; use identification.transforms.Log(), Identity() or Bounded(lo, hi)"
+        )
     try:
         lo, hi = t
     except (TypeError, ValueError):
-        raise ValueError(f"transform for {name!r} must be a Transform, 'log', 'none' or a (lo, hi) pair; "
-                         f"got {t!r}") from None
+        raise ValueError(
+            f"transform for {name!r} must be a Transform, 'log', 'none' or a (lo, hi) pair; got {t!r}"
+        ) from None
     return Bounded(lo, hi)

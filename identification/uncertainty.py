@@ -36,10 +36,10 @@ __all__ = ["Analysis", "analyse", "reduce_jacobian"]
 
 
 class Analysis(NamedTuple):
-    se_z: jax.Array            # standard errors on the transformed scale (inf where undetermined)
-    cov_z: jax.Array           # covariance of the free parameters on the transformed scale
+    se_z: jax.Array  # standard errors on the transformed scale (inf where undetermined)
+    cov_z: jax.Array  # covariance of the free parameters on the transformed scale
     singular_values: jax.Array  # of the scaled sensitivity, descending
-    directions: jax.Array      # right-singular vectors (rows), in relative parameter changes
+    directions: jax.Array  # right-singular vectors (rows), in relative parameter changes
     identifiable: jax.Array
     sigma2: jax.Array
 
@@ -52,11 +52,12 @@ def reduce_jacobian(J, p: int):
     (:func:`jaxlag.linalg.qr_r`), so the fit programs reduce their ``(m, n_z)`` Jacobians and the host
     analyses ``(p, p)`` (or ``(B, p, p)``) factors."""
     R = qr_r(jnp.concatenate([J[:, p:], J[:, :p]], axis=1))
-    return R[R.shape[0] - p:, R.shape[1] - p:]
+    return R[R.shape[0] - p :, R.shape[1] - p :]
 
 
-def analyse(spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float, xp=jnp,
-            n_z: int | None = None) -> Analysis:
+def analyse(
+    spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float, xp=jnp, n_z: int | None = None
+) -> Analysis:
     """The analysis of one fit, or of a batch with ``xp=numpy``: leading axes of ``z``, ``J``, ``cost``
     are batch axes. ``J`` is the Jacobian ``(m, n_z)`` or the reduced ``(p, p)`` factor of
     :func:`reduce_jacobian` with ``n_z`` (the number of unknowns, for the degrees of freedom)."""
@@ -95,6 +96,12 @@ def analyse(spec, z, r, J, cost, n_data: int, known_noise: bool, rtol: float, xp
     se_z = xp.where(involved, xp.inf, xp.sqrt(xp.maximum(xp.diagonal(cov_z, axis1=-2, axis2=-1), 0.0)))
     out = Analysis(se_z, cov_z, S, Vt, identifiable, sigma2)
     if bad is not None and np.any(bad):
-        out = Analysis(*(np.where(bad.reshape(bad.shape + (1,) * (np.ndim(a) - bad.ndim)), np.nan, a)
-                         if np.asarray(a).dtype.kind == "f" else np.where(bad, False, a) for a in out))
+        out = Analysis(
+            *(
+                np.where(bad.reshape(bad.shape + (1,) * (np.ndim(a) - bad.ndim)), np.nan, a)
+                if np.asarray(a).dtype.kind == "f"
+                else np.where(bad, False, a)
+                for a in out
+            )
+        )
     return out

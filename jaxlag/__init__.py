@@ -43,7 +43,7 @@ def _edit_backend_options(flags: str, add: dict[str, str] | None = None, drop=()
     tokens = flags.split()
     prefix = "--xla_backend_extra_options="
     at = next((i for i, tok in enumerate(tokens) if tok.startswith(prefix)), None)
-    entries = [e for e in (tokens[at][len(prefix):].split(",") if at is not None else []) if e]
+    entries = [e for e in (tokens[at][len(prefix) :].split(",") if at is not None else []) if e]
     entries = [e for e in entries if e.split("=", 1)[0] not in drop]
     entries += [f"{k}={v}" for k, v in (add or {}).items() if not any(e.split("=", 1)[0] == k for e in entries)]
     if at is not None:
@@ -123,11 +123,12 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
     _jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return d
 
+
 def usable_cores() -> int:
     """The CPU cores this process may run on (its affinity set; ``os.cpu_count()`` where that is unknown)."""
     try:
         return len(_os.sched_getaffinity(0))
-    except AttributeError:                  # not on Linux
+    except AttributeError:  # not on Linux
         return _os.cpu_count() or 1
 
 
@@ -153,19 +154,42 @@ def use_cpu_devices(n: int | None = None) -> int:
     if xla_bridge.backends_are_initialized():
         have = _jax.local_device_count()
         if have != want and _jax.default_backend() == "cpu":
-            raise RuntimeError(f"JAX is already initialised with {have} CPU device(s); call "
-                               f"jaxlag.use_cpu_devices({want}) right after the imports, before any JAX "
-                               f"computation (or set XLA_FLAGS=--xla_force_host_platform_device_count={want})")
+            raise RuntimeError(
+                f"JAX is already initialised with {have} CPU device(s); call "
+                f"jaxlag.use_cpu_devices({want}) right after the imports, before any JAX "
+                f"computation (or set XLA_FLAGS=--xla_force_host_platform_device_count={want})"
+            )
         return have
     if want > 1:
-        _remove_xla_cpu_options()       # see _add_xla_cpu_options (sharded LAPACK + hoisted loops hung)
+        _remove_xla_cpu_options()  # see _add_xla_cpu_options (sharded LAPACK + hoisted loops hung)
     _jax.config.update("jax_num_cpu_devices", want)
     return want
 
 
-__all__ = ["LagrangianSystem", "ParameterError", "PointForce", "Signal", "multisine", "simulate", "simulate_core",
-           "Trajectory",
-           "RESULTS", "SOLVERS", "Solver", "RK4", "Dopri5", "ImplicitMidpoint", "as_solver",
-           "energy_balance", "EnergyBalance", "models", "spd_solve", "usable_cores",
-           "enable_compilation_cache",
-           "use_cpu_devices", "XLA_CPU_BACKEND_OPTIONS", "XLA_CPU_OPTIONS_ACTIVE", "__version__"]
+__all__ = [
+    "LagrangianSystem",
+    "ParameterError",
+    "PointForce",
+    "Signal",
+    "multisine",
+    "simulate",
+    "simulate_core",
+    "Trajectory",
+    "RESULTS",
+    "SOLVERS",
+    "Solver",
+    "RK4",
+    "Dopri5",
+    "ImplicitMidpoint",
+    "as_solver",
+    "energy_balance",
+    "EnergyBalance",
+    "models",
+    "spd_solve",
+    "usable_cores",
+    "enable_compilation_cache",
+    "use_cpu_devices",
+    "XLA_CPU_BACKEND_OPTIONS",
+    "XLA_CPU_OPTIONS_ACTIVE",
+    "__version__",
+]

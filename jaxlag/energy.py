@@ -121,8 +121,10 @@ def _validate(system, params, t, q, qd, inputs):
     n = system.n
     if t.ndim != 1 or t.shape[0] < 2:
         if t.ndim == 2:
-            raise ValueError(f"traj.t has shape {t.shape}: a batch of trajectories; map over it with "
-                             "jax.vmap(lambda tr: jaxlag.energy_balance(system, params, tr))")
+            raise ValueError(
+                f"traj.t has shape {t.shape}: a batch of trajectories; map over it with "
+                "jax.vmap(lambda tr: jaxlag.energy_balance(system, params, tr))"
+            )
         raise ValueError(f"traj.t must be a 1-D array of at least 2 sample times; got shape {t.shape}")
     N = t.shape[0]
     for name, a in (("q", q), ("qd", qd)):
@@ -131,12 +133,15 @@ def _validate(system, params, t, q, qd, inputs):
         if a.shape[1] != n:
             raise ValueError(
                 f"traj.{name} has {a.shape[1]} coordinates but system {system.name!r} has {n} "
-                f"{system.coordinates}: is this the trajectory of another system?")
+                f"{system.coordinates}: is this the trajectory of another system?"
+            )
     for name, a in (("t", t), ("q", q), ("qd", qd)):
         bad = np.argwhere(~np.isfinite(a))
         if bad.size:
-            raise ValueError(f"traj.{name} contains NaN or inf at index {tuple(int(i) for i in bad[0])}"
-                             + ("; the simulation diverged (see traj.status)" if name != "t" else ""))
+            raise ValueError(
+                f"traj.{name} contains NaN or inf at index {tuple(int(i) for i in bad[0])}"
+                + ("; the simulation diverged (see traj.status)" if name != "t" else "")
+            )
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
@@ -150,15 +155,19 @@ def _validate(system, params, t, q, qd, inputs):
         raise ValueError(f"inputs were given but system {system.name!r} has no input channels")
     if isinstance(inputs, Signal):
         if inputs.n_inputs != system.n_inputs:
-            raise ValueError(f"inputs have {inputs.n_inputs} channels but system {system.name!r} has "
-                             f"{system.n_inputs} inputs {system.inputs}")
+            raise ValueError(
+                f"inputs have {inputs.n_inputs} channels but system {system.name!r} has "
+                f"{system.n_inputs} inputs {system.inputs}"
+            )
     elif inputs is not None and not callable(inputs):
         u = np.asarray(inputs, dtype=float)
         if u.ndim == 1 and system.n_inputs == 1:
             u = u[:, None]
         if u.shape != (N, system.n_inputs):
-            raise ValueError(f"input samples must have shape (len(traj.t), n_inputs) = ({N}, {system.n_inputs}) "
-                             f"for inputs {system.inputs}; got {u.shape}")
+            raise ValueError(
+                f"input samples must have shape (len(traj.t), n_inputs) = ({N}, {system.n_inputs}) "
+                f"for inputs {system.inputs}; got {u.shape}"
+            )
         bad = np.argwhere(~np.isfinite(u))
         if bad.size:
             raise ValueError(f"input samples contain NaN or inf at row {int(bad[0][0])}, channel {int(bad[0][1])}")
@@ -179,7 +188,7 @@ def energy_balance(system, params, traj, inputs=None, *, quadrature: str = "herm
     elif not isinstance(system, LagrangianSystem):
         raise TypeError(f"energy_balance needs a jaxlag.LagrangianSystem as system, got {type(system).__name__}")
     else:
-        system.check_params(params, "energy_balance")     # names only: works on traced values too
+        system.check_params(params, "energy_balance")  # names only: works on traced values too
     as_jnp = lambda a: a if isinstance(a, jax.core.Tracer) else jnp.asarray(a, dtype=jnp.float64)
     t, q, qd = as_jnp(t), as_jnp(q), as_jnp(qd)
     if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):
@@ -203,9 +212,9 @@ def _energy_balance_jit(system, quadrature, input_callable, params, t, q, qd, si
         return jnp.stack([P_diss, P_in])
 
     def input_rate(ti, t_ref, t0, t1):
-        if input_callable is not None:            # a smooth u(t): its derivative by autodiff
+        if input_callable is not None:  # a smooth u(t): its derivative by autodiff
             return jax.jvp(lambda s: u_fn(s, t_ref), (ti,), (jnp.ones_like(ti),))[1]
-        if signal is None:                        # no inputs
+        if signal is None:  # no inputs
             return jnp.zeros((system.n_inputs,))
         # a sampled signal: its slope across the interval (exact for knots on the sample times)
         return (u_fn(t1, t_ref) - u_fn(t0, t_ref)) / (t1 - t0)
@@ -230,5 +239,12 @@ def _energy_balance_jit(system, quadrature, input_callable, params, t, q, qd, si
     E = jax.vmap(lambda qi, qdi: system.energy(qi, qdi, params))(q, qd)
     P = jnp.concatenate([P0, P1[-1:]], axis=0)
     W_diss, W_in = W[:, 0], W[:, 1]
-    return EnergyBalance(t=t, energy=E, dissipated_work=W_diss, input_work=W_in,
-                         residual=E - E[0] + W_diss - W_in, dissipated_power=P[:, 0], input_power=P[:, 1])
+    return EnergyBalance(
+        t=t,
+        energy=E,
+        dissipated_work=W_diss,
+        input_work=W_in,
+        residual=E - E[0] + W_diss - W_in,
+        dissipated_power=P[:, 0],
+        input_power=P[:, 1],
+    )

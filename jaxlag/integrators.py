@@ -34,8 +34,17 @@ import jax.numpy as jnp
 
 from .linalg import spd_solve
 
-__all__ = ["rk4_step", "rk4_advance", "stage_times", "dopri5_step", "dopri5_advance",
-           "midpoint_advance", "canonical_field", "AdaptiveCarry"]
+__all__ = [
+    "rk4_step",
+    "rk4_advance",
+    "stage_times",
+    "dopri5_step",
+    "dopri5_advance",
+    "midpoint_advance",
+    "canonical_field",
+    "AdaptiveCarry",
+]
+
 
 def rk4_step(field, t, y, h, u=None):
     """One classical RK4 step of size ``h``.
@@ -66,7 +75,7 @@ def rk4_advance(field, t0, t1, y, substeps: int, U=None):
         m = U.shape[0] // (3 * substeps)
         base = 3 * m * k
         if isinstance(k, int):
-            return U[base:base + m], U[base + m:base + 2 * m], U[base + 2 * m:base + 3 * m]
+            return U[base : base + m], U[base + m : base + 2 * m], U[base + 2 * m : base + 3 * m]
         return tuple(jax.lax.dynamic_slice(U, (base + j * m,), (m,)) for j in range(3))
 
     if substeps <= 4:
@@ -124,8 +133,8 @@ def dopri5_step(field, t, y, h):
 
 
 class AdaptiveCarry(NamedTuple):
-    h: jax.Array          # proposed next step size
-    n_steps: jax.Array    # accepted steps so far
+    h: jax.Array  # proposed next step size
+    n_steps: jax.Array  # accepted steps so far
     n_rejected: jax.Array  # rejected steps so far
     exhausted: jax.Array  # an interval ran out of max_steps
 
@@ -165,6 +174,7 @@ def dopri5_advance(field, t0, t1, y, carry: AdaptiveCarry, *, rtol, atol, max_st
     if loop == "while":
         state = jax.lax.while_loop(lambda s: (s[0] < t1) & (s[5] < max_steps), attempt, init)
     elif loop == "scan":
+
         def masked(s, _):
             new = attempt(s)
             active = s[0] < t1
@@ -193,7 +203,7 @@ def midpoint_advance(system, params, rhs_q, t0, t1, z, substeps: int, iterations
         else:
             m = U.shape[0] // (3 * substeps)
             if isinstance(k, int):
-                u0, um = U[3 * m * k:3 * m * k + m], U[3 * m * k + m:3 * m * k + 2 * m]
+                u0, um = U[3 * m * k : 3 * m * k + m], U[3 * m * k + m : 3 * m * k + 2 * m]
             else:
                 u0, um = (jax.lax.dynamic_slice(U, (3 * m * k + j * m,), (m,)) for j in range(2))
         z1 = z_ + h * rhs_q(t, z_, u0)

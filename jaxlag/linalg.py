@@ -126,10 +126,10 @@ def cholesky_solve(M, b):
         d = jnp.sqrt(v[j])
         L = L.at[:, j].set(jnp.where(rows >= j, v / d, 0.0))
     y = jnp.zeros_like(b)
-    for i in range(n):                       # L y = b
+    for i in range(n):  # L y = b
         y = y.at[i].set((b[i] - jnp.sum(L[i] * y)) / L[i, i])
     x = jnp.zeros_like(b)
-    for i in reversed(range(n)):             # Lᵀ x = y
+    for i in reversed(range(n)):  # Lᵀ x = y
         x = x.at[i].set((y[i] - jnp.sum(L[:, i] * x)) / L[i, i])
     return x
 
@@ -156,7 +156,7 @@ def qr_r(A):
     def reflect(k, A):
         x = jnp.where(rows >= k, jax.lax.dynamic_index_in_dim(A, k, axis=1, keepdims=False), 0.0)
         norm = jnp.sqrt(jnp.sum(x * x))
-        alpha = jnp.where(x[k] < 0, norm, -norm)          # reflect x onto alpha·e_k, no cancellation
+        alpha = jnp.where(x[k] < 0, norm, -norm)  # reflect x onto alpha·e_k, no cancellation
         v = x.at[k].add(-alpha)
         vv = jnp.sum(v * v)
         scale = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)

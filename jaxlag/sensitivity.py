@@ -63,7 +63,7 @@ from . import integrators as _int
 
 __all__ = ["rk4_path", "linear_recurrence"]
 
-_C = (0.0, 0.5, 0.5, 1.0)       # RK4 stage nodes; the stage-input slot of each (start, mid, mid, end)
+_C = (0.0, 0.5, 0.5, 1.0)  # RK4 stage nodes; the stage-input slot of each (start, mid, mid, end)
 _SLOT = (0, 1, 1, 2)
 
 
@@ -117,7 +117,7 @@ def _axpy(s, X, Y=None):
     return sx if Y is None else _add(sx, Y)
 
 
-_STAGE_COEF = ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0))      # (c_j, weight) of RK4 stages 2-4
+_STAGE_COEF = ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0))  # (c_j, weight) of RK4 stages 2-4
 
 
 def _step_jacobians(KF, h, ns: int, n2: int, fused: bool = False):
@@ -140,8 +140,10 @@ def _step_jacobians(KF, h, ns: int, n2: int, fused: bool = False):
     if fused:
         P = C - ns
         dtype = KF.dtype
-        F_ = lambda st: ([[1.0 if c == r + n2 else 0.0 for c in range(ns)] for r in range(n2)]
-                         + [[KF[st, r, c] for c in range(ns)] for r in range(n_rows)])
+        F_ = lambda st: (
+            [[1.0 if c == r + n2 else 0.0 for c in range(ns)] for r in range(n2)]
+            + [[KF[st, r, c] for c in range(ns)] for r in range(n_rows)]
+        )
         G_ = lambda st: [[0.0] * P for _ in range(n2)] + [[KF[st, r, ns + p] for p in range(P)] for r in range(n_rows)]
         eye = [[1.0 if r == c else 0.0 for c in range(ns)] for r in range(ns)]
         KA, KB = F_(0), G_(0)
@@ -156,16 +158,16 @@ def _step_jacobians(KF, h, ns: int, n2: int, fused: bool = False):
         flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (L,)) for r in range(ns) for e in (*A[r], *Bm[r])]
         return jnp.stack(flat, axis=-1).reshape(L, ns, C)
 
-    E = jnp.eye(ns, C, dtype=KF.dtype)[:, :, None]                       # [I | 0]
+    E = jnp.eye(ns, C, dtype=KF.dtype)[:, :, None]  # [I | 0]
     hb = h[None, None, :]
 
     def body(carry, x):
         K, T = carry
         Fr, c, w = x
-        M = E + (c * hb) * K                                             # (ns, C, L)
-        new = sum(Fr[:, k, None, :] * M[None, k] for k in range(ns))     # F_j rows · M, unrolled
+        M = E + (c * hb) * K  # (ns, C, L)
+        new = sum(Fr[:, k, None, :] * M[None, k] for k in range(ns))  # F_j rows · M, unrolled
         new = new + jnp.concatenate([jnp.zeros((n_rows, ns, L), KF.dtype), Fr[:, ns:]], axis=1)
-        K = jnp.concatenate([M[n2:ns], new]) if n2 else new              # rows [0 I | 0] · M = M[n2:]
+        K = jnp.concatenate([M[n2:ns], new]) if n2 else new  # rows [0 I | 0] · M = M[n2:]
         return (K, T + w * K), None
 
     K1 = jnp.concatenate([jnp.broadcast_to(E[n2:ns], (n2, C, L)), KF[0]]) if n2 else KF[0]
@@ -181,6 +183,7 @@ def linear_recurrence(A, c, x0):
     A sequential ``lax.scan`` with one small matrix-vector product per step: measured faster on CPU
     than the parallel prefix ``lax.associative_scan`` (0.40 against 0.49 ms for 1000 steps and 8
     tangents) and much cheaper to compile."""
+
     def body(x, Ac):
         Ai, ci = Ac
         x = _matvec(Ai, x) + ci
@@ -226,8 +229,10 @@ def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, dtype):
 
     def jac(t, ys, ths, us):
         outs, pullback = jax.vjp(lambda ys_, ths_: acc(t, ys_, ths_, us), ys, ths)
-        return [pullback(tuple(jnp.ones_like(o) if j == i else jnp.zeros_like(o) for j, o in enumerate(outs)))
-                for i in range(len(outs))]
+        return [
+            pullback(tuple(jnp.ones_like(o) if j == i else jnp.zeros_like(o) for j, o in enumerate(outs)))
+            for i in range(len(outs))
+        ]
 
     return scalarize(jac)
 
@@ -243,13 +248,13 @@ def _sensitivity_matrices(AB, ns: int, P: int, y0_live: bool, L: int, dtype):
     of every sequence, and 32 separate ones were 32 copies each way (~20 % of a batched evaluation)."""
     Q = P + (ns if y0_live else 0)
     C = ns + P
-    S0 = jnp.eye(ns, Q, P, dtype=dtype)                                  # [0 | I]
+    S0 = jnp.eye(ns, Q, P, dtype=dtype)  # [0 | I]
 
     def body(S, x):
         x = x.reshape(ns, C)
-        new = sum(x[:, c, None] * S[c][None, :] for c in range(ns))     # A_l S_l, unrolled
+        new = sum(x[:, c, None] * S[c][None, :] for c in range(ns))  # A_l S_l, unrolled
         if P:
-            new = new + jnp.pad(x[:, ns:], ((0, 0), (0, Q - P)))         # + [B_l | 0]
+            new = new + jnp.pad(x[:, ns:], ((0, 0), (0, Q - P)))  # + [B_l | 0]
         return new, new
 
     _, out = jax.lax.scan(body, S0, AB.reshape(L, ns * C), length=L)
@@ -297,7 +302,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
             rec = []
             for k in range(substeps):
                 b = 3 * m * k
-                u = (Ui[b:b + m], Ui[b + m:b + 2 * m], Ui[b + 2 * m:b + 3 * m])
+                u = (Ui[b : b + m], Ui[b + m : b + 2 * m], Ui[b + 2 * m : b + 3 * m])
                 y, st = _stages(rhs, params, t0 + k * h, y, h, u)
                 rec.append(st)
             return y, (y, jnp.stack(rec))
@@ -341,8 +346,8 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
         # Jacobian was fused into (and recomputed by) each consumer of the chain rule below (measured 18
         # against 1 ms for 8 evaluations; XLA:CPU drops optimization_barrier before fusion).
         y_sl = jnp.transpose(stages, (2, 3, 0, 1)).reshape(4, ns, L)
-        U3 = jnp.transpose(U.reshape(L, 3, m), (1, 2, 0))                       # (3, m, L)
-        u_sl = jnp.stack([U3[j] for j in _SLOT])                                  # (4, m, L)
+        U3 = jnp.transpose(U.reshape(L, 3, m), (1, 2, 0))  # (3, m, L)
+        u_sl = jnp.stack([U3[j] for j in _SLOT])  # (4, m, L)
         th_list = tuple(theta[i] for i in range(P))
         jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, dtype), in_axes=(0, 0, None, 0))
         n_rows = ns - n2
@@ -352,8 +357,8 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
             # one stacked output: under vmap every separate loop output is moved (copied) on its own
             return jnp.stack([jnp.broadcast_to(e, (L,)) for dys, dths in rows for e in (*dys, *dths)])
 
-        ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))      # (4, n_rows·(ns+P), L)
-        AB = _step_jacobians(ent.reshape(4, n_rows, ns + P, L), h_sub, ns, n2, fused)     # (L, ns, ns+P): [A | B]
+        ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))  # (4, n_rows·(ns+P), L)
+        AB = _step_jacobians(ent.reshape(4, n_rows, ns + P, L), h_sub, ns, n2, fused)  # (L, ns, ns+P): [A | B]
 
         # the sensitivity matrix S_l = ∂y_l/∂(θ, y0) by S_{l+1} = A_l S_l + [B_l | 0], S_0 = [0 | I]: it
         # depends on the primals only, so under jacfwd (a vmap over tangent directions) it is formed once,
@@ -362,7 +367,7 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
         Q = P + (ns if y0_live else 0)
         xs = jnp.zeros((n_int, ns), dtype)
         if Q:
-            S = _sensitivity_matrices(AB, ns, P, y0_live, L, dtype)          # (L, ns, Q)
+            S = _sensitivity_matrices(AB, ns, P, y0_live, L, dtype)  # (L, ns, Q)
             dz = []
             if P:
                 dtheta, _ = ravel_pytree([dleaves[i] for i in live])
@@ -412,8 +417,9 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
 
         def rebuild(tr):
             it = iter(tr)
-            return jax.tree_util.tree_unflatten(treedef, [leaf if c else next(it)
-                                                          for leaf, c in zip(leaves, const, strict=True)])
+            return jax.tree_util.tree_unflatten(
+                treedef, [leaf if c else next(it) for leaf, c in zip(leaves, const, strict=True)]
+            )
 
         return make(rebuild)(traced, y0, t0s, t1s, U)
 

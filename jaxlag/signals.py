@@ -151,5 +151,4 @@ def multisine(ts, amplitude: float = 1.0, freqs=(0.2, 0.45, 0.7, 1.1, 1.6, 2.3),
         k = jnp.arange(1, K + 1, dtype=jnp.float64)
         phases = -jnp.pi * k * (k - 1) / K
     phases = jnp.asarray(phases, dtype=jnp.float64)
-    return amplitude / jnp.sqrt(K) * jnp.sum(jnp.sin(2 * jnp.pi * f[None, :] * ts[:, None] + phases[None, :]),
-                                             axis=1)
+    return amplitude / jnp.sqrt(K) * jnp.sum(jnp.sin(2 * jnp.pi * f[None, :] * ts[:, None] + phases[None, :]), axis=1)

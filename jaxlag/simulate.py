@@ -99,9 +99,7 @@ def _validate(system, params, q0, qd0, ts, inputs):
     for name, v in (("q0", q0), ("qd0", qd0)):
         a = np.asarray(v, dtype=float)
         if a.shape != (n,):
-            raise ValueError(
-                f"{name} must have shape ({n},) for coordinates {system.coordinates}; got {a.shape}"
-            )
+            raise ValueError(f"{name} must have shape ({n},) for coordinates {system.coordinates}; got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name} contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(a))[0])}")
     t = np.asarray(ts, dtype=float)
@@ -112,8 +110,9 @@ def _validate(system, params, q0, qd0, ts, inputs):
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise ValueError(f"ts must be strictly increasing; ts[{i}] = {float(t[i])!r} <= "
-                         f"ts[{i - 1}] = {float(t[i - 1])!r}")
+        raise ValueError(
+            f"ts must be strictly increasing; ts[{i}] = {float(t[i])!r} <= ts[{i - 1}] = {float(t[i - 1])!r}"
+        )
     system.check_params(params)
     if isinstance(params, dict):
         for k, v in params.items():
@@ -126,10 +125,24 @@ def _validate(system, params, q0, qd0, ts, inputs):
     system.check_state(q0, qd0, params)
 
 
-def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, *,
-             solver: str | Solver = "rk4", substeps: int | None = None, rtol: float | None = None,
-             atol: float | None = None, max_substeps: int | None = None, loop: str | None = None,
-             iterations: int | None = None, fast_math: bool = False, throw: bool = False) -> Trajectory:
+def simulate(
+    system=None,
+    params=None,
+    q0=None,
+    qd0=None,
+    ts=None,
+    inputs=None,
+    *,
+    solver: str | Solver = "rk4",
+    substeps: int | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_substeps: int | None = None,
+    loop: str | None = None,
+    iterations: int | None = None,
+    fast_math: bool = False,
+    throw: bool = False,
+) -> Trajectory:
     """Integrate ``system`` from ``(q0, qd0)`` and return the trajectory at the times ``ts``.
 
     Args:
@@ -176,8 +189,9 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
     """
     if system is None or params is None or q0 is None or qd0 is None or ts is None:
         raise TypeError("simulate needs system=, params=, q0=, qd0= and ts=")
-    solver = as_solver(solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop,
-                       iterations=iterations)
+    solver = as_solver(
+        solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop, iterations=iterations
+    )
     # concrete arrays stay on the host until the jitted call (validation reads them there)
     ts_ = ts if isinstance(ts, jax.core.Tracer) else np.asarray(ts, dtype=np.float64)
     if inputs is not None and not isinstance(inputs, Signal) and not callable(inputs):
@@ -190,7 +204,7 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
         _validate(system, params, q0, qd0, ts_, inputs)
     sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
     fn = None if sig is not None or inputs is None else inputs
-    as_f64 = lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64)   # jit transfers it
+    as_f64 = lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64)  # jit transfers it
     traj = _simulate_jit(system, solver, bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
     if not traced and int(traj.status) != 0:
         msg = f"simulate: {traj.message}"
@@ -203,8 +217,16 @@ def simulate(system=None, params=None, q0=None, qd0=None, ts=None, inputs=None, 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def _simulate_jit(system, solver, fast_math, input_callable, params, q0, qd0, ts, signal):
     """One compiled program per (system, solver object, fast_math, input callable) and shapes."""
-    return simulate_core(system, params, q0, qd0, ts, signal if input_callable is None else input_callable,
-                         solver=solver, fast_math=fast_math)
+    return simulate_core(
+        system,
+        params,
+        q0,
+        qd0,
+        ts,
+        signal if input_callable is None else input_callable,
+        solver=solver,
+        fast_math=fast_math,
+    )
 
 
 @lru_cache(maxsize=128)
@@ -247,11 +269,27 @@ def stage_inputs(system, ts, inputs=None, substeps: int = 1):
 _stage_inputs = stage_inputs
 
 
-def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Solver = "rk4",
-                  substeps: int | None = None, rtol: float | None = None, atol: float | None = None,
-                  max_substeps: int | None = None, loop: str | None = None, iterations: int | None = None,
-                  scalar: bool = True, fast_math: bool = False, sensitivity: str = "variational",
-                  stage_inputs=None, step_jacobians: str = "loop") -> Trajectory:
+def simulate_core(
+    system,
+    params,
+    q0,
+    qd0,
+    ts,
+    inputs=None,
+    *,
+    solver: str | Solver = "rk4",
+    substeps: int | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_substeps: int | None = None,
+    loop: str | None = None,
+    iterations: int | None = None,
+    scalar: bool = True,
+    fast_math: bool = False,
+    sensitivity: str = "variational",
+    stage_inputs=None,
+    step_jacobians: str = "loop",
+) -> Trajectory:
     """Trace-level simulation without validation or jit: for use inside other jitted code.
 
     Args:
@@ -291,11 +329,12 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Sol
         >>> final(jnp.array([0.1, 0.0])).shape
         (2,)
     """
-    solver = as_solver(solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop,
-                       iterations=iterations)
+    solver = as_solver(
+        solver, substeps=substeps, rtol=rtol, atol=atol, max_substeps=max_substeps, loop=loop, iterations=iterations
+    )
     if sensitivity not in ("variational", "autodiff"):
         raise ValueError(f"sensitivity must be 'variational' or 'autodiff', got {sensitivity!r}")
-    system.check_params(params, "simulate_core")      # names only: works on traced values
+    system.check_params(params, "simulate_core")  # names only: works on traced values
     n = system.n
     u_fn = as_input_fn(inputs, system.n_inputs)
     rhs = scalar_rhs(system, fast_math) if scalar else system.rhs
@@ -330,12 +369,16 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Sol
 
         carry0 = _int.AdaptiveCarry(
             _int.initial_step(field, ts[0], y0, rtol, atol, ts[1] - ts[0]),
-            jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), bool),
+        )
 
         def body(c, tt):
             y, ac = c
-            y, ac = _int.dopri5_advance(field, tt[0], tt[1], y, ac, rtol=rtol, atol=atol,
-                                        max_steps=solver.max_steps, loop=solver.loop)
+            y, ac = _int.dopri5_advance(
+                field, tt[0], tt[1], y, ac, rtol=rtol, atol=atol, max_steps=solver.max_steps, loop=solver.loop
+            )
             return (y, ac), y
 
         (_, ac), ys = jax.lax.scan(body, (y0, carry0), intervals)
@@ -353,9 +396,10 @@ def simulate_core(system, params, q0, qd0, ts, inputs=None, *, solver: str | Sol
             return z, _int.from_canonical(system, params, z)
 
         _, ys = jax.lax.scan(body, z0, (*intervals, U))
-    else:                                   # a Solver subclass this function does not know
-        raise TypeError(f"simulate_core cannot run solver {solver!r}; use jaxlag.RK4, jaxlag.Dopri5 or "
-                        f"jaxlag.ImplicitMidpoint")
+    else:  # a Solver subclass this function does not know
+        raise TypeError(
+            f"simulate_core cannot run solver {solver!r}; use jaxlag.RK4, jaxlag.Dopri5 or jaxlag.ImplicitMidpoint"
+        )
 
     ys = jnp.concatenate([y0[None], ys], axis=0)
     finite = jnp.all(jnp.isfinite(ys))

@@ -51,7 +51,7 @@ def _positive_int(owner: str, name: str, value) -> int:
     if isinstance(value, numbers.Integral):
         v = int(value)
     elif math.isfinite(float(value)) and float(value).is_integer():
-        v = int(value)                       # 2.0 is accepted as 2 (as the flat keywords always were)
+        v = int(value)  # 2.0 is accepted as 2 (as the flat keywords always were)
     else:
         raise ValueError(f"{owner}: {name} must be a positive integer, got {value!r}")
     if v < 1:
@@ -76,7 +76,7 @@ class Solver:
     """
 
     name: ClassVar[str]
-    _kind: ClassVar[str]          # a few words for error messages
+    _kind: ClassVar[str]  # a few words for error messages
 
     @property
     def fixed_step(self) -> bool:
@@ -89,7 +89,7 @@ class Solver:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     def _set(self, name, value):
-        object.__setattr__(self, name, value)      # frozen dataclass: normalise once in __post_init__
+        object.__setattr__(self, name, value)  # frozen dataclass: normalise once in __post_init__
 
 
 @dataclass(frozen=True)
@@ -204,11 +204,22 @@ AnySolver = Union[RK4, Dopri5, ImplicitMidpoint]  # noqa: UP007 (a runtime alias
 
 #: The string aliases, in documentation order (``"implicit_midpoint"`` is accepted too).
 SOLVERS = ("rk4", "dopri5", "midpoint")
-_ALIASES: dict[str, type] = {"rk4": RK4, "dopri5": Dopri5, "midpoint": ImplicitMidpoint,
-                             "implicit_midpoint": ImplicitMidpoint}
+_ALIASES: dict[str, type] = {
+    "rk4": RK4,
+    "dopri5": Dopri5,
+    "midpoint": ImplicitMidpoint,
+    "implicit_midpoint": ImplicitMidpoint,
+}
 #: old flat keyword -> field name of the solver object
-_FLAT = {"substeps": "substeps", "rtol": "rtol", "atol": "atol", "max_substeps": "max_steps", "loop": "loop",
-         "iterations": "iterations", "max_steps": "max_steps"}
+_FLAT = {
+    "substeps": "substeps",
+    "rtol": "rtol",
+    "atol": "atol",
+    "max_substeps": "max_steps",
+    "loop": "loop",
+    "iterations": "iterations",
+    "max_steps": "max_steps",
+}
 
 
 def _users(field: str) -> list[type]:
@@ -245,22 +256,28 @@ def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
     """
     given = {k: v for k, v in given.items() if v is not None}
     if given and not given.keys() <= _FLAT.keys():
-        raise TypeError(f"unknown solver option(s) {sorted(set(given) - set(_FLAT))}; the options are "
-                        f"{sorted(set(_FLAT) - {'max_steps'})}")
+        raise TypeError(
+            f"unknown solver option(s) {sorted(set(given) - set(_FLAT))}; the options are "
+            f"{sorted(set(_FLAT) - {'max_steps'})}"
+        )
     if isinstance(solver, Solver):
         if given:
-            raise ValueError(f"option(s) {sorted(given)} given beside the solver object {solver!r}; pass options "
-                             f"to the solver object, e.g. solver=jaxlag.{type(solver).__name__}(...)")
+            raise ValueError(
+                f"option(s) {sorted(given)} given beside the solver object {solver!r}; pass options "
+                f"to the solver object, e.g. solver=jaxlag.{type(solver).__name__}(...)"
+            )
         return solver
     if not isinstance(solver, str):
-        raise TypeError(f"solver must be a string alias {SOLVERS} or a solver object (jaxlag.RK4, jaxlag.Dopri5, "
-                        f"jaxlag.ImplicitMidpoint); got {solver!r}")
+        raise TypeError(
+            f"solver must be a string alias {SOLVERS} or a solver object (jaxlag.RK4, jaxlag.Dopri5, "
+            f"jaxlag.ImplicitMidpoint); got {solver!r}"
+        )
     if not given:
         return _from_string_cached(solver, ())
     try:
         key = tuple(sorted((k, type(v), v) for k, v in given.items()))
         hash(key)
-    except TypeError:                       # an unhashable option value: build (and reject) it uncached
+    except TypeError:  # an unhashable option value: build (and reject) it uncached
         return _from_string(solver, tuple(given.items()))
     return _from_string_cached(solver, key)
 
@@ -268,8 +285,10 @@ def as_solver(solver: str | Solver = "rk4", **given) -> AnySolver:
 def _from_string(solver: str, items) -> AnySolver:
     cls = _ALIASES.get(solver)
     if cls is None:
-        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS + ('implicit_midpoint',)} or pass a "
-                         f"solver object (jaxlag.RK4, jaxlag.Dopri5, jaxlag.ImplicitMidpoint)")
+        raise ValueError(
+            f"unknown solver {solver!r}; choose one of {SOLVERS + ('implicit_midpoint',)} or pass a "
+            f"solver object (jaxlag.RK4, jaxlag.Dopri5, jaxlag.ImplicitMidpoint)"
+        )
     fields = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in ((item[0], item[-1]) for item in items):
@@ -312,8 +331,18 @@ class RESULTS(enum.IntEnum):
         return obj
 
     successful = 0, "successful"
-    diverged = 1, ("diverged: the state became non-finite; reduce the step (more substeps, e.g. "
-                   "solver=jaxlag.RK4(substeps=4)), check the parameters (positive masses, stiffness) or use "
-                   "solver=jaxlag.Dopri5()")
-    max_steps_reached = 2, ("max_steps reached: the adaptive solver needed more steps per sample interval; "
-                            "raise jaxlag.Dopri5(max_steps=...) or loosen its rtol/atol")
+    diverged = (
+        1,
+        (
+            "diverged: the state became non-finite; reduce the step (more substeps, e.g. "
+            "solver=jaxlag.RK4(substeps=4)), check the parameters (positive masses, stiffness) or use "
+            "solver=jaxlag.Dopri5()"
+        ),
+    )
+    max_steps_reached = (
+        2,
+        (
+            "max_steps reached: the adaptive solver needed more steps per sample interval; "
+            "raise jaxlag.Dopri5(max_steps=...) or loosen its rtol/atol"
+        ),
+    )

@@ -55,7 +55,7 @@ class ParameterError(ValueError, KeyError):
     A ``ValueError`` (bad input); also a ``KeyError``, so that code written when a missing name raised
     ``KeyError`` keeps working. Raised by :meth:`LagrangianSystem.check_params`."""
 
-    __str__ = Exception.__str__         # the message as written (KeyError would quote it)
+    __str__ = Exception.__str__  # the message as written (KeyError would quote it)
 
 
 def check_param_names(params, names: Sequence[str], label: str, caller: str | None = None) -> None:
@@ -247,7 +247,7 @@ class LagrangianSystem:
             simulate: damped_pendulum: params lack ['g'] and have unknown name(s) ['gg']
         """
         if type(params) is dict and params.keys() == self._parameter_set:
-            return                      # the common case, at C speed: every name there and no other
+            return  # the common case, at C speed: every name there and no other
         check_param_names(params, self._parameter_names, self.name, caller)
 
     # ------------------------------------------------------------------ the mechanics
@@ -282,6 +282,7 @@ class LagrangianSystem:
 
     def mass_matrix_and_forcing(self, t, q, qd, params, u=None):
         """``(M, f)`` with ``M q̈ = f``: one pass shares the derivatives of ``∂L/∂q̇``."""
+
         def dL_dqd(q_, qd_):
             return jax.grad(self.L, argnums=1)(q_, qd_, params)
 
@@ -368,8 +369,14 @@ class LagrangianSystem:
             want_scalar(self.dissipation, "dissipation(q, qd, params)", q, q)
         for i, f in enumerate(self.forces):
             r = shape_of(f.point, f"forces[{i}].point(q, params)", q)
-            F = shape_of(lambda t_, q_, qd_, u_, p_, f=f: f.force(t_, q_, qd_, p_, u_),
-                         f"forces[{i}].force(t, q, qd, params, u)", t, q, q, u)
+            F = shape_of(
+                lambda t_, q_, qd_, u_, p_, f=f: f.force(t_, q_, qd_, p_, u_),
+                f"forces[{i}].force(t, q, qd, params, u)",
+                t,
+                q,
+                q,
+                u,
+            )
             if getattr(r, "ndim", None) != 1 or getattr(F, "shape", None) != r.shape:
                 raise ValueError(
                     f"{self.name}: forces[{i}] ({f.name}) must give a point r(q, params) and a force "
@@ -377,8 +384,14 @@ class LagrangianSystem:
                     f"{getattr(r, 'shape', r)} and F of shape {getattr(F, 'shape', F)}"
                 )
         if self.generalized_forces is not None:
-            Q = shape_of(lambda t_, q_, qd_, u_, p_: self.generalized_forces(t_, q_, qd_, p_, u_),
-                         "generalized_forces(t, q, qd, params, u)", t, q, q, u)
+            Q = shape_of(
+                lambda t_, q_, qd_, u_, p_: self.generalized_forces(t_, q_, qd_, p_, u_),
+                "generalized_forces(t, q, qd, params, u)",
+                t,
+                q,
+                q,
+                u,
+            )
             if getattr(Q, "shape", None) != (n,):
                 raise ValueError(
                     f"{self.name}: generalized_forces(t, q, qd, params, u) must return shape ({n},) "
@@ -397,8 +410,9 @@ class LagrangianSystem:
         from .linalg import is_positive_definite
 
         # host arrays go to the jitted function as they are (its C++ dispatch transfers them)
-        M = np.asarray(_mass_matrix_jit(self, np.asarray(q0, dtype=np.float64), np.asarray(qd0, dtype=np.float64),
-                                        params))
+        M = np.asarray(
+            _mass_matrix_jit(self, np.asarray(q0, dtype=np.float64), np.asarray(qd0, dtype=np.float64), params)
+        )
         ok, cond = is_positive_definite(M)
         if not ok:
             raise ValueError(
@@ -408,8 +422,10 @@ class LagrangianSystem:
             )
 
     def __repr__(self):
-        return (f"LagrangianSystem(name={self.name!r}, coordinates={self.coordinates}, inputs={self.inputs}, "
-                f"parameters={list(self._parameter_names)})")
+        return (
+            f"LagrangianSystem(name={self.name!r}, coordinates={self.coordinates}, inputs={self.inputs}, "
+            f"parameters={list(self._parameter_names)})"
+        )
 
 
 @partial(jax.jit, static_argnums=0)

@@ -111,8 +111,7 @@ def piecewise_ivp(fun, ts, y0, rtol=1e-12, atol=1e-12, method="DOP853"):
     ys = np.empty((ts.size, len(y0)))
     ys[0] = y0
     for i in range(ts.size - 1):
-        sol = solve_ivp(lambda t, y, i=i: fun(t, y, i), (ts[i], ts[i + 1]), ys[i], method=method,
-                        rtol=rtol, atol=atol)
+        sol = solve_ivp(lambda t, y, i=i: fun(t, y, i), (ts[i], ts[i + 1]), ys[i], method=method, rtol=rtol, atol=atol)
         assert sol.success, sol.message
         ys[i + 1] = sol.y[:, -1]
     return ys
@@ -121,8 +120,7 @@ def piecewise_ivp(fun, ts, y0, rtol=1e-12, atol=1e-12, method="DOP853"):
 def smooth_ivp(fun, ts, y0, rtol=1e-12, atol=1e-12, method="DOP853"):
     """One tight solve_ivp over the whole horizon, dense output sampled at ``ts`` (smooth fields)."""
     ts = np.asarray(ts, dtype=float)
-    sol = solve_ivp(fun, (ts[0], ts[-1]), np.asarray(y0, dtype=float), method=method, t_eval=ts,
-                    rtol=rtol, atol=atol)
+    sol = solve_ivp(fun, (ts[0], ts[-1]), np.asarray(y0, dtype=float), method=method, t_eval=ts, rtol=rtol, atol=atol)
     assert sol.success, sol.message
     return sol.y.T
 

@@ -30,8 +30,8 @@ FIXED = {"l": 0.8, "g": 9.81}
 DURATION, RATE, SIGMA = 5.0, 50.0, 1e-3
 B = 8
 SEEDS = tuple(range(500, 500 + B))
-MC_BATCHES = 25                     # 25 x 8 = 200 Monte-Carlo data sets
-DEVICE_SEEDS = SEEDS[:5]            # 5 elements on 2 devices: one padding element
+MC_BATCHES = 25  # 25 x 8 = 200 Monte-Carlo data sets
+DEVICE_SEEDS = SEEDS[:5]  # 5 elements on 2 devices: one padding element
 
 
 def synth(cart, seed):
@@ -63,10 +63,17 @@ _DEVICE_SCRIPT = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def two_device_run():
     """Started first and run in the background while the other tests of this module run."""
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
-                                       " --xla_force_host_platform_device_count=2").strip()}
-    proc = subprocess.Popen([sys.executable, "-c", _DEVICE_SCRIPT, json.dumps(list(DEVICE_SEEDS))], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _DEVICE_SCRIPT, json.dumps(list(DEVICE_SEEDS))],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     yield proc
     if proc.poll() is None:
         proc.kill()
@@ -138,15 +145,16 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     from identification.problem import prepare
 
     problem, _, fixed_v, data, z0 = prepare(cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, host=True)
-    problem = dataclasses.replace(problem, step_jacobians="fused")     # as fit_batch builds it
+    problem = dataclasses.replace(problem, step_jacobians="fused")  # as fit_batch builds it
     settings = batch_fit.settings
     prog = compiled_fit(problem, idf.LevenbergMarquardt(), False, False, True, settings["chunk"], 1)
     stack = lambda a: jax.numpy.asarray(np.stack([a] * (B // settings["workers"])))
     count = compile_count()
-    compiled, _ = compile_cached(prog, stack(z0), jax.tree_util.tree_map(stack, data),
-                                 {k: jax.numpy.asarray(v) for k, v in fixed_v.items()})
+    compiled, _ = compile_cached(
+        prog, stack(z0), jax.tree_util.tree_map(stack, data), {k: jax.numpy.asarray(v) for k, v in fixed_v.items()}
+    )
     assert compile_count() == count, "expected the program fit_batch compiled for this batch (cached)"
-    assert batch_fit.settings["options"]["linear_solver"] is None     # the engine's choice: jnp in a batch
+    assert batch_fit.settings["options"]["linear_solver"] is None  # the engine's choice: jnp in a batch
     assert not re.findall(r'custom_call_target="([^"]+)"', compiled.as_text())
 
 
@@ -214,27 +222,30 @@ def test_two_devices_equal_single_device(batch_fit, two_device_run):
     assert two_device_run.returncode == 0, err[-3000:]
     line = [ln for ln in out.splitlines() if ln.startswith("RESULT")]
     assert line, out[-2000:] + err[-2000:]
-    got = json.loads(line[-1][len("RESULT"):])
+    got = json.loads(line[-1][len("RESULT") :])
     assert got["device_count"] == 2
     assert got["devices"] == 2
-    assert got["chunk"] == 4                # each device fits its shard in chunks (shard_map of lax.map)
+    assert got["chunk"] == 4  # each device fits its shard in chunks (shard_map of lax.map)
     assert jax.device_count() == 1 and batch_fit.settings["devices"] == 1
     assert got["n"] == len(DEVICE_SEEDS)
     for i in range(len(DEVICE_SEEDS)):
         assert got["converged"][i] == bool(batch_fit.converged[i])
         for k in FREE:
-            np.testing.assert_allclose(got["params"][k][i], batch_fit.params[k][i], rtol=1e-10,
-                                       err_msg=f"element {i} {k}")
+            np.testing.assert_allclose(
+                got["params"][k][i], batch_fit.params[k][i], rtol=1e-10, err_msg=f"element {i} {k}"
+            )
 
 
 def test_use_cpu_devices_in_a_fresh_process():
     """jaxlag.use_cpu_devices exposes the requested CPU devices, and refuses to change them later."""
-    script = ("import jax, jax.numpy as jnp, jaxlag\n"
-              "assert jaxlag.use_cpu_devices(2) == 2\n"
-              "assert jax.device_count() == 2, jax.devices()\n"
-              "jnp.ones(3).block_until_ready()\n"
-              "assert jaxlag.use_cpu_devices(2) == 2\n"
-              "try:\n    jaxlag.use_cpu_devices(1)\nexcept RuntimeError as e:\n    print('refused:', e)\n")
+    script = (
+        "import jax, jax.numpy as jnp, jaxlag\n"
+        "assert jaxlag.use_cpu_devices(2) == 2\n"
+        "assert jax.device_count() == 2, jax.devices()\n"
+        "jnp.ones(3).block_until_ready()\n"
+        "assert jaxlag.use_cpu_devices(2) == 2\n"
+        "try:\n    jaxlag.use_cpu_devices(1)\nexcept RuntimeError as e:\n    print('refused:', e)\n"
+    )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -40,15 +40,30 @@ def record(quick: bool = False) -> dict:
     fit["tables"]["single"] = "FIT-SINGLE-TABLE"
     grad["tables"]["grad_times"] = "GRAD-TIMES-TABLE"
     return {
-        "name": "all", "quick": quick, "started": "2031-02-03T04:05:06+00:00", "wall_s": 50.2,
-        "waited_for_load_s": 0.0, "load_average_start": [1.0, 1.1, 1.2], "load_average_end": [2.0, 2.1, 2.2],
+        "name": "all",
+        "quick": quick,
+        "started": "2031-02-03T04:05:06+00:00",
+        "wall_s": 50.2,
+        "waited_for_load_s": 0.0,
+        "load_average_start": [1.0, 1.1, 1.2],
+        "load_average_end": [2.0, 2.1, 2.2],
         "machine": {"cpu": "Test CPU", "cores": 2, "cores_usable": 2, "memory_gib": 8.0, "platform": "TestOS"},
-        "versions": {k: f"{k}-v" for k in ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax",
-                                             "casadi")},
+        "versions": {k: f"{k}-v" for k in ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax", "casadi")},
         "jax_flags": {"backend": "cpu", "jax_enable_x64": True, "XLA_FLAGS": ""},
-        "targets": [{"name": "one LM fit", "goal": "faster than scipy", "measured": "6.6 ms", "ratio": 0.5,
-                     "passed": True, "note": "vs scipy", "status": "PASS"}],
-        "simulate": sim, "fit": fit, "grad": grad,
+        "targets": [
+            {
+                "name": "one LM fit",
+                "goal": "faster than scipy",
+                "measured": "6.6 ms",
+                "ratio": 0.5,
+                "passed": True,
+                "note": "vs scipy",
+                "status": "PASS",
+            }
+        ],
+        "simulate": sim,
+        "fit": fit,
+        "grad": grad,
     }
 
 
@@ -66,13 +81,16 @@ def checkout(tmp_path, monkeypatch):
     return tmp_path, top, bench
 
 
-@pytest.mark.parametrize("argv, needles", [
-    (["--update-docs", "--quick"], ["--update-docs", "--quick"]),
-    (["--quick", "--update-docs", "--from", "all.json"], ["--quick"]),
-    (["--update-docs", "--no-write"], ["--no-write"]),
-    (["--from", "all.json"], ["--from", "--update-docs"]),
-    (["--update-docs", "--from", "all.json", "--out", "d"], ["--out"]),
-])
+@pytest.mark.parametrize(
+    "argv, needles",
+    [
+        (["--update-docs", "--quick"], ["--update-docs", "--quick"]),
+        (["--quick", "--update-docs", "--from", "all.json"], ["--quick"]),
+        (["--update-docs", "--no-write"], ["--no-write"]),
+        (["--from", "all.json"], ["--from", "--update-docs"]),
+        (["--update-docs", "--from", "all.json", "--out", "d"], ["--out"]),
+    ],
+)
 def test_refused_options_one_line_exit_2(argv, needles, capsys):
     assert suite.main(argv) == 2
     one_line(capsys.readouterr().err, "python -m benchmarks: error:", *needles)
@@ -82,8 +100,10 @@ def test_refused_options_one_line_exit_2(argv, needles, capsys):
 
 def test_entry_points_refuse_quick_update_docs_in_a_new_process(tmp_path):
     before = {p: p.read_bytes() for p in (ROOT / "README.md", ROOT / "benchmarks" / "README.md")}
-    for cmd, prefix in (([sys.executable, "-m", "benchmarks"], "python -m benchmarks: error:"),
-                        ([sys.executable, "-m", "identification.cli", "bench"], "jaxlag: error:")):
+    for cmd, prefix in (
+        ([sys.executable, "-m", "benchmarks"], "python -m benchmarks: error:"),
+        ([sys.executable, "-m", "identification.cli", "bench"], "jaxlag: error:"),
+    ):
         p = subprocess.run([*cmd, "--quick", "--update-docs"], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, p.stderr
         one_line(p.stderr, prefix, "--quick")
@@ -126,8 +146,20 @@ def test_docs_change_only_when_asked(checkout, capsys):
         assert "Test CPU, 2 cores (2 usable), 8.0 GiB; TestOS" in text
         assert "at the start [1.0, 1.1, 1.2], at the end [2.0, 2.1, 2.2]" in text
     assert "SIM-THROUGHPUT-TABLE" not in t
-    order = [b.index(s) for s in ("### Targets", "### Simulate", "SIM-THROUGHPUT-TABLE", "simulate note", "### Fit",
-                                  "FIT-SINGLE-TABLE", "### Gradient cost", "GRAD-TIMES-TABLE", "grad note")]
+    order = [
+        b.index(s)
+        for s in (
+            "### Targets",
+            "### Simulate",
+            "SIM-THROUGHPUT-TABLE",
+            "simulate note",
+            "### Fit",
+            "FIT-SINGLE-TABLE",
+            "### Gradient cost",
+            "GRAD-TIMES-TABLE",
+            "grad note",
+        )
+    ]
     assert order == sorted(order)
 
     # the same record again: byte-identical files (the rewrite is a pure function of the record)
@@ -159,7 +191,7 @@ def test_results_go_under_the_current_directory_and_quick_apart(checkout):
     quick = finish({"quick": True, "figure": 2.0}, "fit", 0.0)
     assert full["path"] == str(root / "benchmarks" / "results" / "fit.json")
     assert quick["path"] == str(root / "benchmarks" / "results" / "quick" / "fit.json")
-    assert json.loads(Path(full["path"]).read_text())["figure"] == 1.0     # the quick run did not overwrite it
+    assert json.loads(Path(full["path"]).read_text())["figure"] == 1.0  # the quick run did not overwrite it
     assert json.loads(Path(quick["path"]).read_text())["figure"] == 2.0
     assert not finish({"quick": True}, "grad", 0.0, write=False).get("path")
     assert sorted(os.listdir(root / "benchmarks" / "results")) == ["fit.json", "quick"]

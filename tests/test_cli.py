@@ -19,9 +19,15 @@ CACHE = tempfile.mkdtemp(prefix="jaxlag-cli-cache-")
 
 def run(*args, cwd=None, timeout=240):
     env = dict(os.environ)
-    env["JAXLAG_CACHE_DIR"] = CACHE      # never inside the repository
-    p = subprocess.run([sys.executable, "-m", "identification.cli", *args], capture_output=True, text=True,
-                       cwd=cwd, timeout=timeout, env=env)
+    env["JAXLAG_CACHE_DIR"] = CACHE  # never inside the repository
+    p = subprocess.run(
+        [sys.executable, "-m", "identification.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env=env,
+    )
     return p.returncode, p.stdout, p.stderr
 
 
@@ -39,8 +45,20 @@ def assert_one_line_error(code, err, *needles):
 def csv_path(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     path = d / "data.csv"
-    code, out, err = run("simulate", "--model", "cart_pendulum", "--out", str(path), "--noise", "1e-3",
-                         "--duration", "5", "--rate", "50", cwd=d)
+    code, out, err = run(
+        "simulate",
+        "--model",
+        "cart_pendulum",
+        "--out",
+        str(path),
+        "--noise",
+        "1e-3",
+        "--duration",
+        "5",
+        "--rate",
+        "50",
+        cwd=d,
+    )
     assert code == 0, err
     assert path.exists()
     return path
@@ -59,14 +77,26 @@ def test_simulate_writes_header_and_rows(csv_path):
     data = np.loadtxt(csv_path, delimiter=",", skiprows=1)
     assert data.shape == (251, 5)
     assert np.all(np.diff(data[:, 0]) > 0)
-    assert np.std(data[:, 3]) > 0.1          # the default multisine excitation is there
+    assert np.std(data[:, 3]) > 0.1  # the default multisine excitation is there
 
 
 def test_fit_json_recovers_truth(csv_path, tmp_path):
     out = tmp_path / "res.json"
-    code, stdout, err = run("fit", str(csv_path), "--model", "cart_pendulum", "--free", "m1,m2,k,b",
-                            "--fixed", "l=0.8,g=9.81", "--guess", "m1=1.4,m2=0.35,k=28,b=0.21", "--json",
-                            "--out", str(out))
+    code, stdout, err = run(
+        "fit",
+        str(csv_path),
+        "--model",
+        "cart_pendulum",
+        "--free",
+        "m1,m2,k,b",
+        "--fixed",
+        "l=0.8,g=9.81",
+        "--guess",
+        "m1=1.4,m2=0.35,k=28,b=0.21",
+        "--json",
+        "--out",
+        str(out),
+    )
     assert code == 0, err
     res = json.loads(stdout)
     assert res["converged"] and res["identifiable"]
@@ -76,14 +106,17 @@ def test_fit_json_recovers_truth(csv_path, tmp_path):
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")]
 
 
-@pytest.mark.parametrize("args,needles", [
-    (["fit", "DATA", "--model", "nope"], ["unknown model", "cart_pendulum"]),
-    (["fit", "DATA", "--model", "cart_pendulum", "--guess", "m3=1"], ["m3", "m1", "k"]),
-    (["fit", "DATA", "--model", "cart_pendulum", "--fixed", "l=abc"], ["not a number"]),
-    (["fit", "missing.csv", "--model", "cart_pendulum"], ["not found"]),
-    (["fit", "DATA", "--model", "cart_pendulum", "--free", "m1", "--guess", "m1=-1"], ["positive"]),
-    (["simulate", "--model", "cart_pendulum", "--out", "x.csv", "--params", "m9=1"], ["m9"]),
-])
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["fit", "DATA", "--model", "nope"], ["unknown model", "cart_pendulum"]),
+        (["fit", "DATA", "--model", "cart_pendulum", "--guess", "m3=1"], ["m3", "m1", "k"]),
+        (["fit", "DATA", "--model", "cart_pendulum", "--fixed", "l=abc"], ["not a number"]),
+        (["fit", "missing.csv", "--model", "cart_pendulum"], ["not found"]),
+        (["fit", "DATA", "--model", "cart_pendulum", "--free", "m1", "--guess", "m1=-1"], ["positive"]),
+        (["simulate", "--model", "cart_pendulum", "--out", "x.csv", "--params", "m9=1"], ["m9"]),
+    ],
+)
 def test_bad_input_one_line(args, needles, csv_path):
     args = [str(csv_path) if a == "DATA" else a for a in args]
     code, _, err = run(*args, cwd=csv_path.parent)

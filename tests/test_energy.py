@@ -24,15 +24,16 @@ import pytest
 import jaxlag
 import jaxlag.energy
 
-N_C = 1001                      # free motion: 1000 RK4 steps
-N_F = 501                       # forced motion: 500 RK4 steps of 0.01 s
-N_O = 401                       # convergence order: 400 samples of a scipy reference
+N_C = 1001  # free motion: 1000 RK4 steps
+N_F = 501  # forced motion: 500 RK4 steps of 0.01 s
+N_O = 401  # convergence order: 400 samples of a scipy reference
 Y0 = np.array([0.1, 1.0, 0.0, 0.5])
 
 
 def _sim(system, params, ts, inputs=None, y0=Y0):
-    return jaxlag.simulate(system=system, params=params, q0=jnp.asarray(y0[:2]), qd0=jnp.asarray(y0[2:]),
-                           ts=jnp.asarray(ts), inputs=inputs)
+    return jaxlag.simulate(
+        system=system, params=params, q0=jnp.asarray(y0[:2]), qd0=jnp.asarray(y0[2:]), ts=jnp.asarray(ts), inputs=inputs
+    )
 
 
 def _augmented(closed_form, p, F1=None, F2=None):
@@ -50,6 +51,7 @@ def _augmented(closed_form, p, F1=None, F2=None):
 
 def _sampled_reference(closed_form, ivp, p, ts, U, kind, with_F2=True, **tol):
     """DOP853 restarted at every sample, the inputs U interpolated as a Signal of that kind does."""
+
     def fun(t, y, i):
         if kind == "linear":
             F = [lambda s, j=j: np.interp(s, ts, U[:, j]) for j in range(2)]
@@ -61,8 +63,9 @@ def _sampled_reference(closed_form, ivp, p, ts, U, kind, with_F2=True, **tol):
 
 
 def _traj(ts, Y):
-    return jaxlag.Trajectory(t=jnp.asarray(ts), q=jnp.asarray(Y[:, :2]), qd=jnp.asarray(Y[:, 2:4]),
-                             status=jnp.zeros((), jnp.int32), stats={})
+    return jaxlag.Trajectory(
+        t=jnp.asarray(ts), q=jnp.asarray(Y[:, :2]), qd=jnp.asarray(Y[:, 2:4]), status=jnp.zeros((), jnp.int32), stats={}
+    )
 
 
 # a smooth input, as a JAX callable (for jaxlag) and as floats (for scipy)
@@ -116,11 +119,13 @@ def test_damped_decay_equals_dissipated_work_from_scipy(cart, closed_form, ivp):
     W_ref = ref[:, 4]
     E = np.asarray(bal.energy)
     W = np.asarray(bal.dissipated_work)
-    assert W_ref[-1] > 0.5 * E[0], (W_ref[-1], E[0])            # not vacuous: most of the energy is lost
+    assert W_ref[-1] > 0.5 * E[0], (W_ref[-1], E[0])  # not vacuous: most of the energy is lost
     err_W = np.abs(W - W_ref).max()
     err_E = np.abs((E[0] - E) - W_ref).max()
-    print(f"W_diss(T) = {W[-1]:.6f} J, max |W - W_ref| = {err_W:.2e} J, max |E0 - E - W_ref| = {err_E:.2e} J, "
-          f"max |residual| = {np.abs(np.asarray(bal.residual)).max():.2e} J")
+    print(
+        f"W_diss(T) = {W[-1]:.6f} J, max |W - W_ref| = {err_W:.2e} J, max |E0 - E - W_ref| = {err_E:.2e} J, "
+        f"max |residual| = {np.abs(np.asarray(bal.residual)).max():.2e} J"
+    )
     exact = jaxlag.energy_balance(cart, p, _traj(ts, ref))
     err_X = np.abs(np.asarray(exact.dissipated_work) - W_ref).max()
     print(f"on the reference samples: max |W - W_ref| = {err_X:.2e} J")
@@ -130,8 +135,9 @@ def test_damped_decay_equals_dissipated_work_from_scipy(cart, closed_form, ivp):
     assert np.diff(W).min() >= 0.0, np.diff(W).min()
     assert np.all(np.asarray(bal.input_work) == 0.0)
     assert np.abs(np.asarray(bal.residual)).max() < 1e-6
-    np.testing.assert_allclose(np.asarray(bal.dissipated_power), p["b"] * np.asarray(tr.qd[:, 0]) ** 2,
-                               rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(
+        np.asarray(bal.dissipated_power), p["b"] * np.asarray(tr.qd[:, 0]) ** 2, rtol=1e-13, atol=1e-16
+    )
 
 
 # ---------------------------------------------------------------------------------------- input work
@@ -161,11 +167,15 @@ def test_input_work_of_sampled_forces_against_scipy(cart, closed_form, ivp, samp
     rk4 = jaxlag.energy_balance(cart, p, _sim(cart, p, ts, inputs=sig), inputs=sig)
     errs = {}
     for label, bal in (("exact samples", exact), ("rk4", rk4)):
-        errs[label] = (np.abs(np.asarray(bal.input_work) - ref[:, 5]).max(),
-                       np.abs(np.asarray(bal.dissipated_work) - ref[:, 4]).max(),
-                       np.abs(np.asarray(bal.residual)).max())
-    print(f"{kind}: max |W_in| {np.abs(ref[:, 5]).max():.3f} J, F2 share {F2_share:.3f} J; errors W_in, W_diss, "
-          f"residual: " + "; ".join(f"{k} " + ", ".join(f"{v:.1e}" for v in e) for k, e in errs.items()))
+        errs[label] = (
+            np.abs(np.asarray(bal.input_work) - ref[:, 5]).max(),
+            np.abs(np.asarray(bal.dissipated_work) - ref[:, 4]).max(),
+            np.abs(np.asarray(bal.residual)).max(),
+        )
+    print(
+        f"{kind}: max |W_in| {np.abs(ref[:, 5]).max():.3f} J, F2 share {F2_share:.3f} J; errors W_in, W_diss, "
+        f"residual: " + "; ".join(f"{k} " + ", ".join(f"{v:.1e}" for v in e) for k, e in errs.items())
+    )
     assert max(errs["exact samples"]) < 1e-6, errs
     assert max(errs["rk4"]) < 3e-6, errs
 
@@ -181,16 +191,20 @@ def test_input_work_of_a_smooth_callable_input(cart, closed_form, ivp):
     errs = {}
     for label, tr in (("exact samples", _traj(ts, ref)), ("rk4", _sim(cart, p, ts, inputs=smooth_u))):
         bal = jaxlag.energy_balance(cart, p, tr, inputs=smooth_u)
-        errs[label] = (np.abs(np.asarray(bal.input_work) - ref[:, 5]).max(),
-                       np.abs(np.asarray(bal.dissipated_work) - ref[:, 4]).max())
+        errs[label] = (
+            np.abs(np.asarray(bal.input_work) - ref[:, 5]).max(),
+            np.abs(np.asarray(bal.dissipated_work) - ref[:, 4]).max(),
+        )
     print("callable: errors W_in, W_diss:", errs)
     assert max(errs["exact samples"]) < 1e-7, errs
     assert max(errs["rk4"]) < 3e-6, errs
 
 
 # ---------------------------------------------------------------------------------------- order
-@pytest.mark.parametrize("quadrature, kind, order", [("hermite", "smooth", 4.0), ("hermite", "linear", 4.0),
-                                                    ("hermite", "zoh", 4.0), ("trapezoid", "smooth", 2.0)])
+@pytest.mark.parametrize(
+    "quadrature, kind, order",
+    [("hermite", "smooth", 4.0), ("hermite", "linear", 4.0), ("hermite", "zoh", 4.0), ("trapezoid", "smooth", 2.0)],
+)
 def test_residual_shrinks_at_the_quadrature_order(cart, closed_form, ivp, quadrature, kind, order):
     """On samples of the exact motion (DOP853, rtol 1e-13; damped, F1 and F2 applied) the residual is the
     quadrature error alone. Inputs: a smooth callable, or multisines sampled on the sample times (linear:
@@ -204,7 +218,7 @@ def test_residual_shrinks_at_the_quadrature_order(cart, closed_form, ivp, quadra
     errs = []
     for h in (0.08, 0.04, 0.02, 0.01):
         ts = np.arange(N_O) * h
-        k = int(round(2.0 / h)) + 1                         # samples in the first 2 s
+        k = int(round(2.0 / h)) + 1  # samples in the first 2 s
         if kind == "smooth":
             Y = ivp.smooth(_augmented(closed_form, p, smooth_F1, smooth_F2), ts, y0, rtol=1e-13, atol=1e-13)
             inputs = smooth_u
@@ -214,7 +228,7 @@ def test_residual_shrinks_at_the_quadrature_order(cart, closed_form, ivp, quadra
             U[:, 1] = np.asarray(jaxlag.multisine(ts, amplitude=0.6, freqs=(0.3, 0.9, 1.7)))
             Y = np.zeros((N_O, 6))
             Y[:k] = _sampled_reference(closed_form, ivp, p, ts[:k], U[:k], kind, rtol=1e-13, atol=1e-13)
-            Y[k:] = Y[k - 1]                                 # beyond 2 s: not read (keeps one shape, one compile)
+            Y[k:] = Y[k - 1]  # beyond 2 s: not read (keeps one shape, one compile)
             inputs = jaxlag.Signal(ts, U, kind=kind)
         bal = jaxlag.energy_balance(cart, p, _traj(ts, Y), inputs=inputs, quadrature=quadrature)
         errs.append(float(np.abs(np.asarray(bal.residual[:k])).max()))
@@ -242,8 +256,9 @@ def test_jit_and_vmap_over_a_batch_match_single_calls(cart):
         p = {**cart.defaults, "b": float(b)}
         one = jaxlag.energy_balance(cart, p, _sim(cart, p, np.asarray(ts)))
         for name in ("energy", "dissipated_work", "residual"):
-            np.testing.assert_allclose(np.asarray(getattr(batch, name)[i]), np.asarray(getattr(one, name)),
-                                       rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(
+                np.asarray(getattr(batch, name)[i]), np.asarray(getattr(one, name)), rtol=1e-12, atol=1e-14
+            )
     assert float(batch.dissipated_work[2, -1]) > float(batch.dissipated_work[1, -1]) > 0.0
 
 

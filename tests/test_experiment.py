@@ -19,12 +19,12 @@ N = 21
 @pytest.fixture(scope="module")
 def columns():
     rng = np.random.default_rng(3)
-    t = np.sort(rng.uniform(0.0, 2.0, N))        # non-uniform sampling is allowed
+    t = np.sort(rng.uniform(0.0, 2.0, N))  # non-uniform sampling is allowed
     t[0] = 0.0
     return {
         "t": t,
         "x": rng.standard_normal(N) * 0.1,
-        "theta": rng.standard_normal(N) * np.pi,   # values needing all 17 digits
+        "theta": rng.standard_normal(N) * np.pi,  # values needing all 17 digits
         "x_dot": rng.standard_normal(N) / 3.0,
         "F1": rng.standard_normal(N) * 1e-7,
         "F2": rng.standard_normal(N) * 1e5,
@@ -34,8 +34,11 @@ def columns():
 @pytest.fixture(scope="module")
 def exp(columns):
     c = columns
-    return idf.Experiment(t=c["t"], observations={"x": c["x"], "theta": c["theta"], "x_dot": c["x_dot"]},
-                          inputs={"F1": c["F1"], "F2": c["F2"]})
+    return idf.Experiment(
+        t=c["t"],
+        observations={"x": c["x"], "theta": c["theta"], "x_dot": c["x_dot"]},
+        inputs={"F1": c["F1"], "F2": c["F2"]},
+    )
 
 
 def _assert_same(a: idf.Experiment, b: idf.Experiment):
@@ -64,11 +67,11 @@ def test_valid_experiment_views(exp, columns):
 
 def test_non_increasing_t_names_the_row(columns):
     t = columns["t"].copy()
-    t[7] = t[6]                                   # duplicate time stamp at row 7
+    t[7] = t[6]  # duplicate time stamp at row 7
     with pytest.raises(ValueError, match=r"strictly increasing.*row 7"):
         idf.Experiment(t=t, observations={"x": columns["x"]})
     t = columns["t"].copy()
-    t[12] = t[11] - 0.01                          # decreasing at row 12
+    t[12] = t[11] - 0.01  # decreasing at row 12
     with pytest.raises(ValueError, match=r"row 12"):
         idf.Experiment(t=t, observations={"x": columns["x"]})
 
@@ -143,16 +146,20 @@ def test_unknown_input_and_bad_initial_state_shape(cart, columns):
 
 def test_arrays_layout(cart, exp, columns):
     a = exp.arrays(cart)
-    assert list(a["obs_index"]) == [0, 1, 2]               # x, theta, x_dot in the (q, qd) state
+    assert list(a["obs_index"]) == [0, 1, 2]  # x, theta, x_dot in the (q, qd) state
     np.testing.assert_array_equal(a["y"][:, 1], columns["theta"])
     np.testing.assert_array_equal(a["u"], np.stack([columns["F1"], columns["F2"]], axis=1))
     np.testing.assert_array_equal(a["w"], np.ones(3))
-    only_x = idf.Experiment(t=columns["t"], observations={"theta_dot": columns["x"]}, inputs={"F2": columns["F2"]},
-                            noise={"theta_dot": 0.25})
+    only_x = idf.Experiment(
+        t=columns["t"],
+        observations={"theta_dot": columns["x"]},
+        inputs={"F2": columns["F2"]},
+        noise={"theta_dot": 0.25},
+    )
     a = only_x.arrays(cart)
     assert list(a["obs_index"]) == [3]
-    np.testing.assert_array_equal(a["u"][:, 0], np.zeros(N))   # a missing input is zero
-    np.testing.assert_array_equal(a["w"], [4.0])                 # weight 1/σ
+    np.testing.assert_array_equal(a["u"][:, 0], np.zeros(N))  # a missing input is zero
+    np.testing.assert_array_equal(a["w"], [4.0])  # weight 1/σ
 
 
 # ---------------------------------------------------------------------- CSV
@@ -162,7 +169,7 @@ def test_csv_round_trip(cart, exp, tmp_path):
     back = idf.Experiment.from_csv(path, system=cart)
     _assert_same(exp, back)
     assert set(back.inputs) == {"F1", "F2"} and set(back.observations) == {"x", "theta", "x_dot"}
-    assert sorted(os.listdir(tmp_path)) == ["run.csv"]       # no temporary files left behind
+    assert sorted(os.listdir(tmp_path)) == ["run.csv"]  # no temporary files left behind
 
 
 def test_csv_round_trip_without_system_keeps_all_columns(exp, tmp_path):
@@ -220,8 +227,15 @@ def test_csv_nan_row_reports_data_row(cart, tmp_path):
 # ---------------------------------------------------------------------- NPZ
 def test_npz_round_trip_full_content(columns, tmp_path):
     c = columns
-    e = idf.Experiment(t=c["t"], observations={"x": c["x"], "theta_dot": c["theta"]}, inputs={"F1": c["F1"]},
-                       noise={"x": 1e-3, "theta_dot": 0.02}, q0=[0.05, -0.3], qd0=[0.1, 2.0], input_kind="zoh")
+    e = idf.Experiment(
+        t=c["t"],
+        observations={"x": c["x"], "theta_dot": c["theta"]},
+        inputs={"F1": c["F1"]},
+        noise={"x": 1e-3, "theta_dot": 0.02},
+        q0=[0.05, -0.3],
+        qd0=[0.1, 2.0],
+        input_kind="zoh",
+    )
     path = tmp_path / "run.npz"
     e.to_npz(path)
     back = idf.Experiment.from_npz(path)
@@ -286,7 +300,7 @@ def test_atomic_write_partial_content_never_visible(tmp_path):
 
     def write(fh):
         fh.write("half")
-        assert not target.exists()               # nothing at the target while writing
+        assert not target.exists()  # nothing at the target while writing
         raise _Boom("interrupted")
 
     with pytest.raises(_Boom):

@@ -27,7 +27,7 @@ from identification.residuals import make_residual
 
 jax.config.update("jax_enable_x64", True)
 
-TRUTH = dict(jaxlag.models.cart_pendulum().defaults)          # m1 1, m2 0.5, k 20, b 0.3, l 0.8, g 9.81
+TRUTH = dict(jaxlag.models.cart_pendulum().defaults)  # m1 1, m2 0.5, k 20, b 0.3, l 0.8, g 9.81
 FREE = ("m1", "m2", "k", "b")
 GUESS = {"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21}
 FIXED = {"l": 0.8, "g": 9.81}
@@ -193,7 +193,7 @@ def test_free_response_is_not_identifiable(cart):
     for k in FREE:
         assert abs(abs(d[k]) - 0.5) < 0.05, d
     signs = {np.sign(d[k]) for k in FREE}
-    assert len(signs) == 1                                  # ±(0.5, 0.5, 0.5, 0.5): all the same sign
+    assert len(signs) == 1  # ±(0.5, 0.5, 0.5, 0.5): all the same sign
     for k in FREE:
         assert res.stderr[k] == math.inf, res.stderr
     assert "NOT locally identifiable" in res.message
@@ -227,7 +227,7 @@ def test_two_experiments_share_parameters(cart):
     N = int(round(DURATION * RATE)) + 1
     ts = np.arange(N) / RATE
     small = np.asarray(cart.metadata["excitation"](ts, amplitude=0.7))
-    e1 = synth(cart)                                                   # amplitude 2, q0 (0.05, 0.2)
+    e1 = synth(cart)  # amplitude 2, q0 (0.05, 0.2)
     e2 = synth(cart, inputs=small, q0=(-0.1, 0.6), qd0=(0.2, -0.5))
     res = idf.fit(cart, [e1, e2], guess=GUESS, fixed=FIXED)
     assert res.converged, res.message
@@ -270,6 +270,7 @@ def residual_at(cart, clean):
     """``(fun, jac, z)`` for data of the 5 s shape at a fit result: the fit's own residual (single shooting,
     initial state estimated) compiled once with the data as an argument, its forward-mode Jacobian, and
     the decision vector of the result."""
+
     def build(data):
         return prepare(cart, [data], guess=GUESS, fixed=FIXED)
 
@@ -281,8 +282,9 @@ def residual_at(cart, clean):
     def at(data, res):
         prob, _, _, arrays, z0 = build(data)
         assert prob == problem
-        z = np.concatenate([np.log([res.params[k] for k in FREE]), res.initial_states[0]["q0"],
-                            res.initial_states[0]["qd0"]])
+        z = np.concatenate(
+            [np.log([res.params[k] for k in FREE]), res.initial_states[0]["q0"], res.initial_states[0]["qd0"]]
+        )
         assert z.shape == z0.shape
         return (lambda z: f(z, arrays)), (lambda z: jac(z, arrays)), jnp.asarray(z)
 
@@ -302,7 +304,7 @@ def test_final_jacobian_matches_finite_differences(residual_at, clean, clean_fit
     r, J = jac(z)
     J = np.asarray(J)
     np.testing.assert_allclose(np.asarray(r), np.asarray(fun(z)), rtol=0, atol=1e-14)
-    assert np.max(np.abs(np.asarray(r))) < 1e-9                     # at the exact optimum
+    assert np.max(np.abs(np.asarray(r))) < 1e-9  # at the exact optimum
     Jfd = _fd_jacobian(fun, z)
     assert np.linalg.norm(J - Jfd) <= 1e-6 * np.linalg.norm(J)
     for j in range(J.shape[1]):
@@ -312,7 +314,7 @@ def test_final_jacobian_matches_finite_differences(residual_at, clean, clean_fit
 # ---------------------------------------------------------------------- compiled-program reuse
 def test_second_fit_does_not_recompile(cart, clean_fit):
     before, compiles = compiled_fit.cache_info(), compile_count()
-    data = synth(cart, noise=SIGMA, seed=99)                         # new data, same shapes
+    data = synth(cart, noise=SIGMA, seed=99)  # new data, same shapes
     res = idf.fit(cart, data, guess={"m1": 1.2, "m2": 0.6, "k": 18.0, "b": 0.4}, fixed=FIXED)
     after = compiled_fit.cache_info()
     assert res.converged
@@ -370,11 +372,10 @@ def test_host_analysis_equals_the_jax_analysis(cart):
     J_def[:, 3] = J_def[:, 1] + J_def[:, 2]
     for J, identifiable in ((J_full, True), (J_def, False)):
         a_np = analyse(spec, z, r, J, 0.5 * r @ r, 400, False, 1e-7, xp=np)
-        a_jx = analyse(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(0.5 * r @ r), 400, False,
-                       1e-7)
+        a_jx = analyse(spec, jnp.asarray(z), jnp.asarray(r), jnp.asarray(J), jnp.asarray(0.5 * r @ r), 400, False, 1e-7)
         assert bool(a_np.identifiable) == bool(a_jx.identifiable) == identifiable
         S = np.asarray(a_jx.singular_values)
-        np.testing.assert_allclose(a_np.singular_values, S, rtol=1e-10, atol=1e-12 * S[0])   # zero ones: roundoff
+        np.testing.assert_allclose(a_np.singular_values, S, rtol=1e-10, atol=1e-12 * S[0])  # zero ones: roundoff
         np.testing.assert_array_equal(np.isinf(a_np.se_z), np.isinf(np.asarray(a_jx.se_z)))
         fin = np.isfinite(a_np.se_z)
         np.testing.assert_allclose(a_np.se_z[fin], np.asarray(a_jx.se_z)[fin], rtol=1e-10)
@@ -392,10 +393,14 @@ def test_reduced_and_batched_analysis_equal_the_direct_one(cart):
     spec, _, _ = make_spec(cart, {"m1": 1.2, "m2": 0.4, "k": 18.0, "b": 0.25}, {"l": 0.8, "g": 9.81}, "auto", None)
     rng = np.random.default_rng(5)
     B, m = 4, 300
-    z = np.stack([np.concatenate([spec.to_z({"m1": 1.2 + 0.1 * i, "m2": 0.4, "k": 18.0, "b": 0.25}),
-                                  rng.normal(size=4)]) for i in range(B)])
+    z = np.stack(
+        [
+            np.concatenate([spec.to_z({"m1": 1.2 + 0.1 * i, "m2": 0.4, "k": 18.0, "b": 0.25}), rng.normal(size=4)])
+            for i in range(B)
+        ]
+    )
     J = rng.normal(size=(B, m, 8)) * np.logspace(0, 2, 8)[None, None, :]
-    J[1, :, 3] = J[1, :, 1] - 2.0 * J[1, :, 0]                   # element 1: one undetermined direction
+    J[1, :, 3] = J[1, :, 1] - 2.0 * J[1, :, 0]  # element 1: one undetermined direction
     cost = 0.5 * 1e-6 * m * (1.0 + np.arange(B))
     R = np.asarray(jax.vmap(lambda j: reduce_jacobian(j, spec.n_free))(jnp.asarray(J)))
     assert R.shape == (B, 4, 4)
@@ -403,8 +408,9 @@ def test_reduced_and_batched_analysis_equal_the_direct_one(cart):
     for i in range(B):
         ref = analyse(spec, z[i], None, J[i], cost[i], m, False, 1e-7, xp=np)
         assert bool(batched.identifiable[i]) == bool(ref.identifiable) == (i != 1)
-        np.testing.assert_allclose(batched.singular_values[i], ref.singular_values, rtol=1e-10,
-                                   atol=1e-12 * ref.singular_values[0])
+        np.testing.assert_allclose(
+            batched.singular_values[i], ref.singular_values, rtol=1e-10, atol=1e-12 * ref.singular_values[0]
+        )
         np.testing.assert_array_equal(np.isinf(batched.se_z[i]), np.isinf(ref.se_z))
         fin = np.isfinite(ref.se_z)
         np.testing.assert_allclose(batched.se_z[i][fin], ref.se_z[fin], rtol=1e-9)

@@ -28,8 +28,9 @@ def test_cholesky_solve_matches_numpy(n):
     ref = np.linalg.solve(M, b)
     np.testing.assert_allclose(x, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
     if n <= 8:
-        np.testing.assert_allclose(np.asarray(spd_solve(jnp.asarray(M), jnp.asarray(b))), ref, rtol=1e-11,
-                                   atol=1e-12 * np.abs(ref).max())
+        np.testing.assert_allclose(
+            np.asarray(spd_solve(jnp.asarray(M), jnp.asarray(b))), ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max()
+        )
 
 
 def test_cholesky_solve_vmaps_and_differentiates():
@@ -41,8 +42,13 @@ def test_cholesky_solve_vmaps_and_differentiates():
     # d/db of M⁻¹b is M⁻¹, by central differences as the reference
     J = np.asarray(jax.jacfwd(cholesky_solve, argnums=1)(jnp.asarray(Ms[0]), jnp.asarray(bs[0])))
     eps = 1e-6
-    fd = np.stack([(np.linalg.solve(Ms[0], bs[0] + eps * e) - np.linalg.solve(Ms[0], bs[0] - eps * e)) / (2 * eps)
-                   for e in np.eye(6)], axis=1)
+    fd = np.stack(
+        [
+            (np.linalg.solve(Ms[0], bs[0] + eps * e) - np.linalg.solve(Ms[0], bs[0] - eps * e)) / (2 * eps)
+            for e in np.eye(6)
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(J, fd, rtol=1e-7, atol=1e-9)
 
 
@@ -56,12 +62,11 @@ def test_cholesky_solve_of_an_indefinite_matrix_is_not_finite():
 @pytest.mark.parametrize("shape", [(7, 1), (40, 4), (200, 8), (9, 9)])
 def test_qr_r_matches_numpy(shape):
     rng = np.random.default_rng(shape[1])
-    A = rng.normal(size=shape) * np.logspace(0, 3, shape[1])[None, :]      # columns of different scales
+    A = rng.normal(size=shape) * np.logspace(0, 3, shape[1])[None, :]  # columns of different scales
     R = np.asarray(qr_r(jnp.asarray(A)))
     assert np.array_equal(R, np.triu(R))
     np.testing.assert_allclose(R.T @ R, A.T @ A, rtol=1e-12, atol=1e-12 * np.abs(A.T @ A).max())
-    np.testing.assert_allclose(np.abs(R), np.abs(np.linalg.qr(A, mode="r")), rtol=1e-10,
-                               atol=1e-12 * np.abs(R).max())
+    np.testing.assert_allclose(np.abs(R), np.abs(np.linalg.qr(A, mode="r")), rtol=1e-10, atol=1e-12 * np.abs(R).max())
     np.testing.assert_allclose(np.linalg.svd(R, compute_uv=False), np.linalg.svd(A, compute_uv=False), rtol=1e-12)
 
 
@@ -79,8 +84,10 @@ def test_qr_r_keeps_a_tiny_singular_value_the_normal_matrix_loses():
 def test_no_custom_calls_in_compiled_programs():
     rng = np.random.default_rng(1)
     M, b, A = _spd(rng, 8), rng.normal(size=8), rng.normal(size=(50, 8))
-    for f, args in ((jax.vmap(cholesky_solve), (np.stack([M] * 4), np.stack([b] * 4))),
-                    (jax.vmap(qr_r), (np.stack([A] * 4),))):
+    for f, args in (
+        (jax.vmap(cholesky_solve), (np.stack([M] * 4), np.stack([b] * 4))),
+        (jax.vmap(qr_r), (np.stack([A] * 4),)),
+    ):
         txt = jax.jit(f).lower(*args).compile().as_text()
         assert not re.findall(r"custom_call_target=\"([^\"]+)\"", txt)
     # the reference: the LAPACK route does have one (so the check above can fail)

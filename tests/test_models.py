@@ -63,11 +63,11 @@ def test_factory_rejects_an_unknown_keyword_naming_the_valid_ones(name):
 def test_the_issue_examples_are_rejected():
     with pytest.raises(TypeError, match=r"\['cf_1'\].*'cf1'"):
         jaxlag.models.dfki_double_pendulum(cf_1=0.3)
-    with pytest.raises(TypeError, match="does not enter the dynamics"):       # l2 was silently dropped
+    with pytest.raises(TypeError, match="does not enter the dynamics"):  # l2 was silently dropped
         jaxlag.models.dfki_double_pendulum(l2=0.3)
     with pytest.raises(TypeError, match=r"\['L2'\].*does not enter the dynamics"):
         jaxlag.models.multiarm(2, L2=0.2)
-    with pytest.raises(TypeError, match=r"\['m3'\].*'k2'"):                  # names depend on n_arms
+    with pytest.raises(TypeError, match=r"\['m3'\].*'k2'"):  # names depend on n_arms
         jaxlag.models.multiarm(2, m3=0.1)
     assert jaxlag.models.dfki_double_pendulum(coulomb_slope=5.0).metadata["coulomb_slope"] == 5.0
 
@@ -97,12 +97,12 @@ def test_every_parameter_changes_the_trajectory(name):
 
     Q0 = q(p0)
     scale = np.max(np.abs(Q0 - Q0[0]))
-    assert np.all(np.isfinite(Q0)) and scale > 0               # the reference motion really moves
+    assert np.all(np.isfinite(Q0)) and scale > 0  # the reference motion really moves
     dead = {}
     for k in system.parameter_names:
         bumped = 1.1 * p0[k] if p0[k] != 0 else 0.1 * max(abs(v) for v in p0.values())
         rel = np.max(np.abs(q({**p0, k: bumped}) - Q0)) / scale
-        if not rel > 1e-7:                                     # measured: ≥ 1.2e-5 (duffing's k3)
+        if not rel > 1e-7:  # measured: ≥ 1.2e-5 (duffing's k3)
             dead[k] = rel
     assert not dead, f"{name}: parameters that do not change the motion: {dead}"
 
@@ -114,8 +114,13 @@ def duffing_case():
     p = system.defaults
     N = 50
     rng = np.random.default_rng(0)
-    data = EquationErrorData(np.arange(N) * 0.01, rng.normal(size=(N, 1)), rng.normal(size=(N, 1)),
-                             rng.normal(size=(N, 1)), rng.normal(size=(N, 1)))
+    data = EquationErrorData(
+        np.arange(N) * 0.01,
+        rng.normal(size=(N, 1)),
+        rng.normal(size=(N, 1)),
+        rng.normal(size=(N, 1)),
+        rng.normal(size=(N, 1)),
+    )
     ts = np.linspace(0.0, 1.0, 21)
     traj = jaxlag.simulate(system=system, params=p, q0=[0.1], qd0=[0.0], ts=ts)
     return system, p, data, traj
@@ -134,12 +139,12 @@ def test_equation_error_functions_name_missing_and_unknown_parameters(duffing_ca
     with pytest.raises(ValueError, match=r"lack \['k3'\].*unknown name\(s\) \['k4'\]") as exc:
         fn(system, _bad(p), data)
     msg = str(exc.value)
-    assert fn.__name__ in msg and "'m', 'd', 'k1', 'k3'" in msg         # the caller and the valid names
-    assert jitted._cache_size() == traced_before                         # eager: raised before any trace
-    assert isinstance(exc.value, ParameterError) and isinstance(exc.value, KeyError)   # old callers
-    with pytest.raises(ValueError, match=r"unknown name\(s\) \['k4'\]"):          # unknown alone
+    assert fn.__name__ in msg and "'m', 'd', 'k1', 'k3'" in msg  # the caller and the valid names
+    assert jitted._cache_size() == traced_before  # eager: raised before any trace
+    assert isinstance(exc.value, ParameterError) and isinstance(exc.value, KeyError)  # old callers
+    with pytest.raises(ValueError, match=r"unknown name\(s\) \['k4'\]"):  # unknown alone
         fn(system, {**p, "k4": 1.0}, data)
-    with pytest.raises(ValueError, match=r"lack \['k3'\]"):                       # missing alone
+    with pytest.raises(ValueError, match=r"lack \['k3'\]"):  # missing alone
         fn(system, {k: v for k, v in p.items() if k != "k3"}, data)
     assert np.asarray(fn(system, p, data)).shape == (50, 1)
     with pytest.raises(ValueError, match=r"data.q has 2 column\(s\)"):

@@ -65,8 +65,8 @@ LINEAR_SEEDS = (0, 1, 1234)
 def _linear_problem(seed):
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((8, 3))
-    assert np.linalg.cond(A) < 10.0          # well conditioned
-    b = rng.standard_normal(8)               # non-zero residual at the optimum
+    assert np.linalg.cond(A) < 10.0  # well conditioned
+    b = rng.standard_normal(8)  # non-zero residual at the optimum
     return A, b, np.linalg.lstsq(A, b, rcond=None)[0]
 
 
@@ -85,8 +85,13 @@ def test_linear_least_squares(name, atol, seed):
     A, b, z_star = _linear_problem(seed)
     out = _linear_solver(name)(jnp.zeros(3), jnp.asarray(A), jnp.asarray(b))
     assert bool(out.converged), REASONS[int(out.reason)]
-    np.testing.assert_allclose(np.asarray(out.z), z_star, rtol=0, atol=atol,
-                               err_msg=f"{name} stopped with reason {int(out.reason)}: {REASONS[int(out.reason)]}")
+    np.testing.assert_allclose(
+        np.asarray(out.z),
+        z_star,
+        rtol=0,
+        atol=atol,
+        err_msg=f"{name} stopped with reason {int(out.reason)}: {REASONS[int(out.reason)]}",
+    )
     r = A @ z_star - b
     np.testing.assert_allclose(float(out.cost), 0.5 * r @ r, rtol=1e-8)
 
@@ -95,8 +100,9 @@ def test_linear_least_squares(name, atol, seed):
 # vmapped and individual runs differ only by roundoff (batched dot products). LM and GD are deterministic
 # contractions, so that stays at roundoff; Adam's normalised step m/sqrt(v) is O(lr) even when the gradient
 # is pure roundoff, so its end point wanders by ~1e-9 -- compare it exactly on a short horizon instead.
-@pytest.mark.parametrize("name,max_iter,atol", [("lm", None, 1e-12), ("gd", None, 1e-12), ("adam", 300, 1e-13),
-                                                ("adam", None, 1e-8)])
+@pytest.mark.parametrize(
+    "name,max_iter,atol", [("lm", None, 1e-12), ("gd", None, 1e-12), ("adam", 300, 1e-13), ("adam", None, 1e-8)]
+)
 def test_vmap_equals_individual(name, max_iter, atol):
     A, b, z_star = _linear_problem(1234)
     A, b = jnp.asarray(A), jnp.asarray(b)
@@ -148,7 +154,7 @@ def test_no_retrace_on_second_call(name):
     b = f(jnp.array([0.3, -0.7]))
     jax.block_until_ready(b.z)
     assert counts == after_first, f"retraced: {after_first} -> {counts}"
-    assert not np.allclose(np.asarray(a.history.cost[:3]), np.asarray(b.history.cost[:3]))   # really new input
+    assert not np.allclose(np.asarray(a.history.cost[:3]), np.asarray(b.history.cost[:3]))  # really new input
 
 
 # ---------------------------------------------------------------------- non-finite residuals
@@ -171,8 +177,8 @@ def test_lm_never_accepts_a_nan_step_optimum_inside_region():
     acc = np.asarray(out.history.accepted[:it])
     cost = np.asarray(out.history.cost[:it])
     assert np.all(np.isfinite(cost[acc]))
-    assert not np.all(acc)                          # some trials (into the NaN region) were rejected
-    assert np.all(np.diff(cost[acc]) <= 1e-15)      # accepted costs never increase
+    assert not np.all(acc)  # some trials (into the NaN region) were rejected
+    assert np.all(np.diff(cost[acc]) <= 1e-15)  # accepted costs never increase
 
 
 def test_lm_steps_around_nan_region_to_interior_optimum():
@@ -180,7 +186,7 @@ def test_lm_steps_around_nan_region_to_interior_optimum():
     rejected and the fit must still reach the optimum."""
     base = lambda z: jnp.stack([jnp.arctan(z[0] - 1.0), z[1]])
     start = jnp.array([-2.0, 0.5])
-    probe = minimize(levenberg_marquardt(), base, start, max_iter=2)   # without the NaN region
+    probe = minimize(levenberg_marquardt(), base, start, max_iter=2)  # without the NaN region
     assert float(probe.state.z[0]) > 2.0, "test premise: the undamped path enters z0 > 2"
     out = minimize(levenberg_marquardt(), _nan_beyond_two(base), start, max_iter=200)
     it = int(out.iterations)
@@ -189,7 +195,7 @@ def test_lm_steps_around_nan_region_to_interior_optimum():
     acc = np.asarray(out.history.accepted[:it])
     cost = np.asarray(out.history.cost[:it])
     assert np.all(np.isfinite(cost[acc]))
-    assert not acc[1]                               # the step into z0 > 2 was rejected
+    assert not acc[1]  # the step into z0 > 2 was rejected
 
 
 @pytest.mark.parametrize("name", ["lm", "gd", "adam"])
@@ -217,8 +223,9 @@ def test_lm_final_unevaluated_step_reaches_the_scipy_optimum():
     from scipy.optimize import least_squares
 
     fun, z0 = _exp_fit_problem()
-    ref = least_squares(lambda z: np.asarray(fun(jnp.asarray(z))), np.asarray(z0), method="lm",
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    ref = least_squares(
+        lambda z: np.asarray(fun(jnp.asarray(z))), np.asarray(z0), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    ).x
     with_cut = _run(levenberg_marquardt(), fun, z0, 100)
     without = _run(levenberg_marquardt(final_step=0.0), fun, z0, 100)
     for out in (with_cut, without):
@@ -248,8 +255,10 @@ def test_lm_jnp_linear_solver_matches_lapack():
     y = model(true)
     fun = lambda z: model(z) - y
     z0 = jnp.array([0.8, 0.7, -0.5, 1.7, 0.4, 1.1])
-    outs = {s: jax.jit(lambda z, s=s: minimize(levenberg_marquardt(linear_solver=s), fun, z, max_iter=200))(z0)
-            for s in ("lapack", "jnp")}
+    outs = {
+        s: jax.jit(lambda z, s=s: minimize(levenberg_marquardt(linear_solver=s), fun, z, max_iter=200))(z0)
+        for s in ("lapack", "jnp")
+    }
     for out in outs.values():
         assert bool(out.converged), REASONS[int(out.reason)]
         np.testing.assert_allclose(np.asarray(out.z), np.asarray(true), rtol=1e-8)

@@ -101,10 +101,15 @@ def test_dfki_mass_matrix_gravity_friction_are_the_rigs():
         h = m2 * l1 * r2 * s2
         Cqd = np.array([-2 * h * qd[0] * qd[1] - h * qd[1] ** 2, h * qd[0] ** 2])
         g = p["g"]
-        G = np.array([-(p["m1"] * p["r1"] + m2 * l1) * g * math.sin(q[0]) - m2 * g * r2 * math.sin(q[0] + q[1]),
-                      -m2 * g * r2 * math.sin(q[0] + q[1])])
-        F = np.array([p["b1"] * qd[0] + p["cf1"] * math.atan(100 * qd[0]),
-                      p["b2"] * qd[1] + p["cf2"] * math.atan(100 * qd[1])])
+        G = np.array(
+            [
+                -(p["m1"] * p["r1"] + m2 * l1) * g * math.sin(q[0]) - m2 * g * r2 * math.sin(q[0] + q[1]),
+                -m2 * g * r2 * math.sin(q[0] + q[1]),
+            ]
+        )
+        F = np.array(
+            [p["b1"] * qd[0] + p["cf1"] * math.atan(100 * qd[0]), p["b2"] * qd[1] + p["cf2"] * math.atan(100 * qd[1])]
+        )
         np.testing.assert_allclose(np.asarray(f), -Cqd + G - F, rtol=1e-12, atol=1e-12)
 
 
@@ -120,8 +125,11 @@ def test_multiarm_conventions_and_mass_matrix():
     q = jnp.array([2.5, 3.7])
     M = np.asarray(s2.mass_matrix(q, jnp.zeros(2), p2))
     c = p2["m2"] * p2["L1"] * p2["a2"] * math.cos(2.5 - 3.7)
-    np.testing.assert_allclose(M, [[p2["I1"] + p2["m1"] * p2["a1"] ** 2 + p2["m2"] * p2["L1"] ** 2, c],
-                                   [c, p2["I2"] + p2["m2"] * p2["a2"] ** 2]], rtol=1e-13)
+    np.testing.assert_allclose(
+        M,
+        [[p2["I1"] + p2["m1"] * p2["a1"] ** 2 + p2["m2"] * p2["L1"] ** 2, c], [c, p2["I2"] + p2["m2"] * p2["a2"] ** 2]],
+        rtol=1e-13,
+    )
     # D = ½k1 θ̇1² + ½k2 (θ̇2 − θ̇1)²
     qd = jnp.array([0.3, -0.7])
     Q = np.asarray(s2.generalized_forces_at(0.0, q, qd, p2))
@@ -144,7 +152,7 @@ def test_shipped_data_are_there_and_shaped():
     d = dfki.load_run("143601")
     assert set(d) == set(dfki.COLUMNS) and d["time"].shape == (5000,)
     assert 0.0019 < np.median(np.diff(d["time"])) < 0.0021
-    assert np.max(np.diff(dfki.load_run("143339")["time"])) > 0.0034     # a few late samples: non-uniform
+    assert np.max(np.diff(dfki.load_run("143339")["time"])) > 0.0034  # a few late samples: non-uniform
     segs = ma.load_segments(2)
     assert len(segs) == 16 and segs[0][1].shape == (2667, 4)
     # consecutive segments: the next one starts one sample after this one ends
@@ -152,18 +160,35 @@ def test_shipped_data_are_there_and_shaped():
 
 
 # the 15 columns of the rig's original design_C.1 sys_id trajectory.csv files, in their order
-DFKI_CSV_COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "pos_filt1", "pos_filt2",
-                    "vel_filt1", "vel_filt2", "tau_con1", "tau_con2", "tau_fric1", "tau_fric2", "tau_meas1",
-                    "tau_meas2")
+DFKI_CSV_COLUMNS = (
+    "time",
+    "pos_meas1",
+    "pos_meas2",
+    "vel_meas1",
+    "vel_meas2",
+    "pos_filt1",
+    "pos_filt2",
+    "vel_filt1",
+    "vel_filt2",
+    "tau_con1",
+    "tau_con2",
+    "tau_fric1",
+    "tau_fric2",
+    "tau_meas1",
+    "tau_meas2",
+)
 
 
 def _write_dfki_csv(path, d, rows, header_prefix="", sep=","):
     """A DFKI trajectory.csv in the rig's original format (as its numpy.savetxt writes it: one header
     line, '%.18e' numbers), from the shipped arrays; filtered = measured and friction = 0, as in the
     originals of these runs (see data/README.md)."""
-    src = {**d, **{f"pos_filt{i}": d[f"pos_meas{i}"] for i in (1, 2)},
-           **{f"vel_filt{i}": d[f"vel_meas{i}"] for i in (1, 2)},
-           **{f"tau_fric{i}": np.zeros_like(d["time"]) for i in (1, 2)}}
+    src = {
+        **d,
+        **{f"pos_filt{i}": d[f"pos_meas{i}"] for i in (1, 2)},
+        **{f"vel_filt{i}": d[f"vel_meas{i}"] for i in (1, 2)},
+        **{f"tau_fric{i}": np.zeros_like(d["time"]) for i in (1, 2)},
+    }
     table = np.stack([src[k][:rows] for k in DFKI_CSV_COLUMNS], axis=1)
     np.savetxt(path, table, delimiter=",", fmt="%.18e", header=sep.join(DFKI_CSV_COLUMNS), comments=header_prefix)
 
@@ -175,7 +200,7 @@ def test_dfki_loader_reads_any_trajectory_csv(tmp_path):
     path = tmp_path / "trajectory.csv"
     _write_dfki_csv(path, ref, 300)
     with open(path) as f:
-        assert f.readline().startswith("time,pos_meas1,pos_meas2,vel_meas1,")    # no '#': the rig's header
+        assert f.readline().startswith("time,pos_meas1,pos_meas2,vel_meas1,")  # no '#': the rig's header
     got = dfki.load_run(path)
     assert set(got) == set(DFKI_CSV_COLUMNS)
     for k in dfki.COLUMNS:
@@ -212,14 +237,20 @@ def test_dfki_model_parameters_yml_is_parsed_from_the_real_files(tmp_path):
     assert jaxlag.models.load_dfki_parameters() == dfki.PUBLISHED["model_2.0"]
     # another file in the same format (comments, quotes, a document marker), by path
     other = {**dfki.PUBLISHED["model_1.0"], "m2": 0.7}
-    text = "---\n# another design\n" + "".join(f"{k}: '{v!r}'  # quoted\n" if k == "m2" else f"{k}: {v!r}\n"
-                                               for k, v in {**other, "l2": 0.3, "tl1": 6.0, "tl2": 6.0}.items())
+    text = "---\n# another design\n" + "".join(
+        f"{k}: '{v!r}'  # quoted\n" if k == "m2" else f"{k}: {v!r}\n"
+        for k, v in {**other, "l2": 0.3, "tl1": 6.0, "tl2": 6.0}.items()
+    )
     (tmp_path / "model_parameters.yml").write_text(text)
     assert dfki.load_parameters(tmp_path / "model_parameters.yml") == other
     assert dfki.read_model_parameters(tmp_path / "model_parameters.yml")["tl1"] == 6.0
     # anything but a flat map of numbers is an error naming the line
-    for body, match in [("m1: 0.5\nlinks:\n  - 0.2\n", "line 2"), ("m1: 0.5\n  r1: 0.2\n", "line 2"),
-                        ("m1: heavy\n", "line 1"), ("m1: 0.5\nm1: 0.6\n", "given twice")]:
+    for body, match in [
+        ("m1: 0.5\nlinks:\n  - 0.2\n", "line 2"),
+        ("m1: 0.5\n  r1: 0.2\n", "line 2"),
+        ("m1: heavy\n", "line 1"),
+        ("m1: 0.5\nm1: 0.6\n", "given twice"),
+    ]:
         (tmp_path / "bad.yml").write_text(body)
         with pytest.raises(ValueError, match=match):
             dfki.read_model_parameters(tmp_path / "bad.yml")
@@ -237,12 +268,12 @@ def test_silverbox_loader_reads_the_original_csv_and_any_npz(tmp_path):
     # the shipped .npz by path: bit for bit the default (float32 read back as the decimal it stands for)
     t2, u2, y2 = sb.load(sb.DATA_DIR / "SNLS80mV.npz")
     assert u2.tobytes() == u.tobytes() and y2.tobytes() == y.tobytes() and t2.tobytes() == t.tobytes()
-    assert (u[0], y[0], u[1], y[1]) == (0.0057756, 0.0093978, 0.0066102, 0.012971)   # the CSV's first rows
+    assert (u[0], y[0], u[1], y[1]) == (0.0057756, 0.0093978, 0.0066102, 0.012971)  # the CSV's first rows
     # the original CSV format: quoted header, a trailing comma (empty third column), 5 significant digits
     n = 500
     rows = "".join(f"{a!r},{b!r},\n" for a, b in zip(u[:n].tolist(), y[:n].tolist(), strict=True))
     (tmp_path / "SNLS80mV.csv").write_text('"V1","V2",\n' + rows)
-    for source in (tmp_path / "SNLS80mV.csv", str(tmp_path / "SNLS80mV.csv"), tmp_path):     # file, str, folder
+    for source in (tmp_path / "SNLS80mV.csv", str(tmp_path / "SNLS80mV.csv"), tmp_path):  # file, str, folder
         tc, uc, yc = sb.load(source)
         np.testing.assert_array_equal(uc, u[:n])
         np.testing.assert_array_equal(yc, y[:n])
@@ -268,8 +299,11 @@ def test_silverbox_loader_reads_the_original_csv_and_any_npz(tmp_path):
 
 def test_multiarm_loader_reads_any_record_file(tmp_path):
     segs = ma.load_segments(2)
-    np.savez(tmp_path / "double_pendulum_test.npz", dt=0.001,
-             **{f"segment_{i:02d}_{c}": segs[i][j] for i in (3, 4) for j, c in enumerate("ty")})
+    np.savez(
+        tmp_path / "double_pendulum_test.npz",
+        dt=0.001,
+        **{f"segment_{i:02d}_{c}": segs[i][j] for i in (3, 4) for j, c in enumerate("ty")},
+    )
     got = ma.load_segments(2, tmp_path / "double_pendulum_test.npz")
     assert len(got) == 2
     np.testing.assert_array_equal(got[1][1], segs[4][1])
@@ -287,20 +321,22 @@ def test_nonuniform_sample_times_are_integrated_exactly():
     trajectory as a tight scipy solution of the same equations."""
     from scipy.integrate import solve_ivp
 
-    s = dfki.dfki_double_pendulum(coulomb_slope=5.0)        # a soft Coulomb term keeps the reference cheap
+    s = dfki.dfki_double_pendulum(coulomb_slope=5.0)  # a soft Coulomb term keeps the reference cheap
     p = dfki.PUBLISHED["model_2.0"]
     d = dfki.load_run("154220")
     sl = slice(0, 250)
     ts, u = d["time"][sl], np.stack([d["tau_meas1"][sl], d["tau_meas2"][sl]], axis=1)
-    assert np.ptp(np.diff(ts)) > 1e-3                        # really non-uniform
+    assert np.ptp(np.diff(ts)) > 1e-3  # really non-uniform
     q0, qd0 = np.array([d["pos_meas1"][sl][0], d["pos_meas2"][sl][0]]), np.zeros(2)
     tr = jaxlag.simulate(system=s, params=p, q0=q0, qd0=qd0, ts=ts, inputs=u, substeps=4)
     rhs = jax.jit(lambda t_, y_, u_: s.rhs(t_, y_, p, u_))
     ys = [np.concatenate([q0, qd0])]
-    for i in range(len(ts) - 1):     # the same piecewise-linear input, interval by interval
+    for i in range(len(ts) - 1):  # the same piecewise-linear input, interval by interval
+
         def f(t_, y_, i=i):
             w = (t_ - ts[i]) / (ts[i + 1] - ts[i])
             return np.asarray(rhs(t_, jnp.asarray(y_), jnp.asarray(u[i] + w * (u[i + 1] - u[i]))))
+
         ys.append(solve_ivp(f, (ts[i], ts[i + 1]), ys[-1], rtol=1e-10, atol=1e-12).y[:, -1])
     ref = np.array(ys)
     assert np.max(np.abs(np.asarray(tr.q) - ref[:, :2])) < 1e-7
@@ -325,8 +361,9 @@ def test_required_forces_invert_the_dynamics_exactly():
     np.testing.assert_allclose(predict_inputs(s, p, data), tau, atol=1e-12)
     assert np.max(np.abs(equation_residuals(s, p, data))) < 1e-12
     free = ("I1", "I2", "m1", "r2", "Ir", "b1", "b2", "cf1", "cf2")
-    res = fit_equation_error(s, data, guess={k: 0.5 * p[k] for k in free},
-                             fixed={k: v for k, v in p.items() if k not in free}, positive=())
+    res = fit_equation_error(
+        s, data, guess={k: 0.5 * p[k] for k in free}, fixed={k: v for k, v in p.items() if k not in free}, positive=()
+    )
     assert res.method == "linear" and res.affine
     for k in free:
         assert res.params[k] == pytest.approx(p[k], rel=1e-8)
@@ -343,8 +380,9 @@ def test_equation_error_lm_path_and_positivity():
     qdd = np.asarray(jax.vmap(lambda a, b: s.accelerations(0.0, a, b, p))(q, qd))
     data = EquationErrorData(np.arange(N) * 0.01, q, qd, qdd, np.zeros((N, 0)))
     free = ("a1", "I1", "k1", "L1", "I2", "k2")
-    res = fit_equation_error(s, data, guess={k: 1.3 * p[k] for k in free},
-                             fixed={k: p[k] for k in ("m1", "m2", "a2", "g")})
+    res = fit_equation_error(
+        s, data, guess={k: 1.3 * p[k] for k in free}, fixed={k: p[k] for k in ("m1", "m2", "a2", "g")}
+    )
     assert res.method == "lm" and not res.affine and res.converged
     for k in free:
         assert res.params[k] == pytest.approx(p[k], rel=1e-6)
@@ -357,8 +395,14 @@ DFKI_FREE = ("I1", "I2", "m1", "r2", "Ir", "b1", "b2", "cf1", "cf2")
 
 def _dfki_data(s, run):
     d = dfki.load_run(run)
-    return equation_error_data(s, t=d["time"], q=np.stack([d["pos_meas1"], d["pos_meas2"]], axis=1),
-                               u=np.stack([d["tau_meas1"], d["tau_meas2"]], axis=1), window=121, order=4)
+    return equation_error_data(
+        s,
+        t=d["time"],
+        q=np.stack([d["pos_meas1"], d["pos_meas2"]], axis=1),
+        u=np.stack([d["tau_meas1"], d["tau_meas2"]], axis=1),
+        window=121,
+        order=4,
+    )
 
 
 def test_dfki_torque_prediction_on_runs_not_used():
@@ -367,15 +411,20 @@ def test_dfki_torque_prediction_on_runs_not_used():
     s = dfki.dfki_double_pendulum()
     ref = dfki.PUBLISHED["model_2.0"]
     fit_run = _dfki_data(s, "143601")
-    res = fit_equation_error(s, fit_run, guess={k: ref[k] for k in DFKI_FREE},
-                             fixed={k: v for k, v in ref.items() if k not in DFKI_FREE}, positive=())
+    res = fit_equation_error(
+        s,
+        fit_run,
+        guess={k: ref[k] for k in DFKI_FREE},
+        fixed={k: v for k, v in ref.items() if k not in DFKI_FREE},
+        positive=(),
+    )
     assert res.method == "linear"
     r2 = {}
     for run in ("144115", "154548"):
         e = _dfki_data(s, run)
         r2[run] = r2_score(e.info["u_raw"], predict_inputs(s, res.params, e))
-    assert r2["144115"][0] >= 0.85                           # elbow passive: the shoulder is driven
-    assert np.all(r2["154548"] >= 0.85)                      # swing-up: both joints driven
+    assert r2["144115"][0] >= 0.85  # elbow passive: the shoulder is driven
+    assert np.all(r2["154548"] >= 0.85)  # swing-up: both joints driven
     # the identifiable combinations agree with the rig authors' to within ~25 % (friction excluded)
     b, bref = dfki.base_parameters(res.params), dfki.base_parameters(ref)
     for k in ("I1+m2*l1^2", "I2", "m2*r2", "m1*r1+m2*l1"):
@@ -390,8 +439,7 @@ def test_silverbox_free_run_error_on_test_and_arrow():
     a = sb.SPLIT["train"][0]
     tr = slice(a, a + 2000)
     e = equation_error_data(s, t=t[tr], q=y[tr, None], u=u[tr, None], window=11, order=6)
-    ee = fit_equation_error(s, e, guess={"a": 40.0, "b": 1.8e5, "c": 5e5, "gain": 1.5e5, "offset": 1.0},
-                            positive=())
+    ee = fit_equation_error(s, e, guess={"a": 40.0, "b": 1.8e5, "c": 5e5, "gain": 1.5e5, "offset": 1.0}, positive=())
     assert ee.method == "linear"
     exp = idf.Experiment(t=t[tr], observations={"y": y[tr]}, inputs={"u": u[tr]})
     oe = idf.fit(s, exp, guess=ee.guess(), positive=("a", "b", "c", "gain"), substeps=2)
@@ -399,9 +447,16 @@ def test_silverbox_free_run_error_on_test_and_arrow():
     for name in ("test", "arrow"):
         lo, hi = sb.SPLIT[name]
         yd0 = (y[lo + 2] - y[lo]) * sb.FS / 2
-        sim = jaxlag.simulate(system=s, params=oe.params, q0=[y[lo + 1]], qd0=[yd0], ts=t[lo + 1:hi],
-                              inputs=u[lo + 1:hi, None], substeps=2)
-        rms_mv = 1e3 * np.sqrt(np.mean((np.asarray(sim.q[:, 0]) - y[lo + 1:hi]) ** 2))
+        sim = jaxlag.simulate(
+            system=s,
+            params=oe.params,
+            q0=[y[lo + 1]],
+            qd0=[yd0],
+            ts=t[lo + 1 : hi],
+            inputs=u[lo + 1 : hi, None],
+            substeps=2,
+        )
+        rms_mv = 1e3 * np.sqrt(np.mean((np.asarray(sim.q[:, 0]) - y[lo + 1 : hi]) ** 2))
         assert rms_mv <= 1.5, (name, rms_mv)
 
 
@@ -419,12 +474,13 @@ def test_multiarm_single_pendulum_equation_error_beats_published_on_held_out_seg
     pub = ma.PUBLISHED[1]
     segs = ma.load_segments(1)
     data = [equation_error_data(s, t=t, q=Y[:, :1], window=41, order=4) for t, Y in segs[:2]]
-    res = fit_equation_error(s, data, guess={"I1": 1e-4, "k1": 1e-4},
-                             fixed={"m1": pub["m1"], "a1": pub["a1"], "g": 9.81})
+    res = fit_equation_error(
+        s, data, guess={"I1": 1e-4, "k1": 1e-4}, fixed={"m1": pub["m1"], "a1": pub["a1"], "g": 9.81}
+    )
     assert res.method == "linear"
     ours = _segment_rms(s, res.params, segs[2:])
     theirs = _segment_rms(s, pub, segs[2:])
-    assert np.all(ours < 0.05)                               # < 50 mrad over 9.2 s from the first sample
+    assert np.all(ours < 0.05)  # < 50 mrad over 9.2 s from the first sample
     assert np.mean(ours) < np.mean(theirs)
 
 
@@ -434,14 +490,19 @@ def test_multiarm_double_pendulum_equation_error_on_held_out_segments():
     segs = ma.load_segments(2)
     data = [equation_error_data(s, t=t, q=Y[:, :2], window=41, order=4) for t, Y in segs[:2]]
     free = ("a1", "I1", "k1", "L1", "I2", "k2")
-    res = fit_equation_error(s, data, guess={k: pub[k] for k in free},
-                             fixed={k: pub[k] for k in ("m1", "m2", "a2")} | {"g": 9.81}, max_iter=60)
+    res = fit_equation_error(
+        s,
+        data,
+        guess={k: pub[k] for k in free},
+        fixed={k: pub[k] for k in ("m1", "m2", "a2")} | {"g": 9.81},
+        max_iter=60,
+    )
     ours = _segment_rms(s, res.params, segs[4:])
     theirs = _segment_rms(s, pub, segs[4:])
-    assert np.mean(ours) < 0.02                              # published: ≈ 10 mrad on these segments
+    assert np.mean(ours) < 0.02  # published: ≈ 10 mrad on these segments
     assert np.mean(ours) < 2.0 * np.mean(theirs)
     combo, combo_pub = ma.identifiable(res.params, 2), ma.identifiable(pub, 2)
-    for k in list(combo)[:4]:                                # the inertia and gravity ratios
+    for k in list(combo)[:4]:  # the inertia and gravity ratios
         assert combo[k] == pytest.approx(combo_pub[k], rel=0.03)
 
 
@@ -452,12 +513,17 @@ def test_multiarm_single_pendulum_multiple_shooting_warm_started():
     pub = ma.PUBLISHED[1]
     segs = ma.load_segments(1)
     fixed = {"m1": pub["m1"], "a1": pub["a1"], "g": 9.81}
-    ee = fit_equation_error(s, [equation_error_data(s, t=t, q=Y[:, :1], window=41, order=4) for t, Y in segs[:2]],
-                            guess={"I1": 1e-4, "k1": 1e-4}, fixed=fixed)
+    ee = fit_equation_error(
+        s,
+        [equation_error_data(s, t=t, q=Y[:, :1], window=41, order=4) for t, Y in segs[:2]],
+        guess={"I1": 1e-4, "k1": 1e-4},
+        fixed=fixed,
+    )
     T = np.concatenate([t for t, _ in segs[:2]])[::5]
     Y = np.concatenate([Y for _, Y in segs[:2]])[::5]
-    exp = idf.Experiment(t=T, observations={"theta1": Y[:, 0], "theta1_dot": Y[:, 1]},
-                         noise={"theta1": 1e-3, "theta1_dot": 5e-2})
+    exp = idf.Experiment(
+        t=T, observations={"theta1": Y[:, 0], "theta1_dot": Y[:, 1]}, noise={"theta1": 1e-3, "theta1_dot": 5e-2}
+    )
     oe = idf.fit(s, exp, guess=ee.guess(), fixed=fixed, shooting="multiple", segments=8, polish=False)
     assert oe.converged
     rms = _segment_rms(s, {**fixed, **oe.params}, segs[2:])
@@ -476,8 +542,7 @@ def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
 
     rng = np.random.default_rng(7)
     J = rng.normal(size=(200, 3)) * np.array([1.0, 10.0, 0.1])
-    np.testing.assert_allclose(_standard_errors(J, 0.3), np.sqrt(np.diag(0.3 * np.linalg.inv(J.T @ J))),
-                               rtol=1e-10)
+    np.testing.assert_allclose(_standard_errors(J, 0.3), np.sqrt(np.diag(0.3 * np.linalg.inv(J.T @ J))), rtol=1e-10)
     Jd = np.column_stack([J, J[:, 0] - 2.0 * J[:, 1]])
     se = _standard_errors(Jd, 0.3)
     assert np.all(np.isinf(se[[0, 1, 3]])) and np.isfinite(se[2])
@@ -489,9 +554,9 @@ def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
     nodes = np.array([0, 1, 17, 58, 59])
     got = initial_state_guesses(a, 2, nodes)
     for i, at in enumerate(nodes):
-        lo = max(0, min(at - 3, 60 - 7))                     # the 7-sample window, shifted in at the ends
-        tt = t[lo:lo + 7] - t[at]
-        ref = [np.polyval(np.polyfit(tt, y[lo:lo + 7, j], 2), 0.0) for j in (0, 1)]
-        ref += [np.polyval(np.polyder(np.polyfit(tt, y[lo:lo + 7, j], 2)), 0.0) for j in (0, 1)]
+        lo = max(0, min(at - 3, 60 - 7))  # the 7-sample window, shifted in at the ends
+        tt = t[lo : lo + 7] - t[at]
+        ref = [np.polyval(np.polyfit(tt, y[lo : lo + 7, j], 2), 0.0) for j in (0, 1)]
+        ref += [np.polyval(np.polyder(np.polyfit(tt, y[lo : lo + 7, j], 2)), 0.0) for j in (0, 1)]
         np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-12)
         np.testing.assert_array_equal(initial_state_guess(a, 2, int(at)), got[i])

@@ -15,6 +15,7 @@ from jaxlag.simulate import scalar_rhs
 
 def plain_scan(rhs, substeps, params, y0, t0s, t1s, U):
     """Reference: RK4 in an ordinary scan (what simulate did before the custom derivative)."""
+
     def body(y, xs):
         t0, t1, Ui = xs
         y = _int.rk4_advance(lambda t, y_, u: rhs(t, y_, params, u), t0, t1, y, substeps, Ui)
@@ -45,6 +46,7 @@ def cart_case():
         def f(th, y0_):
             params = dict(fixed, **dict(zip(free, th, strict=True)))
             return path_fn(params, y0_, ts[:-1], ts[1:], U)
+
         return f
 
     return {"rhs": rhs, "ts": ts, "sig": sig, "y0": y0, "theta": theta, "make": make}
@@ -54,7 +56,7 @@ def _rel(a, b):
     return float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
 
 
-LAYOUTS = ("loop", "fused")       # the two layouts of the RK4 step Jacobians (jaxlag.sensitivity._step_jacobians)
+LAYOUTS = ("loop", "fused")  # the two layouts of the RK4 step Jacobians (jaxlag.sensitivity._step_jacobians)
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -118,7 +120,7 @@ def test_data_tangents_inputs_and_times(cart_case, layout):
         Jc = jax.jit(jax.jacfwd(lambda s, h: through(path, s, h), argnums=argnum))(1.0, 0.0)
         Jr = jax.jit(jax.jacfwd(lambda s, h: through(ref, s, h), argnums=argnum))(1.0, 0.0)
         assert _rel(Jc, Jr) <= 1e-11
-        assert float(jnp.max(jnp.abs(Jc))) > 1e-3          # non-vacuous: the data do matter
+        assert float(jnp.max(jnp.abs(Jc))) > 1e-3  # non-vacuous: the data do matter
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -130,14 +132,14 @@ def test_analytic_discrete_derivative_of_linear_ode(layout):
     ts = jnp.arange(N + 1) * h
     yN = lambda a_: path({"a": a_}, jnp.ones(1), ts[:-1], ts[1:], jnp.zeros((N, 0)))[-1, 0]
     z = -a * h
-    R = 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
-    dR = 1 + z + z ** 2 / 2 + z ** 3 / 6
+    R = 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    dR = 1 + z + z**2 / 2 + z**3 / 6
     exact = N * R ** (N - 1) * dR * (-h)
     assert abs(float(jax.grad(yN)(a)) - exact) <= 1e-14 * abs(exact)
     assert abs(float(jax.jacfwd(yN)(a)) - exact) <= 1e-14 * abs(exact)
     # second derivative: the rule's own derivative differentiates the primal scan
-    d2R = 1 + z + z ** 2 / 2
-    exact2 = h ** 2 * (N * (N - 1) * R ** (N - 2) * dR ** 2 + N * R ** (N - 1) * d2R)
+    d2R = 1 + z + z**2 / 2
+    exact2 = h**2 * (N * (N - 1) * R ** (N - 2) * dR**2 + N * R ** (N - 1) * d2R)
     assert abs(float(jax.hessian(yN)(a)) - exact2) <= 1e-12 * abs(exact2)
 
 
@@ -147,7 +149,7 @@ def test_vmap_over_initial_states_double_pendulum(layout):
     rhs = scalar_rhs(dp, False)
     path = rk4_path(rhs, 1, second_order=2, step_jacobians=layout)
     ts = jnp.linspace(0.0, 1.0, 101)
-    U = jnp.zeros((100, 3 * dp.n_inputs))          # unforced
+    U = jnp.zeros((100, 3 * dp.n_inputs))  # unforced
     y0s = jnp.array([[0.3, -0.2, 0.0, 0.1], [1.0, 0.5, -0.3, 0.0], [2.0, 2.5, 0.0, 0.0]])
     f = lambda y0: path(dp.defaults, y0, ts[:-1], ts[1:], U)
     Jb = jax.jit(jax.vmap(jax.jacfwd(f)))(y0s)
@@ -185,7 +187,7 @@ def test_simulate_uses_the_custom_path_without_retrace(cart_case):
         traces.append(1)
         p = dict(cart.defaults, k=k)
         tr = jaxlag.simulate_core(cart, p, q0, jnp.zeros(2), ts, cart_case["sig"])
-        return jnp.sum(tr.q ** 2)
+        return jnp.sum(tr.q**2)
 
     g = jax.grad(loss)
     jax.block_until_ready(g(20.0, jnp.array([0.1, 0.2])))
@@ -213,5 +215,6 @@ def test_constant_jacobian_entries_silverbox_matches_finite_differences():
         # relative steps; the offset's is relative to the force it adds to (gain·u ~ 1e5)
         eps = 1e-6 * (abs(float(p[k])) if k != "offset" else float(p["gain"]))
         fd = (loss({**p, k: p[k] + eps}) - loss({**p, k: p[k] - eps})) / (2 * eps)
-        np.testing.assert_allclose(np.asarray(J[k]), np.asarray(fd), rtol=1e-5, atol=1e-9 * float(jnp.max(jnp.abs(fd))),
-                                   err_msg=k)
+        np.testing.assert_allclose(
+            np.asarray(J[k]), np.asarray(fd), rtol=1e-5, atol=1e-9 * float(jnp.max(jnp.abs(fd))), err_msg=k
+        )

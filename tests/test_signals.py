@@ -22,8 +22,9 @@ def data():
     ts = np.cumsum(rng.uniform(0.05, 0.4, 30))  # non-uniform, strictly increasing
     vals = rng.normal(size=(30, 3))
     inside = rng.uniform(ts[0], ts[-1], 200)
-    tq = np.concatenate([inside, ts, 0.5 * (ts[1:] + ts[:-1]), [ts[0] - 1.0, ts[0] - 1e-9, ts[-1] + 1e-9,
-                                                                 ts[-1] + 2.0]])
+    tq = np.concatenate(
+        [inside, ts, 0.5 * (ts[1:] + ts[:-1]), [ts[0] - 1.0, ts[0] - 1e-9, ts[-1] + 1e-9, ts[-1] + 2.0]]
+    )
     return ts, vals, tq
 
 
@@ -218,8 +219,15 @@ def _numpy_rk4(f, ts, y0, substeps):
 
 
 def _pend_sim(pend, inputs, **kw):
-    traj = jaxlag.simulate(system=pend, params=pend.defaults, q0=jnp.asarray(PEND_Y0[:1]),
-                           qd0=jnp.asarray(PEND_Y0[1:]), ts=jnp.asarray(PEND_TS), inputs=inputs, **kw)
+    traj = jaxlag.simulate(
+        system=pend,
+        params=pend.defaults,
+        q0=jnp.asarray(PEND_Y0[:1]),
+        qd0=jnp.asarray(PEND_Y0[1:]),
+        ts=jnp.asarray(PEND_TS),
+        inputs=inputs,
+        **kw,
+    )
     assert int(traj.status) == 0
     return np.concatenate([np.asarray(traj.q), np.asarray(traj.qd)], axis=1)
 

@@ -36,8 +36,9 @@ def _state(traj):
 
 def _sim(system, params, y0, ts, **kw):
     n = system.n
-    return jaxlag.simulate(system=system, params=params, q0=jnp.asarray(y0[:n]), qd0=jnp.asarray(y0[n:]),
-                           ts=jnp.asarray(ts), **kw)
+    return jaxlag.simulate(
+        system=system, params=params, q0=jnp.asarray(y0[:n]), qd0=jnp.asarray(y0[n:]), ts=jnp.asarray(ts), **kw
+    )
 
 
 # ---------------------------------------------------------------------------------------- scipy reference
@@ -62,14 +63,21 @@ def test_reference_is_driven(forced, closed_form, ivp):
 
 @pytest.fixture(scope="module")
 def forced_rk4(cart, forced):
-    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]),
-                solver=jaxlag.RK4(substeps=4))
+    return _sim(
+        cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]), solver=jaxlag.RK4(substeps=4)
+    )
 
 
 @pytest.fixture(scope="module")
 def forced_dopri5(cart, forced):
-    return _sim(cart, forced["p"], forced["y0"], forced["ts"], inputs=jnp.asarray(forced["u"]),
-                solver=jaxlag.Dopri5(rtol=1e-10, atol=1e-12))
+    return _sim(
+        cart,
+        forced["p"],
+        forced["y0"],
+        forced["ts"],
+        inputs=jnp.asarray(forced["u"]),
+        solver=jaxlag.Dopri5(rtol=1e-10, atol=1e-12),
+    )
 
 
 def test_trajectory_contract(forced, forced_rk4):
@@ -114,7 +122,7 @@ def _errors_on_grid_b(cart, free_ref, solver, n_samples):
         dt = 0.1 / r
         traj = _sim(cart, cart.defaults, Y0_B, dt * np.arange(n_samples), solver=solver)
         assert int(traj.status) == 0
-        errs.append(np.abs(_state(traj)[: 20 * r + 1: r] - free_ref).max())
+        errs.append(np.abs(_state(traj)[: 20 * r + 1 : r] - free_ref).max())
     return np.array(errs)
 
 
@@ -351,8 +359,7 @@ def pend_loss(pend, pend_tau):
 def test_midpoint_derivatives_match_finite_differences(pend_loss, mode):
     loss, eager, theta0 = pend_loss
     diff = jax.grad if mode == "grad" else jax.jacfwd
-    _fd_check(lambda th: eager(th, solver="midpoint"), jax.jit(diff(lambda th: loss(th, solver="midpoint"))),
-              theta0)
+    _fd_check(lambda th: eager(th, solver="midpoint"), jax.jit(diff(lambda th: loss(th, solver="midpoint"))), theta0)
 
 
 def test_dopri5_jacfwd_while_matches_finite_differences(pend_loss):
@@ -366,8 +373,11 @@ def test_dopri5_grad_scan_matches_finite_differences(pend_loss):
 
     The finite differences use loop="while", whose primal values are the same steps."""
     loss, eager, theta0 = pend_loss
-    _fd_check(lambda th: eager(th, **DOPRI, loop="while"),
-              jax.jit(jax.grad(lambda th: loss(th, **DOPRI, loop="scan"))), theta0)
+    _fd_check(
+        lambda th: eager(th, **DOPRI, loop="while"),
+        jax.jit(jax.grad(lambda th: loss(th, **DOPRI, loop="scan"))),
+        theta0,
+    )
 
 
 # ---------------------------------------------------------------------------------------- tracing
@@ -388,8 +398,12 @@ def test_user_functions_traced_once():
         traces.append(1)
         return 0.5 * p["m"] * qd[0] ** 2
 
-    osc = jaxlag.LagrangianSystem(kinetic=kinetic, potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
-                                  coordinates=("x",), parameters={"m": 1.0, "k": 4.0})
+    osc = jaxlag.LagrangianSystem(
+        kinetic=kinetic,
+        potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
+        coordinates=("x",),
+        parameters={"m": 1.0, "k": 4.0},
+    )
     ts = jnp.linspace(0.0, 1.0, 11)
     a = jaxlag.simulate(system=osc, params={"m": 1.0, "k": 4.0}, q0=jnp.array([1.0]), qd0=jnp.array([0.0]), ts=ts)
     n_first = len(traces)
@@ -436,8 +450,7 @@ def test_dopri5_out_of_steps_sets_status_two(pend):
 # ---------------------------------------------------------------------------------------- validation
 @pytest.fixture(scope="module")
 def good(cart):
-    return {"system": cart, "params": cart.defaults, "q0": np.array([0.1, 0.2]), "qd0": np.zeros(2),
-            "ts": TS_B}
+    return {"system": cart, "params": cart.defaults, "q0": np.array([0.1, 0.2]), "qd0": np.zeros(2), "ts": TS_B}
 
 
 def test_q0_wrong_shape(good):
@@ -529,8 +542,13 @@ def test_fit_residual_does_not_interpolate_inputs(cart):
 
     e = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=50.0, noise=0.0, seed=0)
     for shooting, segments in (("single", None), ("multiple", 3)):
-        problem, _, fixed_v, data, z0 = prepare(cart, [e], guess=None, fixed={"l": 0.8, "g": 9.81},
-                                                shooting=idf.methods.as_shooting(shooting, segments=segments))
+        problem, _, fixed_v, data, z0 = prepare(
+            cart,
+            [e],
+            guess=None,
+            fixed={"l": 0.8, "g": 9.81},
+            shooting=idf.methods.as_shooting(shooting, segments=segments),
+        )
         fun = make_residual(problem, data, {k: jnp.asarray(v) for k, v in fixed_v.items()})
         text = str(jax.make_jaxpr(fun)(z0))
         assert "while" not in text and "searchsorted" not in text, shooting

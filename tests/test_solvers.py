@@ -18,15 +18,21 @@ import pytest
 import jaxlag
 from jaxlag.simulate import Trajectory, _simulate_jit, simulate_core
 
-TS = np.linspace(0.0, 2.0, 21)            # h = 0.1 s
+TS = np.linspace(0.0, 2.0, 21)  # h = 0.1 s
 Y0 = np.array([0.6, -0.2])
 
 
 def _sim(pend, solver=None, ts=TS, params=None, **kw):
     if solver is not None:
         kw["solver"] = solver
-    return jaxlag.simulate(system=pend, params=pend.defaults if params is None else params,
-                           q0=jnp.asarray(Y0[:1]), qd0=jnp.asarray(Y0[1:]), ts=ts, **kw)
+    return jaxlag.simulate(
+        system=pend,
+        params=pend.defaults if params is None else params,
+        q0=jnp.asarray(Y0[:1]),
+        qd0=jnp.asarray(Y0[1:]),
+        ts=ts,
+        **kw,
+    )
 
 
 def _state(traj):
@@ -70,25 +76,35 @@ def test_objects_are_frozen_hashable_and_compared_by_value():
         a.rtol = 1e-3
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda: jaxlag.RK4(substeps=0), r"RK4: substeps must be a positive integer, got 0"),
-    (lambda: jaxlag.RK4(substeps=2.5), r"RK4: substeps must be a positive integer, got 2.5"),
-    (lambda: jaxlag.RK4(substeps=-1), r"substeps must be a positive integer"),
-    (lambda: jaxlag.Dopri5(rtol=0.0), r"Dopri5: rtol must be a positive finite number"),
-    (lambda: jaxlag.Dopri5(atol=-1e-9), r"Dopri5: atol must be a positive finite number"),
-    (lambda: jaxlag.Dopri5(rtol=float("nan")), r"rtol must be a positive finite number"),
-    (lambda: jaxlag.Dopri5(max_steps=0), r"Dopri5: max_steps must be a positive integer"),
-    (lambda: jaxlag.Dopri5(loop="for"), r"Dopri5: loop must be 'while' or 'scan', got 'for'"),
-    (lambda: jaxlag.ImplicitMidpoint(substeps=0), r"ImplicitMidpoint: substeps must be a positive integer"),
-    (lambda: jaxlag.ImplicitMidpoint(iterations=0), r"ImplicitMidpoint: iterations must be a positive integer"),
-])
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: jaxlag.RK4(substeps=0), r"RK4: substeps must be a positive integer, got 0"),
+        (lambda: jaxlag.RK4(substeps=2.5), r"RK4: substeps must be a positive integer, got 2.5"),
+        (lambda: jaxlag.RK4(substeps=-1), r"substeps must be a positive integer"),
+        (lambda: jaxlag.Dopri5(rtol=0.0), r"Dopri5: rtol must be a positive finite number"),
+        (lambda: jaxlag.Dopri5(atol=-1e-9), r"Dopri5: atol must be a positive finite number"),
+        (lambda: jaxlag.Dopri5(rtol=float("nan")), r"rtol must be a positive finite number"),
+        (lambda: jaxlag.Dopri5(max_steps=0), r"Dopri5: max_steps must be a positive integer"),
+        (lambda: jaxlag.Dopri5(loop="for"), r"Dopri5: loop must be 'while' or 'scan', got 'for'"),
+        (lambda: jaxlag.ImplicitMidpoint(substeps=0), r"ImplicitMidpoint: substeps must be a positive integer"),
+        (lambda: jaxlag.ImplicitMidpoint(iterations=0), r"ImplicitMidpoint: iterations must be a positive integer"),
+    ],
+)
 def test_objects_reject_bad_values(make, match):
     with pytest.raises(ValueError, match=match):
         make()
 
 
-@pytest.mark.parametrize("make", [lambda: jaxlag.RK4(substeps=True), lambda: jaxlag.RK4(substeps="2"),
-                                  lambda: jaxlag.Dopri5(rtol="1e-6"), lambda: jaxlag.ImplicitMidpoint(iterations=None)])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: jaxlag.RK4(substeps=True),
+        lambda: jaxlag.RK4(substeps="2"),
+        lambda: jaxlag.Dopri5(rtol="1e-6"),
+        lambda: jaxlag.ImplicitMidpoint(iterations=None),
+    ],
+)
 def test_objects_reject_wrong_types(make):
     with pytest.raises(TypeError, match="must be a positive"):
         make()
@@ -98,11 +114,12 @@ def test_objects_reject_wrong_types(make):
 def test_as_solver_aliases_and_flat_options():
     assert jaxlag.as_solver() == jaxlag.RK4()
     assert jaxlag.as_solver("rk4", substeps=3) == jaxlag.RK4(substeps=3)
-    assert jaxlag.as_solver("dopri5", rtol=1e-6, atol=1e-9, max_substeps=10, loop="scan") == \
-        jaxlag.Dopri5(rtol=1e-6, atol=1e-9, max_steps=10, loop="scan")
+    assert jaxlag.as_solver("dopri5", rtol=1e-6, atol=1e-9, max_substeps=10, loop="scan") == jaxlag.Dopri5(
+        rtol=1e-6, atol=1e-9, max_steps=10, loop="scan"
+    )
     assert jaxlag.as_solver("midpoint", substeps=2, iterations=3) == jaxlag.ImplicitMidpoint(2, 3)
     assert jaxlag.as_solver("implicit_midpoint") == jaxlag.ImplicitMidpoint()
-    assert jaxlag.as_solver("rk4", rtol=None, substeps=None) == jaxlag.RK4()     # None: not given
+    assert jaxlag.as_solver("rk4", rtol=None, substeps=None) == jaxlag.RK4()  # None: not given
     s = jaxlag.Dopri5(rtol=1e-5)
     assert jaxlag.as_solver(s) is s
 
@@ -120,14 +137,20 @@ def test_as_solver_errors():
         jaxlag.as_solver("dopri5", rtol=-1.0)
 
 
-INAPPLICABLE = [("rk4", o) for o in ("rtol", "atol", "max_substeps", "loop", "iterations")] + \
-               [("dopri5", o) for o in ("substeps", "iterations")] + \
-               [("midpoint", o) for o in ("rtol", "atol", "max_substeps", "loop")]
+INAPPLICABLE = (
+    [("rk4", o) for o in ("rtol", "atol", "max_substeps", "loop", "iterations")]
+    + [("dopri5", o) for o in ("substeps", "iterations")]
+    + [("midpoint", o) for o in ("rtol", "atol", "max_substeps", "loop")]
+)
 VALUES = {"rtol": 1e-6, "atol": 1e-9, "max_substeps": 8, "loop": "scan", "iterations": 3, "substeps": 2}
-USE = {"rtol": r"jaxlag\.Dopri5\(rtol=", "atol": r"jaxlag\.Dopri5\(atol=",
-       "max_substeps": r"jaxlag\.Dopri5\(max_steps=",
-       "loop": r"jaxlag\.Dopri5\(loop=", "iterations": r"jaxlag\.ImplicitMidpoint\(iterations=",
-       "substeps": r"jaxlag\.RK4\(substeps=.*jaxlag\.ImplicitMidpoint\(substeps="}
+USE = {
+    "rtol": r"jaxlag\.Dopri5\(rtol=",
+    "atol": r"jaxlag\.Dopri5\(atol=",
+    "max_substeps": r"jaxlag\.Dopri5\(max_steps=",
+    "loop": r"jaxlag\.Dopri5\(loop=",
+    "iterations": r"jaxlag\.ImplicitMidpoint\(iterations=",
+    "substeps": r"jaxlag\.RK4\(substeps=.*jaxlag\.ImplicitMidpoint\(substeps=",
+}
 
 
 @pytest.mark.parametrize("solver, option", INAPPLICABLE)
@@ -138,29 +161,46 @@ def test_inapplicable_flat_option_is_an_error(pend, solver, option):
     with pytest.raises(ValueError, match=match):
         _sim(pend, solver, **{option: VALUES[option]})
     with pytest.raises(ValueError, match=match):
-        simulate_core(pend, pend.defaults, jnp.asarray(Y0[:1]), jnp.asarray(Y0[1:]), jnp.asarray(TS),
-                      solver=solver, **{option: VALUES[option]})
+        simulate_core(
+            pend,
+            pend.defaults,
+            jnp.asarray(Y0[:1]),
+            jnp.asarray(Y0[1:]),
+            jnp.asarray(TS),
+            solver=solver,
+            **{option: VALUES[option]},
+        )
 
 
 def test_flat_option_beside_object_is_an_error(pend):
     with pytest.raises(ValueError, match="pass options to the solver object"):
         _sim(pend, jaxlag.RK4(substeps=2), substeps=2)
     with pytest.raises(ValueError, match="pass options to the solver object"):
-        simulate_core(pend, pend.defaults, jnp.asarray(Y0[:1]), jnp.asarray(Y0[1:]), jnp.asarray(TS),
-                      solver=jaxlag.Dopri5(), rtol=1e-6)
+        simulate_core(
+            pend,
+            pend.defaults,
+            jnp.asarray(Y0[:1]),
+            jnp.asarray(Y0[1:]),
+            jnp.asarray(TS),
+            solver=jaxlag.Dopri5(),
+            rtol=1e-6,
+        )
 
 
 # ---------------------------------------------------------------------------------------- object == string
-@pytest.mark.parametrize("flat, obj", [
-    ({"solver": "rk4", "substeps": 2}, jaxlag.RK4(substeps=2)),
-    ({"solver": "dopri5", "rtol": 1e-6, "atol": 1e-9, "max_substeps": 32}, jaxlag.Dopri5(1e-6, 1e-9, 32)),
-    ({"solver": "midpoint", "substeps": 2, "iterations": 4}, jaxlag.ImplicitMidpoint(substeps=2, iterations=4)),
-])
+@pytest.mark.parametrize(
+    "flat, obj",
+    [
+        ({"solver": "rk4", "substeps": 2}, jaxlag.RK4(substeps=2)),
+        ({"solver": "dopri5", "rtol": 1e-6, "atol": 1e-9, "max_substeps": 32}, jaxlag.Dopri5(1e-6, 1e-9, 32)),
+        ({"solver": "midpoint", "substeps": 2, "iterations": 4}, jaxlag.ImplicitMidpoint(substeps=2, iterations=4)),
+    ],
+)
 def test_object_form_is_bit_identical_to_string_form(pend, flat, obj):
     a = _sim(pend, **flat)
     before = _simulate_jit._cache_size()
     b = _sim(pend, obj)
-    assert _simulate_jit._cache_size() == before          # the same program
+    assert _simulate_jit._cache_size() == before  # the same program
     np.testing.assert_array_equal(_state(a), _state(b))
     assert int(a.status) == int(b.status) == 0
     # and simulate_core, traced separately for each form
@@ -206,8 +246,12 @@ def test_dopri5_rtol_atol_max_steps_and_loop_are_used(pend, ref):
     np.testing.assert_allclose(_state(scan), _state(tight), rtol=0, atol=1e-14)
     assert int(scan.stats["n_steps"]) == n["tight"]
     args = (pend, pend.defaults, jnp.asarray(Y0[:1]), jnp.asarray(Y0[1:]), jnp.asarray(TS))
-    jaxpr = {loop: str(jax.make_jaxpr(lambda s: simulate_core(*args, solver=s).q, static_argnums=0)(
-        jaxlag.Dopri5(loop=loop))) for loop in ("while", "scan")}
+    jaxpr = {
+        loop: str(
+            jax.make_jaxpr(lambda s: simulate_core(*args, solver=s).q, static_argnums=0)(jaxlag.Dopri5(loop=loop))
+        )
+        for loop in ("while", "scan")
+    }
     assert "while[" in jaxpr["while"] and "while[" not in jaxpr["scan"]
 
 
@@ -226,6 +270,7 @@ def test_midpoint_iterations_and_substeps_are_used(pend, ref):
 def test_one_compile_per_distinct_solver_object(pend):
     """Counted as entries of the jitted program's cache: equal objects (and the equivalent string
     form) share a program; parameter values and initial states never recompile."""
+
     def added(run):
         before = _simulate_jit._cache_size()
         run()
@@ -267,8 +312,18 @@ def test_trajectory_message_uses_the_enum():
 
 def test_status_is_an_int32_array_that_vmaps(pend):
     ts = jnp.asarray(TS)
-    run = jax.vmap(lambda b: jaxlag.simulate(system=pend, params={**pend.defaults, "b": b}, q0=jnp.asarray(Y0[:1]),
-                                              qd0=jnp.asarray(Y0[1:]), ts=ts, solver=jaxlag.RK4()).status)
+    run = jax.vmap(
+        lambda b: (
+            jaxlag.simulate(
+                system=pend,
+                params={**pend.defaults, "b": b},
+                q0=jnp.asarray(Y0[:1]),
+                qd0=jnp.asarray(Y0[1:]),
+                ts=ts,
+                solver=jaxlag.RK4(),
+            ).status
+        )
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         # b = -1e6: an exponential instability with λh = 1e5 per step, which RK4 overflows to inf/nan

@@ -53,8 +53,16 @@ def test_batched_multiple_shooting_program_holds_no_lapack_call(cart, short, met
 
 def test_single_shooting_keeps_every_other_setting(cart, short):
     """Bug 2: single_shooting() dropped step_jacobians (and would drop any field added later)."""
-    prep = prepare(cart, [short], guess=GUESS, fixed=FIXED, shooting=idf.MultipleShooting(segments=3),
-                   solver=jaxlag.RK4(substeps=2), fast_math=True, sensitivity="autodiff")
+    prep = prepare(
+        cart,
+        [short],
+        guess=GUESS,
+        fixed=FIXED,
+        shooting=idf.MultipleShooting(segments=3),
+        solver=jaxlag.RK4(substeps=2),
+        fast_math=True,
+        sensitivity="autodiff",
+    )
     p = dataclasses.replace(prep.problem, step_jacobians="fused", continuity_weight=3.0)
     ss = p.single_shooting()
     assert all(e.n_segments == 1 for e in ss.experiments)
@@ -70,8 +78,10 @@ def test_fit_batch_refuses_a_lapack_linear_solver(cart, short):
 
 # ---------------------------------------------------------------------- the import graph
 def _modules(pkg):
-    return {".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p
-            for p in (ROOT / pkg).rglob("*.py")}
+    return {
+        ".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in (ROOT / pkg).rglob("*.py")
+    }
 
 
 def _top_level_imports(name, path, known):
@@ -84,10 +94,10 @@ def _top_level_imports(name, path, known):
             base = node.module or ""
             if node.level:
                 parts = pkg.split(".")
-                base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
             for alias in node.names:
                 full = f"{base}.{alias.name}"
-                if full in known:                   # `from . import module`
+                if full in known:  # `from . import module`
                     out.append((full, None))
                 elif base in known:
                     out.append((base, alias.name))
@@ -133,19 +143,22 @@ def test_string_aliases_build_the_same_objects():
     assert hash(idf.LevenbergMarquardt(ftol=1e-9)) == hash(idf.LevenbergMarquardt(ftol=1e-9))
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda: as_method("gd", {"damping": 1.0}), "'damping' does not apply to method 'gd'"),
-    (lambda: as_method("lm", {"learning_rate": 0.1}), "'learning_rate' does not apply to method 'lm'"),
-    (lambda: as_method(idf.Adam(), max_iter=5), "give them to the method object"),
-    (lambda: as_method("newton"), "unknown method 'newton'"),
-    (lambda: as_shooting("single", segments=4), "apply to multiple shooting only"),
-    (lambda: as_shooting(idf.MultipleShooting(), polish=False), "give them to the MultipleShooting object"),
-    (lambda: idf.LevenbergMarquardt(ftol=-1.0), "ftol must be positive"),
-    (lambda: idf.GradientDescent(line_search="wolfe"), "line_search"),
-    (lambda: idf.Adam(b1=1.0), r"b1 must lie in \[0, 1\)"),
-    (lambda: idf.MultipleShooting(segments=0), "segments must be a positive integer"),
-    (lambda: Bounded(1.0, 0.0), "finite lo < hi"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda: as_method("gd", {"damping": 1.0}), "'damping' does not apply to method 'gd'"),
+        (lambda: as_method("lm", {"learning_rate": 0.1}), "'learning_rate' does not apply to method 'lm'"),
+        (lambda: as_method(idf.Adam(), max_iter=5), "give them to the method object"),
+        (lambda: as_method("newton"), "unknown method 'newton'"),
+        (lambda: as_shooting("single", segments=4), "apply to multiple shooting only"),
+        (lambda: as_shooting(idf.MultipleShooting(), polish=False), "give them to the MultipleShooting object"),
+        (lambda: idf.LevenbergMarquardt(ftol=-1.0), "ftol must be positive"),
+        (lambda: idf.GradientDescent(line_search="wolfe"), "line_search"),
+        (lambda: idf.Adam(b1=1.0), r"b1 must lie in \[0, 1\)"),
+        (lambda: idf.MultipleShooting(segments=0), "segments must be a positive integer"),
+        (lambda: Bounded(1.0, 0.0), "finite lo < hi"),
+    ],
+)
 def test_inapplicable_or_bad_options_are_errors(call, match):
     with pytest.raises(ValueError, match=match):
         call()
@@ -163,10 +176,25 @@ def test_fit_rejects_options_that_do_not_apply(cart, short):
 
 
 def test_object_and_string_forms_give_the_same_fit(cart, short):
-    a = idf.fit(cart, short, guess=GUESS, fixed=FIXED, method="lm", options={"ftol": 1e-11}, max_iter=50,
-                solver="rk4", substeps=1)
-    b = idf.fit(cart, short, guess=GUESS, fixed=FIXED, method=idf.LevenbergMarquardt(ftol=1e-11, max_iter=50),
-                solver=jaxlag.RK4(substeps=1))
+    a = idf.fit(
+        cart,
+        short,
+        guess=GUESS,
+        fixed=FIXED,
+        method="lm",
+        options={"ftol": 1e-11},
+        max_iter=50,
+        solver="rk4",
+        substeps=1,
+    )
+    b = idf.fit(
+        cart,
+        short,
+        guess=GUESS,
+        fixed=FIXED,
+        method=idf.LevenbergMarquardt(ftol=1e-11, max_iter=50),
+        solver=jaxlag.RK4(substeps=1),
+    )
     assert a.params == b.params and a.stderr == b.stderr and a.iterations == b.iterations
     assert a.settings == b.settings
 
@@ -199,7 +227,7 @@ def test_transforms_round_trip_and_differentiate():
         np.testing.assert_allclose([t.to_z(v) for v in p], z, rtol=1e-12, atol=1e-12)
         h = 1e-6
         np.testing.assert_allclose(t.dp_dz(z), (t.from_z(z + h) - t.from_z(z - h)) / (2 * h), rtol=1e-8)
-        np.testing.assert_allclose(np.asarray(t.from_z(jnp.asarray(z))), p, rtol=1e-14)   # XLA vs NumPy exp
+        np.testing.assert_allclose(np.asarray(t.from_z(jnp.asarray(z))), p, rtol=1e-14)  # XLA vs NumPy exp
 
 
 # ---------------------------------------------------------------------- results
@@ -208,9 +236,16 @@ def test_all_params_feed_the_simulator(cart, short):
     assert set(res.all_params) == set(cart.parameter_names)
     assert res.all_params["m1"] == res.params["m1"] and res.all_params["l"] == 0.8
     x0 = res.initial_states[0]
-    traj = jaxlag.simulate(system=cart, params=res.all_params, q0=x0["q0"], qd0=x0["qd0"], ts=short.t,
-                           inputs=jaxlag.Signal(short.t, np.stack([short.inputs.get(k, np.zeros(short.n_samples))
-                                                                   for k in cart.inputs], axis=1)))
+    traj = jaxlag.simulate(
+        system=cart,
+        params=res.all_params,
+        q0=x0["q0"],
+        qd0=x0["qd0"],
+        ts=short.t,
+        inputs=jaxlag.Signal(
+            short.t, np.stack([short.inputs.get(k, np.zeros(short.n_samples)) for k in cart.inputs], axis=1)
+        ),
+    )
     np.testing.assert_allclose(np.asarray(traj.q[:, 0]), res.predicted[0]["x"], atol=1e-10)
     assert "all_params" in res.to_dict()
 
@@ -219,4 +254,5 @@ def test_status_enum_carries_the_remedy():
     assert idf.RESULTS(5).converged is False and "raise max_iter" in idf.RESULTS(5).message
     assert all(idf.RESULTS(c).converged for c in (1, 2, 3, 4))
     from identification.optimizers import REASONS
+
     assert REASONS == {int(m): m.message for m in idf.RESULTS}

@@ -112,11 +112,15 @@ def _cart_pendulum_sympy():
 
 
 CASES = {
-    "double_pendulum": (_double_pendulum_sympy, {"m1": (0.2, 3.0), "m2": (0.2, 3.0), "l1": (0.3, 2.0),
-                                                 "l2": (0.3, 2.0), "g": (1.0, 20.0)}),
+    "double_pendulum": (
+        _double_pendulum_sympy,
+        {"m1": (0.2, 3.0), "m2": (0.2, 3.0), "l1": (0.3, 2.0), "l2": (0.3, 2.0), "g": (1.0, 20.0)},
+    ),
     "cart_pole": (_cart_pole_sympy, {"mc": (0.3, 3.0), "mp": (0.05, 2.0), "l": (0.2, 2.0), "g": (1.0, 20.0)}),
-    "cart_pendulum": (_cart_pendulum_sympy, {"m1": (0.3, 3.0), "m2": (0.1, 2.0), "k": (1.0, 60.0),
-                                             "b": (0.05, 2.0), "l": (0.2, 2.0), "g": (1.0, 20.0)}),
+    "cart_pendulum": (
+        _cart_pendulum_sympy,
+        {"m1": (0.3, 3.0), "m2": (0.1, 2.0), "k": (1.0, 60.0), "b": (0.05, 2.0), "l": (0.2, 2.0), "g": (1.0, 20.0)},
+    ),
 }
 
 
@@ -146,8 +150,12 @@ def case(request):
         ref_f.append(fi)
     ref_M, ref_f = np.array(ref_M), np.array(ref_f)
     ref_a = np.linalg.solve(ref_M, ref_f[..., None])[..., 0]
-    return {"name": name, "M": (np.asarray(jax_M), ref_M), "f": (np.asarray(jax_f), ref_f),
-            "a": (np.asarray(jax_a), ref_a)}
+    return {
+        "name": name,
+        "M": (np.asarray(jax_M), ref_M),
+        "f": (np.asarray(jax_f), ref_f),
+        "a": (np.asarray(jax_a), ref_a),
+    }
 
 
 def _rel(a, ref):

@@ -37,8 +37,13 @@ def batched(cart, samples):
     """All methods at all samples: one vmapped, jitted program (one compile for the module)."""
 
     def one(t, q, qd, p, u):
-        return {"acc": cart.accelerations(t, q, qd, p, u), "Q": cart.generalized_forces_at(t, q, qd, p, u),
-                "M": cart.mass_matrix(q, qd, p), "f": cart.forcing(t, q, qd, p, u), "E": cart.energy(q, qd, p)}
+        return {
+            "acc": cart.accelerations(t, q, qd, p, u),
+            "Q": cart.generalized_forces_at(t, q, qd, p, u),
+            "M": cart.mass_matrix(q, qd, p),
+            "f": cart.forcing(t, q, qd, p, u),
+            "E": cart.energy(q, qd, p),
+        }
 
     out = jax.jit(jax.vmap(one))(*samples)
     return {k: np.asarray(v) for k, v in out.items()}
@@ -53,8 +58,7 @@ def single(cart):
 def _rel_rows(a, ref):
     """Per-sample error relative to the norm of the reference row."""
     a, ref = np.asarray(a), np.asarray(ref)
-    return np.linalg.norm((a - ref).reshape(len(ref), -1), axis=1) / np.linalg.norm(ref.reshape(len(ref), -1),
-                                                                                    axis=1)
+    return np.linalg.norm((a - ref).reshape(len(ref), -1), axis=1) / np.linalg.norm(ref.reshape(len(ref), -1), axis=1)
 
 
 def test_parameter_names_and_defaults(cart):
@@ -149,7 +153,7 @@ def test_every_parameter_and_input_changes_accelerations(model):
     assert np.all(np.isfinite(a0)) and np.linalg.norm(a0) > 0
     dead = {}
     for name in system.parameter_names:
-        bumped = 1.1 * p0[name] if p0[name] != 0 else 0.1 * max(abs(v) for v in p0.values())   # zero default
+        bumped = 1.1 * p0[name] if p0[name] != 0 else 0.1 * max(abs(v) for v in p0.values())  # zero default
         a1 = np.asarray(acc(0.0, q, qd, {**p0, name: bumped}, u))
         rel = np.linalg.norm(a1 - a0) / np.linalg.norm(a0)
         if not rel > 1e-6:
@@ -165,15 +169,19 @@ def test_every_parameter_and_input_changes_accelerations(model):
 # ---------------------------------------------------------------------------------------------- bad definitions
 def test_kinetic_returning_vector_raises():
     with pytest.raises(ValueError, match=r"kinetic") as exc:
-        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd**2,
-                         potential=lambda q, p: 0.5 * p["k"] * q @ q, coordinates=("a", "b"))
+        LagrangianSystem(
+            kinetic=lambda q, qd, p: 0.5 * p["m"] * qd**2,
+            potential=lambda q, p: 0.5 * p["k"] * q @ q,
+            coordinates=("a", "b"),
+        )
     assert "(2,)" in str(exc.value) and "scalar" in str(exc.value)
 
 
 def test_potential_returning_vector_raises():
     with pytest.raises(ValueError, match=r"potential") as exc:
-        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * qd @ qd, potential=lambda q, p: p["k"] * q**2,
-                         coordinates=("a", "b", "c"))
+        LagrangianSystem(
+            kinetic=lambda q, qd, p: 0.5 * qd @ qd, potential=lambda q, p: p["k"] * q**2, coordinates=("a", "b", "c")
+        )
     assert "(3,)" in str(exc.value)
 
 
@@ -184,20 +192,25 @@ def test_lagrangian_returning_vector_raises():
 
 
 def test_point_force_dimension_mismatch_raises():
-    force = PointForce(point=lambda q, p: jnp.stack([q[0], q[1]]),
-                       force=lambda t, q, qd, p, u: jnp.stack([u[0], 0.0 * u[0], 0.0 * u[0]]), name="bad push")
+    force = PointForce(
+        point=lambda q, p: jnp.stack([q[0], q[1]]),
+        force=lambda t, q, qd, p, u: jnp.stack([u[0], 0.0 * u[0], 0.0 * u[0]]),
+        name="bad push",
+    )
     with pytest.raises(ValueError, match=r"forces\[0\]") as exc:
-        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * qd @ qd, forces=(force,), coordinates=("a", "b"),
-                         inputs=("F",))
+        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * qd @ qd, forces=(force,), coordinates=("a", "b"), inputs=("F",))
     msg = str(exc.value)
     assert "(2,)" in msg and "(3,)" in msg and "bad push" in msg
 
 
 def test_generalized_forces_wrong_length_raises():
     with pytest.raises(ValueError, match=r"generalized_forces") as exc:
-        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * qd @ qd,
-                         generalized_forces=lambda t, q, qd, p, u: jnp.concatenate([u, u]),
-                         coordinates=("a", "b", "c"), inputs=("u1", "u2"))
+        LagrangianSystem(
+            kinetic=lambda q, qd, p: 0.5 * qd @ qd,
+            generalized_forces=lambda t, q, qd, p, u: jnp.concatenate([u, u]),
+            coordinates=("a", "b", "c"),
+            inputs=("u1", "u2"),
+        )
     msg = str(exc.value)
     assert "(3,)" in msg and "(4,)" in msg
 
@@ -209,9 +222,12 @@ def test_forces_must_be_point_forces():
 
 def test_undeclared_parameter_read_raises():
     with pytest.raises(KeyError, match="stiffness"):
-        LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
-                         potential=lambda q, p: 0.5 * p["stiffness"] * q @ q, coordinates=("a",),
-                         parameters={"m": 1.0})
+        LagrangianSystem(
+            kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
+            potential=lambda q, p: 0.5 * p["stiffness"] * q @ q,
+            coordinates=("a",),
+            parameters={"m": 1.0},
+        )
 
 
 def test_check_params_names_missing_and_unknown_names_also_on_traced_values():
@@ -219,13 +235,16 @@ def test_check_params_names_missing_and_unknown_names_also_on_traced_values():
     the valid ones; the keys alone are read, so traced values are checked too; other pytrees pass."""
     from jaxlag.system import ParameterError, check_param_names
 
-    sys_ = LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
-                            potential=lambda q, p: 0.5 * p["k"] * q @ q, coordinates=("a",))   # names by tracing
+    sys_ = LagrangianSystem(
+        kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd, potential=lambda q, p: 0.5 * p["k"] * q @ q, coordinates=("a",)
+    )  # names by tracing
     sys_.check_params({"m": 1.0, "k": 2.0})
     with pytest.raises(ParameterError) as exc:
         sys_.check_params({"m": 1.0, "kk": 2.0}, "my_function")
-    assert str(exc.value) == ("my_function: LagrangianSystem: params lack ['k'] and have unknown name(s) ['kk']; "
-                              "the system's parameters are ['m', 'k']")
+    assert str(exc.value) == (
+        "my_function: LagrangianSystem: params lack ['k'] and have unknown name(s) ['kk']; "
+        "the system's parameters are ['m', 'k']"
+    )
     assert isinstance(exc.value, ValueError) and isinstance(exc.value, KeyError)
     with pytest.raises(ValueError, match=r"^LagrangianSystem: params have unknown name\(s\) \['c'\]"):
         sys_.check_params({"m": 1.0, "k": 2.0, "c": 0.0})
@@ -237,15 +256,18 @@ def test_check_params_names_missing_and_unknown_names_also_on_traced_values():
     jax.jit(traced)({"m": 1.0, "k": 2.0})
     with pytest.raises(ValueError, match=r"lack \['k'\]"):
         jax.jit(traced)({"m": 1.0})
-    sys_.check_params(jnp.array([1.0, 2.0]))                 # not a mapping: not checked (any pytree works)
+    sys_.check_params(jnp.array([1.0, 2.0]))  # not a mapping: not checked (any pytree works)
     with pytest.raises(ValueError, match=r"^vector: params lack \['b'\]"):
         check_param_names({"a": 1.0}, ("a", "b"), "vector")
 
 
 def test_parameter_names_found_by_tracing():
-    sys_ = LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
-                            potential=lambda q, p: 0.5 * p["k"] * q @ q,
-                            dissipation=lambda q, qd, p: 0.5 * p["c"] * qd @ qd, coordinates=("a",))
+    sys_ = LagrangianSystem(
+        kinetic=lambda q, qd, p: 0.5 * p["m"] * qd @ qd,
+        potential=lambda q, p: 0.5 * p["k"] * q @ q,
+        dissipation=lambda q, qd, p: 0.5 * p["c"] * qd @ qd,
+        coordinates=("a",),
+    )
     assert sys_.parameter_names == ("m", "k", "c")
     a = jax.jit(sys_.accelerations)(0.0, jnp.array([0.5]), jnp.array([2.0]), {"m": 2.0, "k": 3.0, "c": 0.5})
     np.testing.assert_allclose(np.asarray(a), [(-3.0 * 0.5 - 0.5 * 2.0) / 2.0], rtol=1e-15)

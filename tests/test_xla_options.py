@@ -23,8 +23,9 @@ print(json.dumps({"active": jaxlag.XLA_CPU_OPTIONS_ACTIVE, "flags": os.environ.g
 
 def _probe(**env):
     base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXLAG_XLA_FLAGS")}
-    out = subprocess.run([sys.executable, "-c", PROBE], env={**base, **env}, capture_output=True, text=True,
-                         timeout=300, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE], env={**base, **env}, capture_output=True, text=True, timeout=300, check=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

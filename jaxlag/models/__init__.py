@@ -60,6 +60,19 @@ REGISTRY = {
     "silverbox": silverbox,
 }
 
-__all__ = ["cart_pendulum", "damped_pendulum", "double_pendulum", "duffing", "cart_pole", "dfki_double_pendulum",
-           "multiarm", "silverbox", "REGISTRY", "rigs", "load_dfki_run", "load_dfki_parameters",
-           "load_multiarm_segments", "load_silverbox"]
+__all__ = [
+    "cart_pendulum",
+    "damped_pendulum",
+    "double_pendulum",
+    "duffing",
+    "cart_pole",
+    "dfki_double_pendulum",
+    "multiarm",
+    "silverbox",
+    "REGISTRY",
+    "rigs",
+    "load_dfki_run",
+    "load_dfki_parameters",
+    "load_multiarm_segments",
+    "load_silverbox",
+]

@@ -5,8 +5,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 
-def parameters(model: str, defaults: Mapping[str, float], overrides: Mapping[str, float], *,
-               options: tuple[str, ...] = (), notes: Mapping[str, str] | None = None) -> dict[str, float]:
+def parameters(
+    model: str,
+    defaults: Mapping[str, float],
+    overrides: Mapping[str, float],
+    *,
+    options: tuple[str, ...] = (),
+    notes: Mapping[str, str] | None = None,
+) -> dict[str, float]:
     """The model's parameter values: ``defaults`` with ``overrides`` applied, every override checked.
 
     Args:

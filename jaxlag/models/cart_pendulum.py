@@ -23,8 +23,18 @@ from ..system import LagrangianSystem, PointForce
 from ._common import parameters
 
 DEFAULTS = {"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3, "l": 0.8, "g": 9.81}
-UNITS = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m", "l": "m", "g": "m/s^2",
-         "x": "m", "theta": "rad", "F1": "N", "F2": "N"}
+UNITS = {
+    "m1": "kg",
+    "m2": "kg",
+    "k": "N/m",
+    "b": "N s/m",
+    "l": "m",
+    "g": "m/s^2",
+    "x": "m",
+    "theta": "rad",
+    "F1": "N",
+    "F2": "N",
+}
 
 
 def kinetic(q, qd, p):
@@ -71,12 +81,16 @@ def cart_pendulum(**defaults) -> LagrangianSystem:
         potential=potential,
         dissipation=dissipation,
         forces=(
-            PointForce(point=lambda q, p: jnp.stack([q[0], jnp.zeros_like(q[0])]),
-                       force=lambda t, q, qd, p, u: jnp.stack([u[0], jnp.zeros_like(u[0])]),
-                       name="F1 at the cart"),
-            PointForce(point=lambda q, p: jnp.stack([q[0] + p["l"] * jnp.sin(q[1]), -p["l"] * jnp.cos(q[1])]),
-                       force=lambda t, q, qd, p, u: jnp.stack([u[1], jnp.zeros_like(u[1])]),
-                       name="F2 at the rod tip"),
+            PointForce(
+                point=lambda q, p: jnp.stack([q[0], jnp.zeros_like(q[0])]),
+                force=lambda t, q, qd, p, u: jnp.stack([u[0], jnp.zeros_like(u[0])]),
+                name="F1 at the cart",
+            ),
+            PointForce(
+                point=lambda q, p: jnp.stack([q[0] + p["l"] * jnp.sin(q[1]), -p["l"] * jnp.cos(q[1])]),
+                force=lambda t, q, qd, p, u: jnp.stack([u[1], jnp.zeros_like(u[1])]),
+                name="F2 at the rod tip",
+            ),
         ),
         coordinates=("x", "theta"),
         inputs=("F1", "F2"),

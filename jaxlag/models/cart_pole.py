@@ -45,9 +45,13 @@ def cart_pole(**defaults) -> LagrangianSystem:
     return LagrangianSystem(
         kinetic=kinetic,
         potential=lambda q, p: p["mp"] * p["g"] * p["l"] * jnp.cos(q[1]),
-        forces=(PointForce(point=lambda q, p: jnp.stack([q[0], jnp.zeros_like(q[0])]),
-                           force=lambda t, q, qd, p, u: jnp.stack([u[0], jnp.zeros_like(u[0])]),
-                           name="F on the cart"),),
+        forces=(
+            PointForce(
+                point=lambda q, p: jnp.stack([q[0], jnp.zeros_like(q[0])]),
+                force=lambda t, q, qd, p, u: jnp.stack([u[0], jnp.zeros_like(u[0])]),
+                name="F on the cart",
+            ),
+        ),
         coordinates=("x", "theta"),
         inputs=("F",),
         parameters=parameters("cart_pole()", DEFAULTS, defaults),

@@ -14,8 +14,17 @@ from ..system import LagrangianSystem
 from ._common import parameters
 
 DEFAULTS = {"m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "g": 9.81}
-UNITS = {"m1": "kg", "m2": "kg", "l1": "m", "l2": "m", "g": "m/s^2", "theta1": "rad", "theta2": "rad",
-         "tau1": "N m", "tau2": "N m"}
+UNITS = {
+    "m1": "kg",
+    "m2": "kg",
+    "l1": "m",
+    "l2": "m",
+    "g": "m/s^2",
+    "theta1": "rad",
+    "theta2": "rad",
+    "tau1": "N m",
+    "tau2": "N m",
+}
 
 
 def _positions(q, p):

@@ -67,20 +67,43 @@ RUNS = {
     "20230629-154220": "6 s swing-up, link 1 reaches upright",
     "20230629-154548": "6 s swing-up, link 1 reaches upright",
 }
-COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "tau_con1", "tau_con2", "tau_meas1",
-           "tau_meas2")
+COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "tau_con1", "tau_con2", "tau_meas1", "tau_meas2")
 
 #: the authors' identified sets (data/system_identification/identified_parameters/design_C.1/...); their
 #: l2 = 0.3 is the module constant L2, not a parameter
 PUBLISHED = {
-    "model_1.0": {"I1": 0.031887199591513114, "I2": 0.05086984812807257, "Ir": 6.287203962819607e-05,
-                  "b1": 0.001, "b2": 0.001, "cf1": 0.16, "cf2": 0.12, "g": 9.81, "gr": 6.0, "l1": 0.2,
-                  "m1": 0.5234602302310271, "m2": 0.6255677234174437, "r1": 0.2,
-                  "r2": 0.25569305436052964},
-    "model_2.0": {"I1": 0.042111626356002546, "I2": 0.0510352807011669, "Ir": 6.287203962819607e-05,
-                  "b1": 0.003690870343196907, "b2": 0.0006450852127932183, "cf1": 0.17467189894350432,
-                  "cf2": 0.10999997753612206, "g": 9.81, "gr": 6.0, "l1": 0.2,
-                  "m1": 0.7586436245588385, "m2": 0.33693688400430855, "r1": 0.2, "r2": 0.4684380078598044},
+    "model_1.0": {
+        "I1": 0.031887199591513114,
+        "I2": 0.05086984812807257,
+        "Ir": 6.287203962819607e-05,
+        "b1": 0.001,
+        "b2": 0.001,
+        "cf1": 0.16,
+        "cf2": 0.12,
+        "g": 9.81,
+        "gr": 6.0,
+        "l1": 0.2,
+        "m1": 0.5234602302310271,
+        "m2": 0.6255677234174437,
+        "r1": 0.2,
+        "r2": 0.25569305436052964,
+    },
+    "model_2.0": {
+        "I1": 0.042111626356002546,
+        "I2": 0.0510352807011669,
+        "Ir": 6.287203962819607e-05,
+        "b1": 0.003690870343196907,
+        "b2": 0.0006450852127932183,
+        "cf1": 0.17467189894350432,
+        "cf2": 0.10999997753612206,
+        "g": 9.81,
+        "gr": 6.0,
+        "l1": 0.2,
+        "m1": 0.7586436245588385,
+        "m2": 0.33693688400430855,
+        "r1": 0.2,
+        "r2": 0.4684380078598044,
+    },
 }
 
 #: the distal link length l2 = 0.3 m does not enter the dynamics (no load at the tip), so it is not a
@@ -89,17 +112,39 @@ L2 = 0.3
 DEFAULTS = dict(PUBLISHED["model_2.0"])
 #: parameters that are geometry/constants, never fitted
 FIXED = ("gr", "l1", "g")
-UNITS = {"m1": "kg", "m2": "kg", "r1": "m", "r2": "m", "l1": "m", "l2": "m", "I1": "kg m^2", "I2": "kg m^2",
-         "Ir": "kg m^2", "gr": "1", "b1": "N m s", "b2": "N m s", "cf1": "N m", "cf2": "N m", "g": "m/s^2",
-         "q1": "rad", "q2": "rad", "tau1": "N m", "tau2": "N m"}
+UNITS = {
+    "m1": "kg",
+    "m2": "kg",
+    "r1": "m",
+    "r2": "m",
+    "l1": "m",
+    "l2": "m",
+    "I1": "kg m^2",
+    "I2": "kg m^2",
+    "Ir": "kg m^2",
+    "gr": "1",
+    "b1": "N m s",
+    "b2": "N m s",
+    "cf1": "N m",
+    "cf2": "N m",
+    "g": "m/s^2",
+    "q1": "rad",
+    "q2": "rad",
+    "tau1": "N m",
+    "tau2": "N m",
+}
 
 
 def kinetic(q, qd, p):
     _, q2 = q
     w1, w2 = qd
     gr, Ir = p["gr"], p["Ir"]
-    links = (0.5 * p["I1"] * w1**2 + 0.5 * p["m2"] * p["l1"] ** 2 * w1**2
-             + p["m2"] * p["l1"] * p["r2"] * jnp.cos(q2) * w1 * (w1 + w2) + 0.5 * p["I2"] * (w1 + w2) ** 2)
+    links = (
+        0.5 * p["I1"] * w1**2
+        + 0.5 * p["m2"] * p["l1"] ** 2 * w1**2
+        + p["m2"] * p["l1"] * p["r2"] * jnp.cos(q2) * w1 * (w1 + w2)
+        + 0.5 * p["I2"] * (w1 + w2) ** 2
+    )
     rotors = 0.5 * Ir * (gr * w1) ** 2 + 0.5 * Ir * (w1 - gr * w2) ** 2
     return links + rotors
 
@@ -122,9 +167,17 @@ def excitation(ts):
 
 def base_parameters(p) -> dict[str, float]:
     """The combinations that torque data identify (the rig's model is linear in these)."""
-    return {"I1+m2*l1^2": p["I1"] + p["m2"] * p["l1"] ** 2, "I2": p["I2"], "m2*r2": p["m2"] * p["r2"],
-            "m1*r1+m2*l1": p["m1"] * p["r1"] + p["m2"] * p["l1"], "Ir": p["Ir"], "b1": p["b1"], "b2": p["b2"],
-            "cf1": p["cf1"], "cf2": p["cf2"]}
+    return {
+        "I1+m2*l1^2": p["I1"] + p["m2"] * p["l1"] ** 2,
+        "I2": p["I2"],
+        "m2*r2": p["m2"] * p["r2"],
+        "m1*r1+m2*l1": p["m1"] * p["r1"] + p["m2"] * p["l1"],
+        "Ir": p["Ir"],
+        "b1": p["b1"],
+        "b2": p["b2"],
+        "cf1": p["cf1"],
+        "cf2": p["cf2"],
+    }
 
 
 def dfki_double_pendulum(coulomb_slope: float = 100.0, **params) -> LagrangianSystem:
@@ -149,8 +202,13 @@ def dfki_double_pendulum(coulomb_slope: float = 100.0, **params) -> LagrangianSy
         (('q1', 'q2'), 0.2)
     """
     k = float(coulomb_slope)
-    values = parameters("dfki_double_pendulum()", DEFAULTS, params, options=("coulomb_slope",),
-                        notes={"l2": f"the distal link length (L2 = {L2} m) does not enter the dynamics"})
+    values = parameters(
+        "dfki_double_pendulum()",
+        DEFAULTS,
+        params,
+        options=("coulomb_slope",),
+        notes={"l2": f"the distal link length (L2 = {L2} m) does not enter the dynamics"},
+    )
 
     def forces(t, q, qd, p, u):
         return jnp.stack([u[0] - p["cf1"] * jnp.arctan(k * qd[0]), u[1] - p["cf2"] * jnp.arctan(k * qd[1])])
@@ -165,10 +223,15 @@ def dfki_double_pendulum(coulomb_slope: float = 100.0, **params) -> LagrangianSy
         parameters=values,
         units=UNITS,
         name="dfki_double_pendulum",
-        metadata={"q0": (0.0, 0.0), "qd0": (0.0, 0.0), "fixed": FIXED, "published": PUBLISHED,
-                  "excitation": excitation,
-                  "coulomb_slope": k,
-                  "positive": ("m1", "m2", "r1", "r2", "I1", "I2", "Ir", "b1", "b2", "cf1", "cf2")},
+        metadata={
+            "q0": (0.0, 0.0),
+            "qd0": (0.0, 0.0),
+            "fixed": FIXED,
+            "published": PUBLISHED,
+            "excitation": excitation,
+            "coulomb_slope": k,
+            "positive": ("m1", "m2", "r1", "r2", "I1", "I2", "Ir", "b1", "b2", "cf1", "cf2"),
+        },
     )
 
 
@@ -218,15 +281,17 @@ def read_trajectory(path) -> dict[str, np.ndarray]:
         try:
             table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=float)
         except ValueError as e:
-            raise ValueError(f"{path}: not a DFKI trajectory.csv (a header line of column names, then rows of "
-                             f"numbers): {e}") from None
+            raise ValueError(
+                f"{path}: not a DFKI trajectory.csv (a header line of column names, then rows of numbers): {e}"
+            ) from None
         if table.shape[1] != len(names):
             raise ValueError(f"{path}: the header names {len(names)} columns but the rows hold {table.shape[1]}")
         out = {k: table[:, i].copy() for i, k in enumerate(names)}
     missing = [k for k in COLUMNS if k not in out]
     if missing:
-        raise ValueError(f"{path}: not a DFKI double-pendulum record: it lacks the column(s) {missing}; "
-                         f"found {list(out)}")
+        raise ValueError(
+            f"{path}: not a DFKI double-pendulum record: it lacks the column(s) {missing}; found {list(out)}"
+        )
     lengths = {v.shape for v in out.values()}
     if len(lengths) != 1 or len(next(iter(lengths))) != 1:
         raise ValueError(f"{path}: the columns must be 1-D arrays of one length; found shapes {sorted(lengths)}")
@@ -323,8 +388,9 @@ def read_model_parameters(path) -> dict[str, float]:
                     raise ValueError
                 number = special[value.lower()] if value.lower() in special else float(value)
             except ValueError:
-                raise ValueError(f"{path}, line {i}: expected 'name: number' (a flat map of numbers), got "
-                                 f"{raw.rstrip()!r}") from None
+                raise ValueError(
+                    f"{path}, line {i}: expected 'name: number' (a flat map of numbers), got {raw.rstrip()!r}"
+                ) from None
             if name in out:
                 raise ValueError(f"{path}, line {i}: {name!r} is given twice")
             out[name] = number
@@ -358,18 +424,25 @@ def load_parameters(source="model_2.0") -> dict[str, float]:
     """
     if isinstance(source, str) and source in PARAMETER_FILES:
         path = DATA_DIR / PARAMETER_FILES[source]
-    elif isinstance(source, os.PathLike) or (isinstance(source, str) and (source.endswith((".yml", ".yaml"))
-                                                                          or os.path.isfile(source))):
+    elif isinstance(source, os.PathLike) or (
+        isinstance(source, str) and (source.endswith((".yml", ".yaml")) or os.path.isfile(source))
+    ):
         path = Path(source)
     else:
-        raise KeyError(f"unknown parameter set {source!r}; shipped: {list(PARAMETER_FILES)} (or give the path "
-                       "of a model_parameters.yml)")
+        raise KeyError(
+            f"unknown parameter set {source!r}; shipped: {list(PARAMETER_FILES)} (or give the path "
+            "of a model_parameters.yml)"
+        )
     entries = read_model_parameters(path)
     missing = [k for k in DEFAULTS if k not in entries]
     other = [k for k in entries if k not in DEFAULTS and k not in NOT_PARAMETERS]
     if missing or other:
-        raise ValueError(f"{path}: " + "; ".join(([f"lacks the parameter(s) {missing}"] if missing else [])
-                                                  + ([f"holds entries {other} that the model does not know"]
-                                                     if other else []))
-                         + f"; the model's parameters are {list(DEFAULTS)} (ignored entries: {list(NOT_PARAMETERS)})")
+        raise ValueError(
+            f"{path}: "
+            + "; ".join(
+                ([f"lacks the parameter(s) {missing}"] if missing else [])
+                + ([f"holds entries {other} that the model does not know"] if other else [])
+            )
+            + f"; the model's parameters are {list(DEFAULTS)} (ignored entries: {list(NOT_PARAMETERS)})"
+        )
     return {k: entries[k] for k in DEFAULTS}

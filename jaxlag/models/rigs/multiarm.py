@@ -37,16 +37,31 @@ from .._data import data_dir
 
 #: the project's shipped copy (``data/multiarm_pendulum/``, MIT, see its LICENSE)
 DATA_DIR = data_dir("multiarm_pendulum")
-_FILES = {1: ("single_pendulum_train.npz",),
-          2: ("double_pendulum_train_segments_00-15.npz", "double_pendulum_train.npz")}
+_FILES = {
+    1: ("single_pendulum_train.npz",),
+    2: ("double_pendulum_train_segments_00-15.npz", "double_pendulum_train.npz"),
+}
 
 PUBLISHED = {
-    1: {"a1": 0.14775490106282646, "m1": 0.1475845717930773, "I1": 0.00010911850520768577,
-        "k1": 0.0002239401254935462, "g": 9.81001310127465},
-    2: {"m1": 0.09384397479834065, "m2": 0.13759597049941155, "a1": 0.10856521461039578,
-        "a2": 0.11677901844565573, "L1": 0.17271920381751893, "I1": 0.00043752942975691005,
-        "I2": 0.001268829392577409, "k1": 0.00023714278269358068, "k2": 1.0000001933055762e-05,
-        "g": 9.808580233621502},
+    1: {
+        "a1": 0.14775490106282646,
+        "m1": 0.1475845717930773,
+        "I1": 0.00010911850520768577,
+        "k1": 0.0002239401254935462,
+        "g": 9.81001310127465,
+    },
+    2: {
+        "m1": 0.09384397479834065,
+        "m2": 0.13759597049941155,
+        "a1": 0.10856521461039578,
+        "a2": 0.11677901844565573,
+        "L1": 0.17271920381751893,
+        "I1": 0.00043752942975691005,
+        "I2": 0.001268829392577409,
+        "k1": 0.00023714278269358068,
+        "k2": 1.0000001933055762e-05,
+        "g": 9.808580233621502,
+    },
 }
 
 
@@ -62,8 +77,7 @@ def _names(n):
 def _units(n):
     u = {"g": "m/s^2"}
     for i in range(1, n + 1):
-        u.update({f"m{i}": "kg", f"a{i}": "m", f"L{i}": "m", f"I{i}": "kg m^2", f"k{i}": "N m s",
-                  f"theta{i}": "rad"})
+        u.update({f"m{i}": "kg", f"a{i}": "m", f"L{i}": "m", f"I{i}": "kg m^2", f"k{i}": "N m s", f"theta{i}": "rad"})
     return u
 
 
@@ -93,13 +107,24 @@ def multiarm(n_arms: int = 2, **params) -> LagrangianSystem:
     if n < 1:
         raise ValueError(f"n_arms must be at least 1, got {n_arms!r}")
     base = PUBLISHED.get(n)
-    if base is None:   # more arms than published: repeat the last published arm
+    if base is None:  # more arms than published: repeat the last published arm
         base = dict(PUBLISHED[2])
         for i in range(3, n + 1):
-            base.update({f"m{i}": base["m2"], f"a{i}": base["a2"], f"I{i}": base["I2"], f"k{i}": base["k2"],
-                         f"L{i - 1}": base["L1"]})
-    params = parameters(f"multiarm(n_arms={n})", {k: float(base[k]) for k in _names(n)}, params,
-                        notes={f"L{n}": "the last arm's length does not enter the dynamics"})
+            base.update(
+                {
+                    f"m{i}": base["m2"],
+                    f"a{i}": base["a2"],
+                    f"I{i}": base["I2"],
+                    f"k{i}": base["k2"],
+                    f"L{i - 1}": base["L1"],
+                }
+            )
+    params = parameters(
+        f"multiarm(n_arms={n})",
+        {k: float(base[k]) for k in _names(n)},
+        params,
+        notes={f"L{n}": "the last arm's length does not enter the dynamics"},
+    )
 
     def points_and_velocities(q, qd, p):
         out = []
@@ -142,8 +167,12 @@ def multiarm(n_arms: int = 2, **params) -> LagrangianSystem:
         parameters=params,
         units=_units(n),
         name=f"multiarm{n}",
-        metadata={"q0": (jnp.pi - 0.5,) + (jnp.pi,) * (n - 1), "qd0": (0.0,) * n,
-                  "published": dict(PUBLISHED.get(n, {})), "n_arms": n},
+        metadata={
+            "q0": (jnp.pi - 0.5,) + (jnp.pi,) * (n - 1),
+            "qd0": (0.0,) * n,
+            "published": dict(PUBLISHED.get(n, {})),
+            "n_arms": n,
+        },
     )
 
 
@@ -161,16 +190,20 @@ def identifiable(p, n_arms: int) -> dict[str, float]:
     """The combinations a free swing determines (ratios, so any common scale cancels)."""
     if n_arms == 1:
         J = p["I1"] + p["m1"] * p["a1"] ** 2
-        return {"omega0^2 = m1 g a1/(I1+m1 a1^2) [1/s^2]": p["m1"] * p["g"] * p["a1"] / J,
-                "k1/(I1+m1 a1^2) [1/s]": p["k1"] / J}
+        return {
+            "omega0^2 = m1 g a1/(I1+m1 a1^2) [1/s^2]": p["m1"] * p["g"] * p["a1"] / J,
+            "k1/(I1+m1 a1^2) [1/s]": p["k1"] / J,
+        }
     if n_arms == 2:
         C = p["m2"] * p["L1"] * p["a2"]
-        return {"(I1+m1 a1^2+m2 L1^2)/(m2 L1 a2)": (p["I1"] + p["m1"] * p["a1"] ** 2 + p["m2"] * p["L1"] ** 2) / C,
-                "(I2+m2 a2^2)/(m2 L1 a2)": (p["I2"] + p["m2"] * p["a2"] ** 2) / C,
-                "(m1 a1+m2 L1) g/(m2 L1 a2) [1/s^2]": (p["m1"] * p["a1"] + p["m2"] * p["L1"]) * p["g"] / C,
-                "g/L1 [1/s^2]": p["g"] / p["L1"],
-                "k1/(m2 L1 a2) [1/s]": p["k1"] / C,
-                "k2/(m2 L1 a2) [1/s]": p["k2"] / C}
+        return {
+            "(I1+m1 a1^2+m2 L1^2)/(m2 L1 a2)": (p["I1"] + p["m1"] * p["a1"] ** 2 + p["m2"] * p["L1"] ** 2) / C,
+            "(I2+m2 a2^2)/(m2 L1 a2)": (p["I2"] + p["m2"] * p["a2"] ** 2) / C,
+            "(m1 a1+m2 L1) g/(m2 L1 a2) [1/s^2]": (p["m1"] * p["a1"] + p["m2"] * p["L1"]) * p["g"] / C,
+            "g/L1 [1/s^2]": p["g"] / p["L1"],
+            "k1/(m2 L1 a2) [1/s]": p["k1"] / C,
+            "k2/(m2 L1 a2) [1/s]": p["k2"] / C,
+        }
     raise ValueError("identifiable() is written out for one or two arms")
 
 
@@ -215,13 +248,16 @@ def load_segments(n_arms: int, source=None) -> list[tuple[np.ndarray, np.ndarray
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such MultiArm record")
     with np.load(path) as z:
-        ids = sorted(k[len("segment_"):-2] for k in z.files if k.startswith("segment_") and k.endswith("_t"))
-        segs = [(np.asarray(z[f"segment_{i}_t"], dtype=float), np.asarray(z[f"segment_{i}_y"], dtype=float))
-                for i in ids]
+        ids = sorted(k[len("segment_") : -2] for k in z.files if k.startswith("segment_") and k.endswith("_t"))
+        segs = [
+            (np.asarray(z[f"segment_{i}_t"], dtype=float), np.asarray(z[f"segment_{i}_y"], dtype=float)) for i in ids
+        ]
     if not segs:
         raise ValueError(f"{path}: no segment_<id>_t / segment_<id>_y arrays (found {list(np.load(path).files)})")
     for i, (t, y) in zip(ids, segs, strict=True):
         if t.ndim != 1 or y.shape != (t.shape[0], 2 * n_arms):
-            raise ValueError(f"{path}: segment {i} has t of shape {t.shape} and y of shape {y.shape}; a record of "
-                             f"{n_arms} arm(s) needs y of shape (len(t), {2 * n_arms}) (θ1..θn, θ̇1..θ̇n)")
+            raise ValueError(
+                f"{path}: segment {i} has t of shape {t.shape} and y of shape {y.shape}; a record of "
+                f"{n_arms} arm(s) needs y of shape (len(t), {2 * n_arms}) (θ1..θn, θ̇1..θ̇n)"
+            )
     return segs

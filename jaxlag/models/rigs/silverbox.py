@@ -34,8 +34,11 @@ from .._data import data_dir
 DATA_DIR = data_dir("silverbox")
 FS = 1e7 / 2**14
 #: 0-based official split of SNLS80mV (see data/README.md)
-SPLIT = {"train": (40650, 40650 + int(0.75 * (127400 - 40650))), "test": (40650 + int(0.75 * (127400 - 40650)), 127400),
-         "arrow": (100, 40575)}
+SPLIT = {
+    "train": (40650, 40650 + int(0.75 * (127400 - 40650))),
+    "test": (40650 + int(0.75 * (127400 - 40650)), 127400),
+    "arrow": (100, 40575),
+}
 DEFAULTS = {"a": 41.0, "b": 1.85e5, "c": 7.5e5, "gain": 1.95e5, "offset": 0.0}
 UNITS = {"a": "1/s", "b": "1/s^2", "c": "1/(V^2 s^2)", "gain": "1/s^2", "offset": "V/s^2", "y": "V", "u": "V"}
 
@@ -68,13 +71,19 @@ def silverbox(**params) -> LagrangianSystem:
         generalized_forces=lambda t, q, qd, p, u: jnp.reshape(p["gain"] * u[0] + p["offset"], (1,)),
         coordinates=("y",),
         inputs=("u",),
-        parameters=parameters("silverbox()", DEFAULTS, params,
-                              notes={"m": "only ratios are identifiable, so the mass is fixed at 1"}),
+        parameters=parameters(
+            "silverbox()", DEFAULTS, params, notes={"m": "only ratios are identifiable, so the mass is fixed at 1"}
+        ),
         units=UNITS,
         name="silverbox",
-        metadata={"q0": (0.0,), "qd0": (0.0,), "fs": FS, "split": SPLIT,
-                  "excitation": lambda ts: multisine(ts, 0.05, freqs=(20.0, 45.0, 61.0, 70.0, 95.0, 130.0))[:, None],
-                  "positive": ("a", "b", "gain")},
+        metadata={
+            "q0": (0.0,),
+            "qd0": (0.0,),
+            "fs": FS,
+            "split": SPLIT,
+            "excitation": lambda ts: multisine(ts, 0.05, freqs=(20.0, 45.0, 61.0, 70.0, 95.0, 130.0))[:, None],
+            "positive": ("a", "b", "gain"),
+        },
     )
 
 
@@ -86,11 +95,14 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         names = [h.strip().strip('"').strip("'") for h in f.readline().split(",")]
     missing = [k for k in ("V1", "V2") if k not in names]
     if missing:
-        raise ValueError(f"{path}: not a Silverbox record: the header lacks {missing} (found {names}); "
-                         "expected V1 (input voltage) and V2 (output voltage)")
+        raise ValueError(
+            f"{path}: not a Silverbox record: the header lacks {missing} (found {names}); "
+            "expected V1 (input voltage) and V2 (output voltage)"
+        )
     try:
-        d = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(names.index("V1"), names.index("V2")),
-                       ndmin=2, dtype=float)
+        d = np.loadtxt(
+            path, delimiter=",", skiprows=1, usecols=(names.index("V1"), names.index("V2")), ndmin=2, dtype=float
+        )
     except ValueError as e:
         raise ValueError(f"{path}: the V1, V2 columns do not parse as numbers: {e}") from None
     return d[:, 0], d[:, 1]
