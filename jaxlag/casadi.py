@@ -89,8 +89,20 @@ from ._jaxpr import SUPPORTED as _SUPPORTED
 from ._jaxpr.casadi import CasadiTarget, UnsupportedPrimitiveError, const_objects, operand
 from ._jaxpr.core import evaluate
 
-__all__ = ["CasadiModel", "translate", "export_c", "UnsupportedPrimitiveError", "SUPPORTED", "sx_elements",
-           "sx_scalar", "to_sx", "jit_directory", "jit_options", "with_jit_directory", "build_jit"]
+__all__ = [
+    "CasadiModel",
+    "translate",
+    "export_c",
+    "UnsupportedPrimitiveError",
+    "SUPPORTED",
+    "sx_elements",
+    "sx_scalar",
+    "to_sx",
+    "jit_directory",
+    "jit_options",
+    "with_jit_directory",
+    "build_jit",
+]
 
 
 SUPPORTED = _SUPPORTED
@@ -127,15 +139,16 @@ def to_sx(a: np.ndarray) -> ca.SX:
     if a.ndim == 1:
         return ca.vertcat(*[ca.SX(_f(e)) for e in a]) if a.size else ca.SX(0, 1)
     if a.ndim == 2:
-        return ca.vertcat(*[ca.horzcat(*[ca.SX(_f(e)) for e in row]) for row in a]) if a.size \
-            else ca.SX(*a.shape)
+        return ca.vertcat(*[ca.horzcat(*[ca.SX(_f(e)) for e in row]) for row in a]) if a.size else ca.SX(*a.shape)
     raise ValueError(f"to_sx handles 0-, 1- and 2-D arrays; got shape {a.shape}")
 
 
 def _aval(x):
     if isinstance(x, ca.SX | ca.MX | ca.DM):
-        raise TypeError("translate takes object arrays of SX scalars as symbolic leaves: wrap a CasADi vector "
-                        "with jaxlag.casadi.sx_elements(x) (shape (n,)) or sx_scalar(x) (shape ())")
+        raise TypeError(
+            "translate takes object arrays of SX scalars as symbolic leaves: wrap a CasADi vector "
+            "with jaxlag.casadi.sx_elements(x) (shape (n,)) or sx_scalar(x) (shape ())"
+        )
     if isinstance(x, np.ndarray) and x.dtype == object:
         return jax.ShapeDtypeStruct(x.shape, np.float64)
     a = np.asarray(x)
@@ -172,8 +185,9 @@ def translate(fun: Callable, *args, label: str | None = None):
     label = label or getattr(fun, "__name__", "function")
     flat, tree = jax.tree_util.tree_flatten(args)
     avals = [_aval(x) for x in flat]
-    closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
-                                       return_shape=True)(*avals)
+    closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)), return_shape=True)(
+        *avals
+    )
     ins = [x if isinstance(x, np.ndarray) and x.dtype == object else const_objects(x) for x in flat]
     outs = evaluate(closed.jaxpr, closed.consts, ins, CasadiTarget(label))
     _, out_tree = jax.tree_util.tree_flatten(out_shape)
@@ -207,8 +221,10 @@ class CasadiModel:
         names = tuple(system.parameter_names) if params_names is None else tuple(params_names)
         missing = [k for k in system.parameter_names if k not in names]
         if missing:
-            raise ValueError(f"{system.name}: params_names lacks {missing}; the system's parameters are "
-                             f"{list(system.parameter_names)}")
+            raise ValueError(
+                f"{system.name}: params_names lacks {missing}; the system's parameters are "
+                f"{list(system.parameter_names)}"
+            )
         self.params_names = names
         n, m = system.n, system.n_inputs
         self.n, self.n_inputs = n, m
@@ -228,8 +244,9 @@ class CasadiModel:
             except UnsupportedPrimitiveError as e:
                 raise UnsupportedPrimitiveError(f"{system.name}: {e}", e.primitive, e.function) from None
             except KeyError as e:
-                raise KeyError(f"{system.name}: {label} reads parameter {e} that is not in params_names "
-                               f"{list(names)}") from None
+                raise KeyError(
+                    f"{system.name}: {label} reads parameter {e} that is not in params_names {list(names)}"
+                ) from None
             return to_sx(out)
 
         s = system
@@ -245,8 +262,11 @@ class CasadiModel:
             r = tr(f.point, f"forces[{i}].point(q, params) ({f.name})", q_, P)
             F = tr(f.force, f"forces[{i}].force(t, q, qd, params, u) ({f.name})", t_, q_, qd_, P, u_)
             points.append((r, F))
-        Qd = (tr(s.generalized_forces, "generalized_forces(t, q, qd, params, u)", t_, q_, qd_, P, u_)
-              if s.generalized_forces is not None else None)
+        Qd = (
+            tr(s.generalized_forces, "generalized_forces(t, q, qd, params, u)", t_, q_, qd_, P, u_)
+            if s.generalized_forces is not None
+            else None
+        )
         t1 = time.perf_counter()
 
         q, qd = self.q, self.qd
@@ -263,9 +283,18 @@ class CasadiModel:
         f = dL_dq - coriolis + Q
         qdd = ca.solve(M, f)
         E = ca.dot(qd, dL_dqd) - L
-        self.expressions = {"L": L, "mass_matrix": M, "energy": E, "generalized_forces": Q, "forcing": f,
-                            "accelerations": qdd, "rhs": ca.vertcat(qd, qdd), "dissipation": D,
-                            "points": points, "direct_forces": Qd}
+        self.expressions = {
+            "L": L,
+            "mass_matrix": M,
+            "energy": E,
+            "generalized_forces": Q,
+            "forcing": f,
+            "accelerations": qdd,
+            "rhs": ca.vertcat(qd, qdd),
+            "dissipation": D,
+            "points": points,
+            "direct_forces": Qd,
+        }
         sym = {"t": self.t, "q": q, "qd": qd, "p": self.p, "u": self.u}
         fns = {}
         for key, sig in _SIGNATURES.items():
@@ -295,13 +324,15 @@ class CasadiModel:
         if isinstance(params, Mapping):
             missing = [k for k in self.params_names if k not in params]
             if missing:
-                raise KeyError(f"{self.system.name}: params lack {missing}; the parameters are "
-                               f"{list(self.params_names)}")
+                raise KeyError(
+                    f"{self.system.name}: params lack {missing}; the parameters are {list(self.params_names)}"
+                )
             return np.array([float(params[k]) for k in self.params_names])
         v = np.asarray(params, dtype=float).ravel()
         if v.shape != (len(self.params_names),):
-            raise ValueError(f"params vector must have {len(self.params_names)} entries "
-                             f"{list(self.params_names)}; got {v.shape}")
+            raise ValueError(
+                f"params vector must have {len(self.params_names)} entries {list(self.params_names)}; got {v.shape}"
+            )
         return v
 
     def evaluate(self, name: str, *args):
@@ -332,8 +363,16 @@ class CasadiModel:
 
 
 # ---------------------------------------------------------------------- C export
-def export_c(system, path, name: str = "rhs", *, with_time: bool = False, header: bool = False,
-             model: CasadiModel | None = None, options: Mapping | None = None):
+def export_c(
+    system,
+    path,
+    name: str = "rhs",
+    *,
+    with_time: bool = False,
+    header: bool = False,
+    model: CasadiModel | None = None,
+    options: Mapping | None = None,
+):
     """Write C source of the first-order right-hand side through ``casadi.CodeGenerator``.
 
     The generated function ``name`` has inputs ``x`` (state ``(q, qd)``, ``2n``), ``p`` (parameters in
@@ -348,8 +387,10 @@ def export_c(system, path, name: str = "rhs", *, with_time: bool = False, header
     if not path.endswith(".c"):
         path = path + ".c"
     if model.time_dependent and not with_time:
-        raise ValueError(f"{system.name}: the right-hand side depends on time t (a time-dependent force); "
-                         "pass with_time=True to export name(t, x, p, u)")
+        raise ValueError(
+            f"{system.name}: the right-hand side depends on time t (a time-dependent force); "
+            "pass with_time=True to export name(t, x, p, u)"
+        )
     n = system.n
     x = ca.SX.sym("x", 2 * n)
     t = ca.SX.sym("t")
@@ -401,8 +442,12 @@ def with_jit_directory(options: Mapping | None) -> dict:
 def jit_options(flags: Sequence[str] = ("-O1",), **options) -> dict:
     """Options that compile a CasADi ``Function`` (or an ``nlpsol``'s functions, with :func:`build_jit`) to C
     with the system compiler (``compiler="shell"``, ``flags``), the build files in :func:`jit_directory`."""
-    base = {"jit": True, "compiler": "shell", "jit_temp_suffix": True,
-            "jit_options": {"flags": list(flags), "verbose": False}}
+    base = {
+        "jit": True,
+        "compiler": "shell",
+        "jit_temp_suffix": True,
+        "jit_options": {"flags": list(flags), "verbose": False},
+    }
     base.update(options)
     return with_jit_directory(base)
 

@@ -96,8 +96,10 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
     """
     unknown = sorted(set(rules or {}) - ELEMENTWISE)
     if unknown:
-        raise ValueError(f"scalarize: rules for {unknown}, which are not element-wise primitives; rules replace "
-                         f"the scalar bind of one of {sorted(ELEMENTWISE)}")
+        raise ValueError(
+            f"scalarize: rules for {unknown}, which are not element-wise primitives; rules replace "
+            f"the scalar bind of one of {sorted(ELEMENTWISE)}"
+        )
     bad = sorted(k for k, v in (rules or {}).items() if not callable(v))
     if bad:
         raise TypeError(f"scalarize: the rules for {bad} are not callable; pass rule(*scalars, **params)")
@@ -105,8 +107,9 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
     cache: dict = {}
 
     def build(flat, tree):
-        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)),
-                                           return_shape=True)(*flat)
+        closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)), return_shape=True)(
+            *flat
+        )
         leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
 
         def scalar_program(*fl):

@@ -61,14 +61,17 @@ def _kinetic(q, qd, p):
 
 def _potential(q, p):
     r = bob_position(q, p["l"])
-    v = jnp.zeros(2).at[1].set(q[1])                      # scatter
+    v = jnp.zeros(2).at[1].set(q[1])  # scatter
     return p["m"] * p["g"] * r[2] + p["k"] * logcosh(v[1]) + 0.1 * p["k"] * jnp.clip(jnp.sin(q[1]), -0.5, 0.5) ** 2
 
 
 def _dissipation(q, qd, p):
     # a custom_vjp here (JAX differentiates D in reverse mode only), a norm and a where
-    return 0.5 * p["c"] * sqnorm(qd) + 0.05 * p["c"] * jnp.linalg.norm(qd) ** 2 \
+    return (
+        0.5 * p["c"] * sqnorm(qd)
+        + 0.05 * p["c"] * jnp.linalg.norm(qd) ** 2
         + 0.01 * p["c"] * jnp.where(qd[0] > 0, qd[0] ** 2, 0.5 * qd[0] ** 2)
+    )
 
 
 def user_system():
@@ -78,10 +81,13 @@ def user_system():
         kinetic=_kinetic,
         potential=_potential,
         dissipation=_dissipation,
-        forces=(jaxlag.PointForce(
-            point=lambda q, p: bob_position(q, p["l"]),
-            force=lambda t, q, qd, p, u: jnp.array([u[0] * jnp.cos(2.0 * t), 0.3 * u[0], -0.1 * p["c"] * qd[0]]),
-            name="push at the bob"),),
+        forces=(
+            jaxlag.PointForce(
+                point=lambda q, p: bob_position(q, p["l"]),
+                force=lambda t, q, qd, p, u: jnp.array([u[0] * jnp.cos(2.0 * t), 0.3 * u[0], -0.1 * p["c"] * qd[0]]),
+                name="push at the bob",
+            ),
+        ),
         generalized_forces=lambda t, q, qd, p, u: jnp.stack([jnp.zeros_like(u[1]), u[1] * jnp.tanh(t)]),
         coordinates=("theta", "phi"),
         inputs=("Fx", "tau"),
@@ -102,8 +108,11 @@ def _rel(a, b):
 @partial(jax.jit, static_argnums=0)
 def _jax_reference(system, t, q, qd, p, u):
     def one(t_, q_, qd_, p_, u_):
-        return (system.accelerations(t_, q_, qd_, p_, u_), system.mass_matrix(q_, qd_, p_),
-                system.generalized_forces_at(t_, q_, qd_, p_, u_))
+        return (
+            system.accelerations(t_, q_, qd_, p_, u_),
+            system.mass_matrix(q_, qd_, p_),
+            system.generalized_forces_at(t_, q_, qd_, p_, u_),
+        )
 
     return jax.vmap(one)(t, q, qd, p, u)
 
@@ -112,7 +121,7 @@ def _random_points(system, seed, B=N_STATES):
     rng = np.random.default_rng(seed)
     n, m = system.n, system.n_inputs
     q = rng.uniform(-1.2, 1.2, (B, n))
-    q[:, 0] = np.where(np.abs(q[:, 0]) < 0.2, 0.2, q[:, 0])      # the spherical pendulum away from its pole
+    q[:, 0] = np.where(np.abs(q[:, 0]) < 0.2, 0.2, q[:, 0])  # the spherical pendulum away from its pole
     qd = rng.uniform(-2.0, 2.0, (B, n))
     u = rng.uniform(-3.0, 3.0, (B, m))
     t = rng.uniform(0.0, 5.0, B)
@@ -134,18 +143,29 @@ def models():
 def test_casadi_equations_of_motion_agree_with_jax(models, name):
     system, cm = models[name]
     t, q, qd, p, u = _random_points(system, seed=zlib.crc32(name.encode()))
-    acc, M, Q = (np.asarray(a) for a in _jax_reference(system, jnp.asarray(t), jnp.asarray(q), jnp.asarray(qd),
-                                                        {k: jnp.asarray(v) for k, v in p.items()}, jnp.asarray(u)))
+    acc, M, Q = (
+        np.asarray(a)
+        for a in _jax_reference(
+            system,
+            jnp.asarray(t),
+            jnp.asarray(q),
+            jnp.asarray(qd),
+            {k: jnp.asarray(v) for k, v in p.items()},
+            jnp.asarray(u),
+        )
+    )
     worst = {"accelerations": 0.0, "mass_matrix": 0.0, "generalized_forces": 0.0}
     for i in range(t.shape[0]):
         pi = {k: v[i] for k, v in p.items()}
-        worst["accelerations"] = max(worst["accelerations"],
-                                     _rel(acc[i], cm.evaluate("accelerations", t[i], q[i], qd[i], pi, u[i])))
+        worst["accelerations"] = max(
+            worst["accelerations"], _rel(acc[i], cm.evaluate("accelerations", t[i], q[i], qd[i], pi, u[i]))
+        )
         worst["mass_matrix"] = max(worst["mass_matrix"], _rel(M[i], cm.evaluate("mass_matrix", q[i], qd[i], pi)))
-        worst["generalized_forces"] = max(worst["generalized_forces"],
-                                          _rel(Q[i], cm.evaluate("generalized_forces", t[i], q[i], qd[i], pi, u[i])))
+        worst["generalized_forces"] = max(
+            worst["generalized_forces"], _rel(Q[i], cm.evaluate("generalized_forces", t[i], q[i], qd[i], pi, u[i]))
+        )
     assert max(worst.values()) <= RTOL, worst
-    assert np.max(np.abs(acc)) > 1e-3 and np.max(np.abs(M)) > 1e-6      # not vacuous (small arms have small M)
+    assert np.max(np.abs(acc)) > 1e-3 and np.max(np.abs(M)) > 1e-6  # not vacuous (small arms have small M)
 
 
 def _count_translations(monkeypatch):
@@ -168,8 +188,12 @@ def test_model_translates_each_user_function_once(name, monkeypatch):
     system = ALL_SYSTEMS[name]()
     calls = _count_translations(monkeypatch)
     CasadiModel(system)
-    expected = (1 if system.lagrangian is not None else 1 + (system.potential is not None)) \
-        + (system.dissipation is not None) + 2 * len(system.forces) + (system.generalized_forces is not None)
+    expected = (
+        (1 if system.lagrangian is not None else 1 + (system.potential is not None))
+        + (system.dissipation is not None)
+        + 2 * len(system.forces)
+        + (system.generalized_forces is not None)
+    )
     assert len(calls) == expected and len(set(calls)) == expected, calls
 
 
@@ -215,16 +239,29 @@ def test_user_system_through_the_scalarizer():
         return f(*args), jac(f, argnums=tuple(range(len(args))))(*args)
 
     f0 = system.forces[0]
-    user_fns = ((_kinetic, "q qd p", jax.jacfwd), (_potential, "q p", jax.jacfwd), (_dissipation, "q qd p", jax.jacrev),
-                (f0.point, "q p", jax.jacfwd), (f0.force, "t q qd p u", jax.jacfwd),
-                (system.generalized_forces, "t q qd p u", jax.jacfwd))
+    user_fns = (
+        (_kinetic, "q qd p", jax.jacfwd),
+        (_potential, "q p", jax.jacfwd),
+        (_dissipation, "q qd p", jax.jacrev),
+        (f0.point, "q p", jax.jacfwd),
+        (f0.force, "t q qd p u", jax.jacfwd),
+        (system.generalized_forces, "t q qd p u", jax.jacfwd),
+    )
     scalarized = [scalarize(fn) for fn, _, _ in user_fns]
     for i in range(3):
         x = jnp.asarray(np.concatenate([q[i], qd[i]]))
-        vals = {"t": jnp.asarray(t[i]), "q": jnp.asarray(q[i]), "qd": jnp.asarray(qd[i]), "u": jnp.asarray(u[i]),
-                "p": {k: jnp.asarray(v[i]) for k, v in p.items()}}
-        _close(rhs_and_jac(fast, jax.jacfwd, vals["t"], x, vals["p"], vals["u"]),
-               rhs_and_jac(system.rhs, jax.jacrev, vals["t"], x, vals["p"], vals["u"]), 1e-12)
+        vals = {
+            "t": jnp.asarray(t[i]),
+            "q": jnp.asarray(q[i]),
+            "qd": jnp.asarray(qd[i]),
+            "u": jnp.asarray(u[i]),
+            "p": {k: jnp.asarray(v[i]) for k, v in p.items()},
+        }
+        _close(
+            rhs_and_jac(fast, jax.jacfwd, vals["t"], x, vals["p"], vals["u"]),
+            rhs_and_jac(system.rhs, jax.jacrev, vals["t"], x, vals["p"], vals["u"]),
+            1e-12,
+        )
         for (fn, sig, jac), g in zip(user_fns, scalarized, strict=True):
             args = [vals[a] for a in sig.split()]
             (gv, gj), (fv, fj) = value_and_jac(g, jac, *args), value_and_jac(fn, jac, *args)
@@ -243,27 +280,67 @@ def test_translate_elementwise_and_structural_primitives():
     consts = jnp.array([0.5, -1.0, 2.0, 0.25])
 
     def f(x):
-        a = jnp.stack([jnp.tan(x[0]), jnp.arcsin(x[1]), jnp.arccos(x[2]), jnp.arctan(x[3]), jnp.sinh(x[0]),
-                       jnp.cosh(x[1]), jnp.tanh(x[2]), jnp.arcsinh(x[3]), jnp.arccosh(1.0 + x[0]),
-                       jnp.arctanh(x[1]), jnp.arctan2(x[2], -x[3]), jnp.abs(x[0] - 0.5), jnp.sign(x[1] - 0.5),
-                       jnp.maximum(x[0], x[1]), jnp.minimum(x[2], x[3]), jnp.log1p(x[0]), jnp.expm1(x[1]),
-                       jax.lax.rsqrt(x[2]), x[3] ** 2.5, x[0] ** 3, x[1] ** -2, jnp.sqrt(x[2]), jnp.exp(x[3]),
-                       jnp.log(x[0]), jnp.square(x[1]), jnp.cbrt(x[2]), jax.nn.sigmoid(x[3]), jnp.exp2(x[0]),
-                       jax.lax.erf(x[1]), jnp.remainder(x[2], 0.3), jnp.logaddexp(x[0], x[1])])
+        a = jnp.stack(
+            [
+                jnp.tan(x[0]),
+                jnp.arcsin(x[1]),
+                jnp.arccos(x[2]),
+                jnp.arctan(x[3]),
+                jnp.sinh(x[0]),
+                jnp.cosh(x[1]),
+                jnp.tanh(x[2]),
+                jnp.arcsinh(x[3]),
+                jnp.arccosh(1.0 + x[0]),
+                jnp.arctanh(x[1]),
+                jnp.arctan2(x[2], -x[3]),
+                jnp.abs(x[0] - 0.5),
+                jnp.sign(x[1] - 0.5),
+                jnp.maximum(x[0], x[1]),
+                jnp.minimum(x[2], x[3]),
+                jnp.log1p(x[0]),
+                jnp.expm1(x[1]),
+                jax.lax.rsqrt(x[2]),
+                x[3] ** 2.5,
+                x[0] ** 3,
+                x[1] ** -2,
+                jnp.sqrt(x[2]),
+                jnp.exp(x[3]),
+                jnp.log(x[0]),
+                jnp.square(x[1]),
+                jnp.cbrt(x[2]),
+                jax.nn.sigmoid(x[3]),
+                jnp.exp2(x[0]),
+                jax.lax.erf(x[1]),
+                jnp.remainder(x[2], 0.3),
+                jnp.logaddexp(x[0], x[1]),
+            ]
+        )
         A = x.reshape(2, 2)
-        B = jnp.concatenate([A.T @ A, jnp.flip(A, axis=1)], axis=0)          # (4, 2)
+        B = jnp.concatenate([A.T @ A, jnp.flip(A, axis=1)], axis=0)  # (4, 2)
         left, right = jnp.split(jnp.pad(x, (1, 2)), [3])
         idx = jnp.arange(4.0)
-        c = jnp.stack([jnp.max(x), jnp.min(x), jnp.prod(x), idx @ x, consts @ x, jnp.sum(left) * jnp.sum(right),
-                       jax.lax.dynamic_slice(x, (1,), (2,)).sum(), jnp.where(x[0] > x[1], x[2], x[3]),
-                       jnp.clip(x[0], 0.3, 0.6), jnp.sum(B), x[jnp.array([2, 0])] @ x[1:3]])
+        c = jnp.stack(
+            [
+                jnp.max(x),
+                jnp.min(x),
+                jnp.prod(x),
+                idx @ x,
+                consts @ x,
+                jnp.sum(left) * jnp.sum(right),
+                jax.lax.dynamic_slice(x, (1,), (2,)).sum(),
+                jnp.where(x[0] > x[1], x[2], x[3]),
+                jnp.clip(x[0], 0.3, 0.6),
+                jnp.sum(B),
+                x[jnp.array([2, 0])] @ x[1:3],
+            ]
+        )
         return jnp.concatenate([a, c, B.ravel()])
 
     xs = ca.SX.sym("x", 4)
     out = translate(f, sx_elements(xs), label="f(x)")
     fx = ca.Function("f", [xs], [to_sx(out)])
     jf = ca.Function("jf", [xs], [ca.jacobian(to_sx(out), xs)])
-    value_and_jac = jax.jit(jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True))      # one compile
+    value_and_jac = jax.jit(jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True))  # one compile
     rng = np.random.default_rng(7)
     for _ in range(3):
         x = rng.uniform(0.1, 0.9, 4)
@@ -273,18 +350,27 @@ def test_translate_elementwise_and_structural_primitives():
 
 
 def test_unsupported_primitive_names_primitive_and_function():
-    cs = jaxlag.LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * jnp.cumsum(qd**2)[-1],
-                                 potential=lambda q, p: p["k"] * jnp.sum(q**2), coordinates=("a", "b"),
-                                 parameters={"m": 1.0, "k": 1.0}, name="cumsum_model")
-    with pytest.raises(NotImplementedError,
-                       match=r"primitive 'cumsum' in kinetic\(q, qd, params\).* is not supported by the CasADi"):
+    cs = jaxlag.LagrangianSystem(
+        kinetic=lambda q, qd, p: 0.5 * p["m"] * jnp.cumsum(qd**2)[-1],
+        potential=lambda q, p: p["k"] * jnp.sum(q**2),
+        coordinates=("a", "b"),
+        parameters={"m": 1.0, "k": 1.0},
+        name="cumsum_model",
+    )
+    with pytest.raises(
+        NotImplementedError, match=r"primitive 'cumsum' in kinetic\(q, qd, params\).* is not supported by the CasADi"
+    ):
         CasadiModel(cs)
     cond = jaxlag.LagrangianSystem(
         kinetic=lambda q, qd, p: 0.5 * p["m"] * qd[0] ** 2,
         potential=lambda q, p: jax.lax.cond(q[0] > 0, lambda: p["k"] * q[0] ** 2, lambda: 2 * p["k"] * q[0] ** 2),
-        coordinates=("x",), parameters={"m": 1.0, "k": 1.0}, name="cond_model")
-    with pytest.raises(UnsupportedPrimitiveError, match=r"cond_model: primitive 'cond' in potential\(q, params\)") \
-            as info:
+        coordinates=("x",),
+        parameters={"m": 1.0, "k": 1.0},
+        name="cond_model",
+    )
+    with pytest.raises(
+        UnsupportedPrimitiveError, match=r"cond_model: primitive 'cond' in potential\(q, params\)"
+    ) as info:
         CasadiModel(cond)
     assert info.value.primitive == "cond" and info.value.function == "potential(q, params)"
 
@@ -329,8 +415,12 @@ def test_export_c_compiles_and_agrees_with_jax(tmp_path, models):
                 export_c(system, tmp_path / "bad.c", model=cm)
         src = export_c(system, tmp_path / f"{name}.c", name=name, with_time=with_time, model=cm)
         so = tmp_path / f"lib{name}.so"
-        subprocess.run([cc, "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"], check=True,
-                       capture_output=True, timeout=120)
+        subprocess.run(
+            [cc, "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
         call = _load_c_function(so, name, 4 if with_time else 3)
         rhs = jax.jit(system.rhs)
         n = system.n
@@ -366,7 +456,7 @@ def test_ipopt_agrees_with_levenberg_marquardt(cart, cart_data):
     for k in GUESS:
         assert abs(ip.params[k] - lm.params[k]) <= 1e-6 * abs(lm.params[k]), (k, ip.params[k], lm.params[k])
         assert abs(ip.params[k] - cart.defaults[k]) <= 1e-6 * cart.defaults[k]
-    assert ip.settings["segments"] == [cart_data.n_samples - 1]       # one node per sample interval
+    assert ip.settings["segments"] == [cart_data.n_samples - 1]  # one node per sample interval
     assert ip.free == lm.free and set(ip.stderr) == set(GUESS)
     assert ip.cost < 1e-16 and ip.identifiable
     np.testing.assert_allclose(ip.initial_states[0]["q0"], lm.initial_states[0]["q0"], rtol=0, atol=1e-8)
@@ -382,10 +472,26 @@ def test_ipopt_reports_non_convergence_honestly(cart, cart_data):
 
 def test_ipopt_segments_bounds_known_initial_state_and_two_experiments(cart, cart_data):
     # a second record of the same shape (no new simulate compile), with its initial state given
-    e2 = idf.synthetic_experiment(cart, cart.defaults, duration=5.0, rate=50.0, noise=0.0, substeps=1,
-                                  q0=(-0.1, 0.5), qd0=(0.2, 0.0), give_initial_state=True)
-    res = fit_ipopt(cart, [cart_data, e2], guess=GUESS, fixed=FIXED, segments=7, bounds={"b": (0.05, 1.0)},
-                    ipopt_options={"tol": 1e-12})
+    e2 = idf.synthetic_experiment(
+        cart,
+        cart.defaults,
+        duration=5.0,
+        rate=50.0,
+        noise=0.0,
+        substeps=1,
+        q0=(-0.1, 0.5),
+        qd0=(0.2, 0.0),
+        give_initial_state=True,
+    )
+    res = fit_ipopt(
+        cart,
+        [cart_data, e2],
+        guess=GUESS,
+        fixed=FIXED,
+        segments=7,
+        bounds={"b": (0.05, 1.0)},
+        ipopt_options={"tol": 1e-12},
+    )
     assert res.converged, res.reason
     assert res.settings["segments"] == [7, 7]
     assert res.settings["estimate_initial_state"] == [True, False]
@@ -410,10 +516,10 @@ def test_ipopt_solver_is_built_once_and_new_data_enter_as_parameters(cart, cart_
     monkeypatch.setattr(ca, "nlpsol", lambda *a, **k: built.append(a[0]) or nlpsol(*a, **k))
     first = fit_ipopt(cart, cart_data, guess=GUESS, fixed=FIXED)
     per_model = len(translated)
-    assert len(built) == 1 and per_model >= 2                 # one solver, one translation of each user function
+    assert len(built) == 1 and per_model >= 2  # one solver, one translation of each user function
     second = fit_ipopt(cart, other, guess=GUESS, fixed=fixed)
     assert not first.timings["solver_cached"] and second.timings["solver_cached"]
-    assert len(built) == 1 and len(translated) == per_model   # nothing built or translated again
+    assert len(built) == 1 and len(translated) == per_model  # nothing built or translated again
     assert cache_info() == {"models": 1, "solvers": 1}
     fresh = fit_ipopt(cart, other, guess=GUESS, fixed=fixed, cache=False)
     assert not fresh.timings["solver_cached"] and cache_info()["solvers"] == 1

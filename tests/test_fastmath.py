@@ -47,9 +47,14 @@ def _check_ulp(x, bound=1.0):
 # --------------------------------------------------------------------------------------------------
 def test_ulp_random_points():
     rng = np.random.default_rng(0)
-    x = np.concatenate([rng.uniform(-1e4, 1e4, 4000), rng.uniform(-10.0, 10.0, 2000),
-                        rng.uniform(-fastmath.FAST_MAX, fastmath.FAST_MAX, 1000),
-                        np.exp(rng.uniform(np.log(1e-12), np.log(1e4), 1000)) * rng.choice([-1, 1], 1000)])
+    x = np.concatenate(
+        [
+            rng.uniform(-1e4, 1e4, 4000),
+            rng.uniform(-10.0, 10.0, 2000),
+            rng.uniform(-fastmath.FAST_MAX, fastmath.FAST_MAX, 1000),
+            np.exp(rng.uniform(np.log(1e-12), np.log(1e4), 1000)) * rng.choice([-1, 1], 1000),
+        ]
+    )
     _check_ulp(x)
 
 
@@ -60,8 +65,7 @@ def test_ulp_near_multiples_of_pi_over_2():
     ks = np.concatenate([np.arange(1, 6367), rng.integers(6367, 2**20, 1000)])
     with mpmath.workprec(120):
         near = np.array([float(k * mpmath.pi / 2) for k in ks.tolist()])
-    x = np.concatenate([near, -near[:2000], np.nextafter(near[:1500], np.inf),
-                        np.nextafter(near[:1500], 0.0)])
+    x = np.concatenate([near, -near[:2000], np.nextafter(near[:1500], np.inf), np.nextafter(near[:1500], 0.0)])
     _check_ulp(x)
 
 
@@ -90,8 +94,9 @@ def test_special_values():
 def test_beyond_fast_max_degrades_gracefully():
     rng = np.random.default_rng(3)
     x = np.exp(rng.uniform(np.log(fastmath.FAST_MAX), np.log(fastmath.NAN_FROM), 2000))
-    x = np.concatenate([[2e6, -3.3e6, 1e7, 1e8, 1e10, 1e15, -np.nextafter(fastmath.NAN_FROM, 0)],
-                        x * rng.choice([-1, 1], x.size)])
+    x = np.concatenate(
+        [[2e6, -3.3e6, 1e7, 1e8, 1e10, 1e15, -np.nextafter(fastmath.NAN_FROM, 0)], x * rng.choice([-1, 1], x.size)]
+    )
     s, c = (np.asarray(v) for v in _sincos_jit(jnp.asarray(x)))
     assert np.all(np.abs(s) <= 1.0) and np.all(np.abs(c) <= 1.0)
     # the guaranteed bound (without FMA contraction); with FMA the errors are far smaller
@@ -188,7 +193,7 @@ def test_fast_trig_values_derivatives_and_no_slow_trig():
     assert not _no_trig(jax.make_jaxpr(_f)(_X))
     assert _no_trig(jax.make_jaxpr(g)(_X))
     assert _no_trig(jax.make_jaxpr(jax.jacfwd(jax.jacfwd(g)))(_X))
-    assert "custom_jvp_call" in primitive_names(jax.make_jaxpr(g)(_X))          # kept, not inlined
+    assert "custom_jvp_call" in primitive_names(jax.make_jaxpr(g)(_X))  # kept, not inlined
 
     def suite(h):
         return jax.jit(lambda x: (h(x), jax.jacfwd(h)(x), jax.jacrev(h)(x), jax.jacfwd(jax.jacfwd(h))(x)))
@@ -208,8 +213,9 @@ def test_fast_trig_on_a_vector_field_under_vmap(cart):
     u = jnp.array([0.4, -0.1])
 
     def both(f):
-        return jax.jit(jax.vmap(lambda y: (f(0.0, y, cart.defaults, u),
-                                           jax.jacfwd(lambda v: f(0.0, v, cart.defaults, u))(y))))
+        return jax.jit(
+            jax.vmap(lambda y: (f(0.0, y, cart.defaults, u), jax.jacfwd(lambda v: f(0.0, v, cart.defaults, u))(y)))
+        )
 
     for got, want in zip(both(fast)(Y), both(cart.rhs)(Y), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)

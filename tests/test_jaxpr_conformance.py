@@ -28,7 +28,7 @@ from jaxlag.casadi import UnsupportedPrimitiveError, sx_elements, to_sx, transla
 from jaxlag.scalarize import scalarize
 
 RTOL = 1e-13
-DTOL = 1e-12          # first derivatives (one more rounding step than the values)
+DTOL = 1e-12  # first derivatives (one more rounding step than the values)
 rng = np.random.default_rng(20240615)
 POINTS = [rng.uniform(0.1, 0.9, 4) for _ in range(3)]
 
@@ -78,8 +78,10 @@ CASES = {
     "cbrt": (lambda x: jnp.cbrt(x - 0.5), None),
     "ceil": (lambda x: jnp.ceil(4.0 * x) * x, None),
     "clamp": (lambda x: jax.lax.clamp(0.3, x, 0.6) * x, None),
-    "convert_element_type": (lambda x: (7.0 * x - 3.0).astype(jnp.int32).astype(jnp.float64) * x
-                             + (x > 0.5).astype(jnp.float64), None),
+    "convert_element_type": (
+        lambda x: (7.0 * x - 3.0).astype(jnp.int32).astype(jnp.float64) * x + (x > 0.5).astype(jnp.float64),
+        None,
+    ),
     "copy": (lambda x: jnp.copy(x) * x, None),
     "cos": (lambda x: jnp.cos(3.0 * x), None),
     "cosh": (lambda x: jnp.cosh(x), None),
@@ -109,8 +111,10 @@ CASES = {
     "or": (lambda x: jnp.where((x < 0.3) | (x > 0.7), x, -x), None),
     "pow": (lambda x: x ** x[::-1], None),
     "rem": (lambda x: jax.lax.rem(x, 0.3) + jax.lax.rem((10 * x).astype(jnp.int32), jnp.int32(3)) * x, None),
-    "round": (lambda x: jnp.round(4.0 * x - 1.0) * x + jax.lax.round(4.0 * x - 1.0, _AWAY),
-              [np.array([0.125, 0.375, 0.625, 0.875]), *POINTS]),          # ties: -0.5, 0.5, 1.5, 2.5
+    "round": (
+        lambda x: jnp.round(4.0 * x - 1.0) * x + jax.lax.round(4.0 * x - 1.0, _AWAY),
+        [np.array([0.125, 0.375, 0.625, 0.875]), *POINTS],
+    ),  # ties: -0.5, 0.5, 1.5, 2.5
     "rsqrt": (lambda x: jax.lax.rsqrt(x), None),
     "select_n": (lambda x: jax.lax.select_n((5 * x).astype(jnp.int32) % 3, x, 2 * x, x**2), None),
     "sign": (lambda x: jnp.sign(x - 0.5) * x, None),
@@ -178,18 +182,20 @@ def _jac(f, name):
 # ---------------------------------------------------------------------- the list is the single source
 def test_the_case_table_is_the_supported_list():
     """A primitive added to SUPPORTED without a case here (or a stale case) fails."""
-    assert set(CASES) == set(SUPPORTED), {"without a case": sorted(set(SUPPORTED) - set(CASES)),
-                                          "not supported": sorted(set(CASES) - set(SUPPORTED))}
+    assert set(CASES) == set(SUPPORTED), {
+        "without a case": sorted(set(SUPPORTED) - set(CASES)),
+        "not supported": sorted(set(CASES) - set(SUPPORTED)),
+    }
     assert SUPPORTED == ELEMENTWISE | STRUCTURAL | MOVEMENT | CALLS | CUSTOM_DERIVATIVE
     classes = [ELEMENTWISE, STRUCTURAL, MOVEMENT, CALLS, CUSTOM_DERIVATIVE]
-    assert sum(len(c) for c in classes) == len(SUPPORTED)                    # disjoint
+    assert sum(len(c) for c in classes) == len(SUPPORTED)  # disjoint
 
 
 def test_every_user_reads_the_one_list():
     """(That each name is a real primitive is checked by its case: the case's jaxpr must contain it.)"""
     assert jc.SUPPORTED is SUPPORTED
     assert js.ELEMENTWISE is ELEMENTWISE
-    assert set(SCALAR_RULES) == ELEMENTWISE                                   # CasADi's element-wise table
+    assert set(SCALAR_RULES) == ELEMENTWISE  # CasADi's element-wise table
 
 
 def test_the_maintainer_note_lists_exactly_the_supported_primitives():
@@ -201,15 +207,20 @@ def test_the_maintainer_note_lists_exactly_the_supported_primitives():
         m = re.match(r"- \*\*([\w -]+)\*\*: (.*)", line.strip())
         if m:
             listed[m.group(1)] = set(re.findall(r"`([\w-]+)`", m.group(2)))
-    assert listed == {"element-wise": ELEMENTWISE, "structural": STRUCTURAL, "movement": MOVEMENT,
-                      "calls": CALLS, "custom derivatives": CUSTOM_DERIVATIVE}
+    assert listed == {
+        "element-wise": ELEMENTWISE,
+        "structural": STRUCTURAL,
+        "movement": MOVEMENT,
+        "calls": CALLS,
+        "custom derivatives": CUSTOM_DERIVATIVE,
+    }
 
 
 # ---------------------------------------------------------------------- every primitive, both targets
 @pytest.mark.parametrize("name", sorted(SUPPORTED))
 def test_primitive_through_the_scalarizer(name, monkeypatch):
     fn, points = CASES[name]
-    f = lambda x: jnp.ravel(fn(x))                                   # noqa: E731
+    f = lambda x: jnp.ravel(fn(x))  # noqa: E731
     assert name in primitive_names(jax.make_jaxpr(f)(jnp.asarray(POINTS[0]))), f"the case does not use {name}"
     fell_back = _record(monkeypatch, ScalarTarget, "fallback")
     g = scalarize(f)
@@ -221,27 +232,26 @@ def test_primitive_through_the_scalarizer(name, monkeypatch):
     assert set(fell_back) == ({name} if name in CUSTOM_DERIVATIVE else set()), fell_back
     program = primitive_names(jax.make_jaxpr(g)(jnp.asarray(POINTS[0])))
     if name in ELEMENTWISE or name in CUSTOM_DERIVATIVE:
-        assert name in program, program                              # bound scalar by scalar / kept
+        assert name in program, program  # bound scalar by scalar / kept
     elif name in CALLS:
-        assert name not in program, program                          # inlined
+        assert name not in program, program  # inlined
 
 
 @pytest.mark.parametrize("name", sorted(SUPPORTED))
 def test_primitive_through_casadi(name, monkeypatch):
     fn, points = CASES[name]
-    f = lambda x: jnp.ravel(fn(x))                                   # noqa: E731
+    f = lambda x: jnp.ravel(fn(x))  # noqa: E731
     symbolic = _record(monkeypatch, CasadiTarget, "constant_equation")
     xs = ca.SX.sym("x", 4)
     out = to_sx(translate(f, sx_elements(xs), label=f"case {name}"))
     fx = ca.Function("f", [xs], [out])
     jx = ca.Function("jf", [xs], [ca.jacobian(out, xs)])
-    if name != "iota":                                               # iota has no operands: always constant
+    if name != "iota":  # iota has no operands: always constant
         assert name in symbolic, f"{name} was only met with constant operands"
     for x in points or POINTS:
         want = np.asarray(f(jnp.asarray(x)))
         np.testing.assert_allclose(np.asarray(fx(x)).ravel(), want, rtol=RTOL, atol=RTOL)
-        np.testing.assert_allclose(np.asarray(jx(x)), np.asarray(_jac(f, name)(jnp.asarray(x))), rtol=DTOL,
-                                   atol=DTOL)
+        np.testing.assert_allclose(np.asarray(jx(x)), np.asarray(_jac(f, name)(jnp.asarray(x))), rtol=DTOL, atol=DTOL)
 
 
 # ---------------------------------------------------------------------- the fallback
@@ -288,7 +298,7 @@ def test_fallback_casadi_raises_naming_primitive_and_line(name):
     assert err.primitive == name and err.function == f"fallback {name}"
     msg = str(err)
     assert f"primitive '{name}' in fallback {name}" in msg and "not supported by the CasADi translation" in msg
-    assert re.search(r"test_jaxpr_conformance\.py:\d+", msg), msg                 # the user's source line
+    assert re.search(r"test_jaxpr_conformance\.py:\d+", msg), msg  # the user's source line
     assert isinstance(err, NotImplementedError)
 
 
@@ -298,13 +308,13 @@ def _clipped_identity(x):
     return x
 
 
-_clipped_identity.defjvp(lambda p, t: (p[0], jnp.clip(t[0], -0.1, 0.1)))         # not the body's derivative
+_clipped_identity.defjvp(lambda p, t: (p[0], jnp.clip(t[0], -0.1, 0.1)))  # not the body's derivative
 
 
 def test_scalarizer_keeps_custom_jvp_rules():
     """A custom rule that is *not* the derivative of its body: the scalarized function's derivatives
     follow the rule (as the original's do), so the custom_jvp_call was kept, not inlined."""
-    f = lambda x: _clipped_identity(x) * 2.0 + jnp.sinc(x - x[0])                   # noqa: E731
+    f = lambda x: _clipped_identity(x) * 2.0 + jnp.sinc(x - x[0])  # noqa: E731
     g = scalarize(f)
     x = jnp.asarray(POINTS[0])
     J = jax.jacfwd(g)(x)

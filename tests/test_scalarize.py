@@ -37,8 +37,9 @@ def test_simplified_rhs_equals_original(name):
 
     @jax.jit
     def both(y, params, u):
-        jacs = [jax.jacfwd(lambda y_, p_, f=f: f(0.3, y_, p_, u), argnums=(0, 1))(y, params)
-                for f in (fast, system.rhs)]
+        jacs = [
+            jax.jacfwd(lambda y_, p_, f=f: f(0.3, y_, p_, u), argnums=(0, 1))(y, params) for f in (fast, system.rhs)
+        ]
         return fast(0.3, y, params, u), system.rhs(0.3, y, params, u), jacs
 
     for seed in range(3):
@@ -70,10 +71,23 @@ def test_cart_rhs_matches_closed_form_and_shrinks(cart, closed_form):
 def test_shared_subexpressions_are_not_merged_across_different_operations():
     """Sharing keys on primitive, parameters and operands: x², x³, sin x, cos x, x·y and x·2 stay
     distinct, while a repeated sin x (and y·x for x·y) is computed once."""
+
     def f(x, y):
         v = jnp.stack([x, y])
-        return jnp.stack([x ** 2, x ** 3, jnp.sin(x), jnp.cos(x), x * y, 2.0 * x, jnp.sin(x) + jnp.sin(x),
-                          y * x, jnp.dot(v, v), jnp.sum(v * jnp.array([0.0, 1.0]))])
+        return jnp.stack(
+            [
+                x**2,
+                x**3,
+                jnp.sin(x),
+                jnp.cos(x),
+                x * y,
+                2.0 * x,
+                jnp.sin(x) + jnp.sin(x),
+                y * x,
+                jnp.dot(v, v),
+                jnp.sum(v * jnp.array([0.0, 1.0])),
+            ]
+        )
 
     x, y = jnp.asarray(0.7), jnp.asarray(-1.3)
     g = scalarize(f)
@@ -93,7 +107,7 @@ def test_custom_jvp_calls_are_rebound():
     from jaxlag import fastmath
 
     f = lambda x: fastmath.sin(x) * x
-    assert "custom_jvp_call" in str(jax.make_jaxpr(f)(jnp.array([0.3, 1.1])))     # nested in its jit
+    assert "custom_jvp_call" in str(jax.make_jaxpr(f)(jnp.array([0.3, 1.1])))  # nested in its jit
     x = np.array([0.3, 1.1, -2.0])
     g = scalarize(f)
     np.testing.assert_allclose(np.asarray(g(jnp.asarray(x))), np.sin(x) * x, rtol=1e-15, atol=1e-16)
@@ -105,8 +119,9 @@ def test_no_dead_equations_in_the_scalarized_program(cart):
     """The scalar translation of an autodiff program keeps primals that nothing uses (the Lagrangian's
     value inside its own derivatives); they are removed, so every equation of the replayed program feeds
     an output. A dead sin, computed and dropped by hand, must go too, with the result unchanged."""
+
     def f(x):
-        _ = jnp.sin(x) * 3.0                     # dead
+        _ = jnp.sin(x) * 3.0  # dead
         return x * 2.0 + jnp.cos(x)
 
     g = scalarize(f)

@@ -13,5 +13,14 @@ from .core import evaluate, primitive_names
 from .fast_trig import FAST_TRIG
 from .primitives import CALLS, CUSTOM_DERIVATIVE, ELEMENTWISE, MOVEMENT, STRUCTURAL, SUPPORTED
 
-__all__ = ["evaluate", "primitive_names", "FAST_TRIG", "SUPPORTED", "ELEMENTWISE", "STRUCTURAL", "MOVEMENT",
-           "CALLS", "CUSTOM_DERIVATIVE"]
+__all__ = [
+    "evaluate",
+    "primitive_names",
+    "FAST_TRIG",
+    "SUPPORTED",
+    "ELEMENTWISE",
+    "STRUCTURAL",
+    "MOVEMENT",
+    "CALLS",
+    "CUSTOM_DERIVATIVE",
+]

@@ -87,6 +87,7 @@ def _logical(fn: Callable) -> Callable:
         if np.dtype(out_dtype) != np.bool_:
             raise _Unsupported(" (bitwise operations on integers)")
         return fn(*[operand(v) for v in xs])
+
     return rule
 
 
@@ -148,25 +149,71 @@ def _round(xs, params, in_dtypes, out_dtype):
 
 #: The CasADi expression of every element-wise primitive: ``rule(xs, params, in_dtypes, out_dtype)``.
 SCALAR_RULES: dict[str, Callable] = {
-    **{k: _unary(f) for k, f in {
-        "neg": lambda x: -x, "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos,
-        "atan": ca.atan, "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh, "asinh": ca.asinh,
-        "acosh": ca.acosh, "atanh": ca.atanh, "exp": ca.exp, "log": ca.log, "log1p": ca.log1p,
-        "expm1": ca.expm1, "sqrt": ca.sqrt, "rsqrt": lambda x: 1.0 / ca.sqrt(x),
-        "cbrt": lambda x: ca.sign(x) * ca.power(ca.fabs(x), 1.0 / 3.0),
-        "exp2": lambda x: ca.exp(x * np.log(2.0)), "square": lambda x: x * x, "abs": ca.fabs,
-        "sign": ca.sign, "floor": ca.floor, "ceil": ca.ceil, "erf": ca.erf, "erf_inv": ca.erfinv,
-        "logistic": lambda x: 1.0 / (1.0 + ca.exp(-x)), "copy": lambda x: x,
-        "is_finite": lambda x: ca.fabs(x) < np.inf}.items()},
-    **{k: _binary(f) for k, f in {
-        "add": lambda a, b: a + b, "add_any": lambda a, b: a + b, "sub": lambda a, b: a - b,
-        "mul": lambda a, b: a * b, "pow": ca.power, "atan2": ca.atan2, "max": ca.fmax, "min": ca.fmin,
-        "rem": ca.fmod, "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b,
-        "le": lambda a, b: a <= b, "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b}.items()},
+    **{
+        k: _unary(f)
+        for k, f in {
+            "neg": lambda x: -x,
+            "sin": ca.sin,
+            "cos": ca.cos,
+            "tan": ca.tan,
+            "asin": ca.asin,
+            "acos": ca.acos,
+            "atan": ca.atan,
+            "sinh": ca.sinh,
+            "cosh": ca.cosh,
+            "tanh": ca.tanh,
+            "asinh": ca.asinh,
+            "acosh": ca.acosh,
+            "atanh": ca.atanh,
+            "exp": ca.exp,
+            "log": ca.log,
+            "log1p": ca.log1p,
+            "expm1": ca.expm1,
+            "sqrt": ca.sqrt,
+            "rsqrt": lambda x: 1.0 / ca.sqrt(x),
+            "cbrt": lambda x: ca.sign(x) * ca.power(ca.fabs(x), 1.0 / 3.0),
+            "exp2": lambda x: ca.exp(x * np.log(2.0)),
+            "square": lambda x: x * x,
+            "abs": ca.fabs,
+            "sign": ca.sign,
+            "floor": ca.floor,
+            "ceil": ca.ceil,
+            "erf": ca.erf,
+            "erf_inv": ca.erfinv,
+            "logistic": lambda x: 1.0 / (1.0 + ca.exp(-x)),
+            "copy": lambda x: x,
+            "is_finite": lambda x: ca.fabs(x) < np.inf,
+        }.items()
+    },
+    **{
+        k: _binary(f)
+        for k, f in {
+            "add": lambda a, b: a + b,
+            "add_any": lambda a, b: a + b,
+            "sub": lambda a, b: a - b,
+            "mul": lambda a, b: a * b,
+            "pow": ca.power,
+            "atan2": ca.atan2,
+            "max": ca.fmax,
+            "min": ca.fmin,
+            "rem": ca.fmod,
+            "eq": lambda a, b: a == b,
+            "ne": lambda a, b: a != b,
+            "lt": lambda a, b: a < b,
+            "le": lambda a, b: a <= b,
+            "gt": lambda a, b: a > b,
+            "ge": lambda a, b: a >= b,
+        }.items()
+    },
     "div": _div,
-    "and": _logical(ca.logic_and), "or": _logical(ca.logic_or), "not": _logical(ca.logic_not),
+    "and": _logical(ca.logic_and),
+    "or": _logical(ca.logic_or),
+    "not": _logical(ca.logic_not),
     "xor": _logical(lambda a, b: a != b),
-    "select_n": _select_n, "convert_element_type": _convert, "integer_pow": _integer_pow, "clamp": _clamp,
+    "select_n": _select_n,
+    "convert_element_type": _convert,
+    "integer_pow": _integer_pow,
+    "clamp": _clamp,
     "round": _round,
 }
 assert set(SCALAR_RULES) == ELEMENTWISE, set(SCALAR_RULES) ^ ELEMENTWISE
@@ -198,16 +245,18 @@ class CasadiTarget(Target):
     def __init__(self, label: str):
         self.label = label
         self.path: list[str] = []
-        self.calls: list = []           # the call equations enclosing the current one
+        self.calls: list = []  # the call equations enclosing the current one
 
     def unsupported(self, eqn, why: str = "") -> UnsupportedPrimitiveError:
         name = eqn.primitive.name
         inside = f" (inside {' > '.join(self.path)})" if self.path else ""
         where = next((loc for loc in (location(e) for e in [eqn, *reversed(self.calls)]) if loc), "")
         where = f" at {where}" if where else ""
-        msg = (f"primitive '{name}' in {self.label}{inside}{where} is not supported by the CasADi translation"
-               f"{why}; rewrite it with supported operations (e.g. jnp.where instead of lax.cond, an explicit "
-               "sum instead of cumsum); see jaxlag.casadi.SUPPORTED")
+        msg = (
+            f"primitive '{name}' in {self.label}{inside}{where} is not supported by the CasADi translation"
+            f"{why}; rewrite it with supported operations (e.g. jnp.where instead of lax.cond, an explicit "
+            "sum instead of cumsum); see jaxlag.casadi.SUPPORTED"
+        )
         return UnsupportedPrimitiveError(msg, name, self.label)
 
     @contextmanager
@@ -226,8 +275,10 @@ class CasadiTarget(Target):
         """Constants only: JAX evaluates it (any primitive, exact semantics)."""
         if not all(_all_const(a) for a in ins):
             return None
-        vals = [np.asarray(a.tolist() if a.ndim else a[()], dtype=v.aval.dtype)
-                for a, v in zip(ins, eqn.invars, strict=True)]
+        vals = [
+            np.asarray(a.tolist() if a.ndim else a[()], dtype=v.aval.dtype)
+            for a, v in zip(ins, eqn.invars, strict=True)
+        ]
         return [const_objects(r) for r in bind_default(eqn, *vals)]
 
     def scalar(self, eqn, xs, in_dtypes, out_dtype):

@@ -132,8 +132,16 @@ def _elementwise(target: Target, eqn, ins):
 
 
 def _structural(target: Target, eqn, ins):
-    return structural(eqn.primitive.name, ins, eqn.params, [v.aval for v in eqn.outvars], add=target.add,
-                      mul=target.mul, fmax=target.max, fmin=target.min)
+    return structural(
+        eqn.primitive.name,
+        ins,
+        eqn.params,
+        [v.aval for v in eqn.outvars],
+        add=target.add,
+        mul=target.mul,
+        fmax=target.max,
+        fmin=target.min,
+    )
 
 
 def _movement(target: Target, eqn, ins):
@@ -141,8 +149,11 @@ def _movement(target: Target, eqn, ins):
 
 
 #: The rule of every supported primitive that is not a call: ``rule(target, eqn, ins) -> outs | None``.
-RULES: dict[str, Callable] = {**{n: _elementwise for n in ELEMENTWISE}, **{n: _structural for n in STRUCTURAL},
-                              **{n: _movement for n in MOVEMENT}}
+RULES: dict[str, Callable] = {
+    **{n: _elementwise for n in ELEMENTWISE},
+    **{n: _structural for n in STRUCTURAL},
+    **{n: _movement for n in MOVEMENT},
+}
 assert set(RULES) | CALLS | CUSTOM_DERIVATIVE == SUPPORTED
 
 

@@ -86,8 +86,10 @@ def reduce_axes(x, axes, op: Callable):
 
 def _iota(params, out_aval):
     d = params["dimension"]
-    vals = np.broadcast_to(np.reshape(np.arange(out_aval.shape[d]),
-                                      [-1 if i == d else 1 for i in range(len(out_aval.shape))]), out_aval.shape)
+    vals = np.broadcast_to(
+        np.reshape(np.arange(out_aval.shape[d]), [-1 if i == d else 1 for i in range(len(out_aval.shape))]),
+        out_aval.shape,
+    )
     vals = vals.astype(out_aval.dtype)
     out = np.empty(vals.shape, dtype=object)
     for idx in np.ndindex(*vals.shape):
@@ -95,14 +97,29 @@ def _iota(params, out_aval):
     return out
 
 
-def structural(name, ins, params, out_avals=None, *, add: Callable = operator.add, fmax: Callable = max,
-               fmin: Callable = min, mul: Callable = operator.mul):
+def structural(
+    name,
+    ins,
+    params,
+    out_avals=None,
+    *,
+    add: Callable = operator.add,
+    fmax: Callable = max,
+    fmin: Callable = min,
+    mul: Callable = operator.mul,
+):
     """Evaluate a structural primitive on object arrays; ``None`` if ``name`` is not one."""
     x = ins[0] if ins else None
     if name == "slice":
         strides = params.get("strides") or (1,) * x.ndim
-        return [x[tuple(slice(s, e, st) for s, e, st in zip(params["start_indices"], params["limit_indices"],
-                                                                 strides, strict=True))]]
+        return [
+            x[
+                tuple(
+                    slice(s, e, st)
+                    for s, e, st in zip(params["start_indices"], params["limit_indices"], strides, strict=True)
+                )
+            ]
+        ]
     if name == "squeeze":
         return [np.squeeze(x, axis=tuple(params["dimensions"]))]
     if name == "reshape":
@@ -176,11 +193,11 @@ def movement(eqn, ins, is_constant: Callable) -> list | None:
             args.append(ids)
         else:
             args.append(np.asarray(a.tolist() if a.ndim else a[()], dtype=eqn.invars[i].aval.dtype))
-    with jax.ensure_compile_time_eval():          # concrete ids, also inside the scalarizer's trace
+    with jax.ensure_compile_time_eval():  # concrete ids, also inside the scalarizer's trace
         res = np.asarray(eqn.primitive.bind(*args, **eqn.params))
     out = np.empty(res.shape, dtype=object)
     for idx in np.ndindex(*res.shape):
         v = float(res[idx])
         k = int(v) if np.isfinite(v) and v == int(v) and 0 <= v < offset else None
-        out[idx] = pool[k] if k is not None else v          # not an id: a fill value
+        out[idx] = pool[k] if k is not None else v  # not an id: a fill value
     return [out]

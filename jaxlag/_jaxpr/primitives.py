@@ -11,18 +11,22 @@ from __future__ import annotations
 __all__ = ["ELEMENTWISE", "STRUCTURAL", "MOVEMENT", "CALLS", "CUSTOM_DERIVATIVE", "SUPPORTED"]
 
 #: One scalar operation per output element (operands of the output's shape or of shape ``()``).
-ELEMENTWISE = frozenset("""
+ELEMENTWISE = frozenset(
+    """
 abs acos acosh add add_any and asin asinh atan atan2 atanh cbrt ceil clamp convert_element_type copy cos cosh
 div eq erf erf_inv exp exp2 expm1 floor ge gt integer_pow is_finite le log log1p logistic lt max min mul ne neg
 not or pow rem round rsqrt select_n sign sin sinh sqrt square sub tan tanh xor
-""".split())
+""".split()
+)
 
 #: Index bookkeeping on the object arrays (no operation in the output), and the contractions
 #: (``dot_general``, ``reduce_*``) as explicit sums/products/max/min of scalars.
-STRUCTURAL = frozenset("""
+STRUCTURAL = frozenset(
+    """
 slice squeeze reshape broadcast_in_dim transpose concatenate pad rev split stack unstack iota
 dot_general reduce_sum reduce_prod reduce_max reduce_min
-""".split())
+""".split()
+)
 
 #: Pure data movement, resolved by running the primitive on element ids when every index operand is a
 #: constant and the data are float64 (otherwise: the fallback).

@@ -42,7 +42,7 @@ def to_objects(x) -> np.ndarray:
 
 def to_array(a: np.ndarray, dtype):
     """Re-assemble an object array of scalars into one JAX array."""
-    if not isinstance(a, np.ndarray):           # a bare element (e.g. a folded constant) is a 0-d array
+    if not isinstance(a, np.ndarray):  # a bare element (e.g. a folded constant) is a 0-d array
         box = np.empty((), dtype=object)
         box[()] = a
         a = box
@@ -62,14 +62,44 @@ def _scalar(x, dtype):
 
 _NOFOLD = object()
 
-_NP_UNARY = {"neg": np.negative, "sin": np.sin, "cos": np.cos, "tan": np.tan, "exp": np.exp, "log": np.log,
-             "sqrt": np.sqrt, "abs": np.abs, "sign": np.sign, "square": np.square, "not": np.logical_not,
-             "tanh": np.tanh, "sinh": np.sinh, "cosh": np.cosh, "log1p": np.log1p, "expm1": np.expm1,
-             "copy": lambda x: x}
-_NP_BINARY = {"add": np.add, "add_any": np.add, "sub": np.subtract, "mul": np.multiply, "div": np.divide,
-              "max": np.maximum, "min": np.minimum, "pow": np.power, "atan2": np.arctan2, "eq": np.equal,
-              "ne": np.not_equal, "lt": np.less, "le": np.less_equal, "gt": np.greater, "ge": np.greater_equal,
-              "and": np.logical_and, "or": np.logical_or}
+_NP_UNARY = {
+    "neg": np.negative,
+    "sin": np.sin,
+    "cos": np.cos,
+    "tan": np.tan,
+    "exp": np.exp,
+    "log": np.log,
+    "sqrt": np.sqrt,
+    "abs": np.abs,
+    "sign": np.sign,
+    "square": np.square,
+    "not": np.logical_not,
+    "tanh": np.tanh,
+    "sinh": np.sinh,
+    "cosh": np.cosh,
+    "log1p": np.log1p,
+    "expm1": np.expm1,
+    "copy": lambda x: x,
+}
+_NP_BINARY = {
+    "add": np.add,
+    "add_any": np.add,
+    "sub": np.subtract,
+    "mul": np.multiply,
+    "div": np.divide,
+    "max": np.maximum,
+    "min": np.minimum,
+    "pow": np.power,
+    "atan2": np.arctan2,
+    "eq": np.equal,
+    "ne": np.not_equal,
+    "lt": np.less,
+    "le": np.less_equal,
+    "gt": np.greater,
+    "ge": np.greater_equal,
+    "and": np.logical_and,
+    "or": np.logical_or,
+}
 
 
 def _is_const(x) -> bool:
@@ -153,7 +183,7 @@ class ScalarTarget(Target):
 
     def __init__(self, rules, simplify: bool = True):
         self.rules = rules
-        self.memo: dict | None = {} if simplify else None      # None: no sharing, plain contractions
+        self.memo: dict | None = {} if simplify else None  # None: no sharing, plain contractions
         # the contractions' add/mul: folded and shared, or plain operators without ``simplify``
         self.add = self.binary("add") if simplify else operator.add
         self.mul = self.binary("mul") if simplify else operator.mul
@@ -206,7 +236,7 @@ class ScalarTarget(Target):
         fn = self.rules.get(name)
         out = fn(*xs, **params) if fn is not None else prim.bind(*xs, **params)
         if key is not None:
-            self.memo[key] = (out, raw)          # keep the operands alive: their ids are in the key
+            self.memo[key] = (out, raw)  # keep the operands alive: their ids are in the key
         return out
 
     def binary(self, name):
@@ -218,6 +248,5 @@ class ScalarTarget(Target):
             dts = [np.asarray(v).dtype if _is_const(v) else v.dtype for v in (x, y)]
             out_dt = next((v.dtype for v in (x, y) if not _is_const(v)), np.result_type(*dts))
             return self.apply(prim, [x, y], params, [out_dt, out_dt], out_dt)
+
         return f
-
-
