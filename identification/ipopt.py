@@ -275,7 +275,7 @@ def _build(model: CasadiModel, problem, n_segs: Sequence[int], opts: Mapping[str
     """Build the multiple-shooting NLP and the single-shooting residual/Jacobian of one problem structure."""
     t0 = time.perf_counter()
     spec = problem.spec
-    substeps, m = problem.substeps, model.n_inputs
+    substeps, m = problem.solver.substeps, model.n_inputs
     ns = 2 * model.n
     nU = 3 * m * substeps
     F = build_interval_map(model, substeps)
