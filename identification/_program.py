@@ -32,7 +32,7 @@ from jax.sharding import Mesh, PartitionSpec
 from .methods import LevenbergMarquardt, Method
 from .optimizers import LMState, minimize, residual_and_jacobian
 from .problem import Problem, single_shooting_z
-from .residuals import make_residual
+from .residuals import make_residual, split_residual
 from .result import SolveOutput
 from .uncertainty import reduce_jacobian
 
@@ -54,36 +54,40 @@ def solve(
     floor = 1e-24 * 0.5 * sum(jnp.sum((d["y"] * d["w"][None, :]) ** 2) for d in data)
     res = minimize(opt, _with_progress(fun) if progress else fun, z0, max_iter=method.max_iter, cost_floor=floor)
     hist_ms = it_ms = None
-    if problem.multiple:
+    segment_x0s = defects = None
+    if problem.multiple and polish:
         hist_ms, it_ms = res.history._asdict(), res.iterations
         ss = problem.single_shooting()
         fun = make_residual(ss, data, fixed)
         z_ss = single_shooting_z(problem, res.z)
-        if polish:
-            # the polish is LM with its default options, on the method's linear solver when it is LM; in a
-            # batched program always without LAPACK (batched=True)
-            lm = LevenbergMarquardt(
-                linear_solver=method.linear_solver if isinstance(method, LevenbergMarquardt) else None
-            )
-            res = minimize(
-                lm.optimizer(ss.residual_size(), batched=batched), fun, z_ss, max_iter=lm.max_iter, cost_floor=floor
-            )
-        else:
-            res = res._replace(z=z_ss)
+        # the polish is LM with its default options, on the method's linear solver when it is LM; in a
+        # batched program always without LAPACK (batched=True)
+        lm = LevenbergMarquardt(linear_solver=method.linear_solver if isinstance(method, LevenbergMarquardt) else None)
+        res = minimize(
+            lm.optimizer(ss.residual_size(), batched=batched), fun, z_ss, max_iter=lm.max_iter, cost_floor=floor
+        )
         problem = ss
     z = res.z
     if isinstance(res.state, LMState):
         r, J = res.state.r, res.state.J  # already evaluated at the accepted point
     else:
         r, J = residual_and_jacobian(fun, z)
-    sims, x0s = [], []
-    off_z, off_r = problem.spec.n_free, 0
-    for e, d, size in zip(problem.experiments, data, problem.nuisance_sizes(), strict=True):
-        x0s.append(d["x0"] if e.x0_known else z[off_z : off_z + size])
+    # the simulated observations from the residual of the problem solved (without the polish: the segments'
+    # own simulations, every segment's start and the continuity defects)
+    parts = split_residual(problem, data, z, r)
+    sims = tuple(sim for sim, _, _ in parts)
+    x0s, off_z = [], problem.spec.n_free
+    for e, d, size, (_, starts, _) in zip(problem.experiments, data, problem.nuisance_sizes(), parts, strict=True):
+        if starts is not None:
+            x0s.append(starts[0])
+        else:
+            x0s.append(d["x0"] if e.x0_known else z[off_z : off_z + size])
         off_z += size
-        m = e.n_samples * len(e.obs_index)
-        sims.append(d["y"] - r[off_r : off_r + m].reshape(e.n_samples, -1) / d["w"][None, :])  # simulated observations
-        off_r += m
+    if problem.multiple:  # multiple shooting without the polish: the estimate is the windowed fit's
+        hist_ms, it_ms = res.history._asdict(), res.iterations
+        segment_x0s = tuple(starts for _, starts, _ in parts)
+        defects = tuple(dd for _, _, dd in parts)
+        z = single_shooting_z(problem, z)
     return SolveOutput(
         z=z,
         cost=0.5 * jnp.sum(r * r),
@@ -91,11 +95,13 @@ def solve(
         reason=res.reason,
         converged=res.converged,
         history=res.history._asdict(),
-        sims=tuple(sims),
+        sims=sims,
         x0s=tuple(x0s),
         R=reduce_jacobian(J, problem.spec.n_free),
         history_multiple=hist_ms,
         iterations_multiple=it_ms,
+        segment_x0s=segment_x0s,
+        defects=defects,
     )
 
 

@@ -59,6 +59,7 @@ import jaxlag
 
 from ._program import compile_cached, compiled_fit
 from .experiment import Experiment
+from .fit import _estimate_from
 from .methods import Ipopt, Method, MultipleShooting, SingleShooting, as_method, as_shooting
 from .problem import SENSITIVITIES, known_noise, prepare
 from .result import BatchFitResult, SolveOutput, host_analysis, package_batch
@@ -86,6 +87,7 @@ def fit_batch(
     bounds=None,
     estimate_initial_state: bool | None = None,
     identifiability_rtol: float = 1e-7,
+    max_interval_ratio: float = 10.0,
     fast_math: bool = False,
     sensitivity: str | None = None,
     chunk: int = 4,
@@ -104,10 +106,12 @@ def fit_batch(
         system: the :class:`~jaxlag.LagrangianSystem`.
         batch: a non-empty list of equal-shape :class:`~identification.Experiment` objects.
         guess: a dict of scalars (a shared start) or of ``(B,)`` arrays (one start per element).
-        fixed, method, shooting, solver, transforms, positive, bounds, estimate_initial_state,
-            identifiability_rtol, fast_math, segments, polish, continuity_weight, substeps, max_iter,
-            options: as for :func:`identification.fit` (``method`` not ``Ipopt``; a Levenberg–Marquardt
-            ``linear_solver="lapack"`` is refused, since LAPACK calls deadlock concurrent batched programs).
+        fixed, method, shooting, solver, transforms, positive, bounds: as for :func:`identification.fit`
+            (``method`` not ``Ipopt``; a Levenberg–Marquardt ``linear_solver="lapack"`` is refused, since
+            LAPACK calls deadlock concurrent batched programs).
+        estimate_initial_state, identifiability_rtol, max_interval_ratio, fast_math: as for
+            :func:`identification.fit`.
+        segments, polish, continuity_weight, substeps, max_iter, options: as for :func:`identification.fit`.
         sensitivity: ``"variational"`` (default with chunks) or ``"autodiff"`` (default for ``chunk=0``).
         chunk: elements fitted at a time under ``vmap`` (0: each part in one vmap).
         workers: threads on one device (default: the usable cores).
@@ -130,6 +134,9 @@ def fit_batch(
     >>> res.params["m1"].shape, bool(res.converged.all())
     ((4,), True)
     """
+    max_interval_ratio = float(max_interval_ratio)
+    if not max_interval_ratio > 1.0:
+        raise ValueError(f"max_interval_ratio must be a factor above 1, got {max_interval_ratio!r}")
     method = as_method(method, options, max_iter)
     if isinstance(method, Ipopt):
         raise ValueError(
@@ -224,7 +231,8 @@ def fit_batch(
     timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ss = problem.single_shooting()
-    an = host_analysis(ss, out, noise_known, float(identifiability_rtol))
+    n_z = problem.n_z if (problem.multiple and not polish_) else None
+    an = host_analysis(ss, out, noise_known, float(identifiability_rtol), n_z)
     timings["run_s"] += time.perf_counter() - t0  # the run time includes the batch's analysis
     settings = {
         "method": method.name,
@@ -233,6 +241,8 @@ def fit_batch(
         "substeps": getattr(solver, "substeps", None),
         "shooting": shooting.name,
         "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
+        "continuity_weight": shooting.continuity_weight if isinstance(shooting, MultipleShooting) else None,
+        "estimate_from": _estimate_from(shooting),
         "max_iter": method.max_iter,
         "options": method.options(),
         "devices": n_dev if use_shard else 1,
@@ -240,5 +250,7 @@ def fit_batch(
         "chunk": int(chunk),
         "workers": n_parts,
         "transforms": ss.spec.transform_names,
+        "identifiability_rtol": float(identifiability_rtol),
+        "max_interval_ratio": max_interval_ratio,
     }
-    return package_batch(ss, out, an, fixed_v, settings, timings)
+    return package_batch(ss, out, an, fixed_v, settings, timings, n_z)

@@ -17,14 +17,31 @@ solver=jaxlag.RK4(), ...) -> FitResult``
   ``options={...}`` and ``max_iter=`` still work;
 * ``shooting`` — :class:`~identification.SingleShooting` or :class:`~identification.MultipleShooting`
   ``(segments, continuity_weight, polish)``, which cuts each record into segments with their own initial
-  states and by default polishes the estimate with single shooting (aliases ``"single"``/``"multiple"``
-  with the flat ``segments=``, ``continuity_weight=``, ``polish=``);
+  states (aliases ``"single"``/``"multiple"`` with the flat ``segments=``, ``continuity_weight=``,
+  ``polish=``). ``continuity_weight`` (default 10) weights the continuity residuals ``x_end(segment s) -
+  x0(segment s+1)`` against the data residuals (velocities scaled by the segment duration). With
+  ``polish=True`` (the default) the multiple-shooting optimum is only the start of a single-shooting fit,
+  and the result is that single-shooting estimate: ``settings["estimate_from"] == "single-shooting
+  polish"``, its ``initial_states`` are those of the single simulation, and the multiple-shooting stage is
+  in ``history["multiple_shooting_*"]``. With ``polish=False`` the result is the multiple-shooting
+  estimate itself (``settings["estimate_from"] == "multiple shooting"``): ``cost`` is its objective (data
+  plus weighted continuity), ``predicted`` is every segment's own simulation (each sample from its
+  segment, so the boundaries show the continuity defect), and ``initial_states[i]`` holds, besides segment
+  0's ``q0``/``qd0``, every segment's start ``"segments"`` ``(S, 2n)``, their sample indices
+  ``"segment_start_index"`` and the defects ``"continuity_defect"`` ``(S-1, 2n)``;
 * ``solver`` — a :class:`jaxlag.RK4`, :class:`jaxlag.Dopri5` or :class:`jaxlag.ImplicitMidpoint`
   object, or its alias with ``substeps=``;
 * ``transforms={name: Log() | Bounded(lo, hi) | Identity()}`` (:mod:`identification.transforms`); the
   shorthands ``positive=`` (default: every parameter, or the model's ``metadata["positive"]``, on a
   log scale) and ``bounds={name: (lo, hi)}`` remain;
-* the unknown initial state is estimated as a nuisance (the default when the data do not give it);
+* the unknown initial state is estimated as a nuisance (the default when the data do not give it), from
+  a guess by local polynomial fits whose window adapts to the noise
+  (:func:`identification.problem.initial_state_guesses`); an estimate far outside the range the data show
+  is reported in the message, with the advice to give ``q0``/``qd0`` or use multiple shooting;
+* the identifiability verdict (``identifiability[name]``, ``identifiable``) combines the singular values
+  with the 95 % intervals: a parameter whose interval spans more than ``max_interval_ratio`` (default 10)
+  is practically non-identifiable, and one at a bound of its transform is reported ``at_bound`` with a
+  one-sided interval (:mod:`identification.result`);
 * ``sensitivity`` — how the RK4 trajectory is differentiated: ``"variational"`` (default; the discrete
   variational equation of :mod:`jaxlag.sensitivity`, measured 3–4× faster per Jacobian for one
   experiment) or ``"autodiff"`` (``jacfwd`` through the ``lax.scan``). Same derivatives to round-off.
@@ -83,6 +100,7 @@ def fit(
     bounds=None,
     estimate_initial_state: bool | None = None,
     identifiability_rtol: float = 1e-7,
+    max_interval_ratio: float = 10.0,
     progress: bool = False,
     fast_math: bool = False,
     sensitivity: str = "variational",
@@ -112,21 +130,45 @@ def fit(
         bounds: ``{name: (lo, hi)}``, fitted with a logistic transform.
         estimate_initial_state: ``None``: estimate the initial state where the data do not give it.
         identifiability_rtol: relative singular value below which a direction counts as undetermined.
-        progress: print the cost from inside the loop once a fit has run for over a second.
+        max_interval_ratio: a parameter whose 95 % interval ``[lo, hi]`` spans more than this factor
+            (``max(|lo|, |hi|) / min(|lo|, |hi|)``, infinite when it contains 0) is practically
+            non-identifiable.
+        progress: print the iteration and cost from inside the compiled loop (a host callback) once the
+            fit has run for over a second; for long fits. Such a program is not stored in JAX's persistent
+            compilation cache.
         fast_math: fast float64 sin/cos in the simulation (:mod:`jaxlag.fastmath`).
         sensitivity: ``"variational"`` or ``"autodiff"`` (see the module docstring).
         segments, polish, continuity_weight: with ``shooting="multiple"``, the options of
-            :class:`~identification.MultipleShooting`.
+            :class:`~identification.MultipleShooting`: ``segments`` shooting segments per record (default:
+            one per 200 samples, at least 2), ``continuity_weight`` the weight of the continuity residuals
+            (default 10), and ``polish`` (default ``True``) refines the multiple-shooting estimate by single
+            shooting, so the returned estimate is the single-shooting optimum (``False``: the
+            multiple-shooting estimate itself).
         substeps: with a string ``solver``, its steps per sample interval.
-        max_iter, options: with a string ``method``, its iteration limit and options (for ``"ipopt"``: IPOPT
-            options).
+        max_iter, options: with a string ``method``, its iteration limit (evaluations; default: the method
+            object's ``max_iter``) and its options by name, e.g. ``options={"ftol": 1e-10}`` for
+            ``"lm"`` (the fields of :class:`~identification.LevenbergMarquardt`,
+            :class:`~identification.GradientDescent`, :class:`~identification.Adam`; for ``"ipopt"``:
+            IPOPT options). With a method object, give them to the object instead.
 
     Returns:
-        A :class:`~identification.FitResult`.
+        A :class:`~identification.FitResult`: estimates, standard errors, intervals, status, history,
+        identifiability and fit quality (its docstring explains every field).
 
     Raises:
         ValueError: an unknown name, a bad or inapplicable option, or data that do not fit the system.
         TypeError: ``data`` is not an experiment or a list of them.
+
+    Example:
+        >>> import identification as idf, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> data = idf.synthetic_experiment(cart, cart.defaults, duration=2.0, rate=50.0, noise=1e-3, seed=0)
+        >>> res = idf.fit(cart, data, guess={"m1": 1.4, "k": 28.0}, fixed={"m2": 0.5, "b": 0.3, "l": 0.8, "g": 9.81},
+        ...               method=idf.LevenbergMarquardt(max_iter=50))
+        >>> res.converged, sorted(res.params)
+        (True, ['k', 'm1'])
+        >>> bool(abs(res.params["k"] - 20.0) < 4 * res.stderr["k"])
+        True
     """
     method = as_method(method, options, max_iter)
     shooting = as_shooting(
@@ -175,7 +217,9 @@ def fit(
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
     out, timings = run_compiled(prog, z0, arrays, fixed_j)
     t0 = time.perf_counter()
-    an = host_analysis(problem.single_shooting(), out, noise_known, float(identifiability_rtol))
+    # without the polish the estimate is the multiple-shooting one, with every segment's start unknown
+    n_z = problem.n_z if (problem.multiple and not polish_) else None
+    an = host_analysis(problem.single_shooting(), out, noise_known, float(identifiability_rtol), n_z)
     timings["run_s"] += time.perf_counter() - t0  # the fit's run time includes its analysis
     settings = {
         "method": method.name,
@@ -185,13 +229,24 @@ def fit(
         "shooting": shooting.name,
         "segments": [e.n_segments for e in problem.experiments],
         "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
+        "continuity_weight": shooting.continuity_weight if isinstance(shooting, MultipleShooting) else None,
+        "estimate_from": _estimate_from(shooting),
         "max_iter": method.max_iter,
         "options": method.options(),
         "estimate_initial_state": [not e.x0_known for e in problem.experiments],
         "transforms": problem.spec.transform_names,
         "identifiability_rtol": float(identifiability_rtol),
+        "max_interval_ratio": max_interval_ratio,
         "known_noise": noise_known,
         "fast_math": bool(fast_math),
         "sensitivity": sensitivity,
     }
-    return package(problem.single_shooting(), out, an, fixed_v, exps, settings, timings)
+    return package(problem.single_shooting(), out, an, fixed_v, exps, settings, timings, n_z)
+
+
+def _estimate_from(shooting) -> str:
+    """What produced the returned estimate: ``"single shooting"``, ``"single-shooting polish"`` (multiple
+    shooting, then single shooting from its optimum) or ``"multiple shooting"`` (without the polish)."""
+    if not isinstance(shooting, MultipleShooting):
+        return "single shooting"
+    return "single-shooting polish" if shooting.polish else "multiple shooting"

@@ -54,6 +54,8 @@ __all__ = [
     "single_shooting_z",
     "initial_state_guess",
     "initial_state_guesses",
+    "noise_level",
+    "state_ranges",
     "known_noise",
     "SENSITIVITIES",
 ]
@@ -148,21 +150,13 @@ def single_shooting_z(problem: Problem, z):
     return jnp.concatenate(parts)
 
 
-def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
-    """Guesses of ``(q, qd)`` at the sample indices ``nodes`` from the data, ``(len(nodes), 2n)``: at each, a
-    local quadratic fit of every observed position (value and slope) over ``min(window, N)`` samples
-    (shifted inwards at the ends), observed velocities by the same fit's value, and 0 for unobserved
-    components. The least-squares fits (columns scaled as ``numpy.polyfit`` does) are solved for all
-    nodes at once by a batched QR."""
-    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
-    N = t.shape[0]
-    nodes = np.asarray(nodes, dtype=int)
-    x = np.zeros((nodes.size, 2 * n))
-    if nodes.size == 0:
-        return x
-    w = min(window, N)
+def _local_fits(t, y, nodes, w: int, N: int):
+    """Local quadratic least-squares fits over ``w`` samples around each node (shifted inwards at the ends),
+    every channel of ``y`` at once: ``(coef (nodes, k, deg+1), unit standard errors (nodes, deg+1))`` (the
+    coefficients' standard errors for unit noise), columns scaled as ``numpy.polyfit`` does, solved for all
+    nodes by one batched QR."""
     deg = min(2, w - 1)
-    lo = np.maximum(0, np.minimum(nodes - window // 2, N - window))
+    lo = np.maximum(0, np.minimum(nodes - w // 2, N - w))
     rows = lo[:, None] + np.arange(w)[None, :]  # (nodes, w)
     tt = t[rows] - t[nodes][:, None]
     V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]  # polyfit's order: highest power first
@@ -170,13 +164,103 @@ def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
     scale[scale == 0] = 1.0
     Vs = V / scale[:, None, :]
     Qv, Rv = np.linalg.qr(Vs)  # least squares by QR, all nodes at once
-    for j, k in enumerate(idx):
+    coefs = []
+    for j in range(y.shape[1]):
         rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
-        coef = np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale  # (nodes, deg+1)
-        x[:, k] = coef[:, -1]  # value at the node
+        coefs.append(np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale)  # (nodes, deg+1)
+    unit_se = np.sqrt(np.sum(np.linalg.inv(Rv) ** 2, axis=-1)) / scale
+    return np.stack(coefs, axis=1), unit_se
+
+
+def noise_level(y) -> np.ndarray:
+    """A robust estimate of white measurement noise per channel of ``y`` ``(N, k)``: the median absolute
+    deviation of the third differences (noise variance ``20σ²``; a smooth signal sampled finely adds little),
+    scaled to a standard deviation. ``0`` for fewer than 8 samples."""
+    y = np.asarray(y, dtype=float)
+    if y.shape[0] < 8:
+        return np.zeros(y.shape[1])
+    d3 = np.diff(y, n=3, axis=0)
+    mad = np.median(np.abs(d3 - np.median(d3, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(20.0)
+
+
+#: window growth factor, and the half-width (in standard errors) of the intervals whose intersection decides
+WINDOW_GROWTH = 1.4
+ICI_GAMMA = 2.0
+
+
+def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
+    """Guesses of ``(q, qd)`` at the sample indices ``nodes`` from the data, ``(len(nodes), 2n)``.
+
+    At each node, a local quadratic least-squares fit of every observed channel: the value of observed
+    components, the slope of observed positions whose velocity is not observed, and 0 for unobserved
+    components. The window starts at ``min(window, N)`` samples (shifted inwards at the ends) and grows (by
+    :data:`WINDOW_GROWTH`) by the intersection-of-confidence-intervals rule: with the channel's noise level
+    σ (:func:`noise_level`), each window's value and slope get intervals ``± ICI_GAMMA`` standard errors,
+    and the window grows while the interval of the new window meets the intersection of all smaller ones.
+    So on noisy data the window widens until the quadratic's bias reaches the noise in the estimate (a
+    fixed short window differentiates the noise: at σ = 0.1 rad and 50 Hz, 7 samples put the velocity guess
+    off by several rad/s), and on clean data it stays short. Each node and channel stops at its first
+    window that fails.
+
+    Args:
+        a: an experiment's arrays (``t``, ``y``, ``obs_index``; :meth:`~identification.Experiment.arrays`).
+        n: the number of coordinates.
+        nodes: sample indices.
+        window: the first (smallest) window.
+
+    Returns:
+        ``(len(nodes), 2n)``.
+
+    >>> import numpy as np
+    >>> t = np.linspace(0.0, 1.0, 51)
+    >>> a = {"t": t, "y": np.stack([np.sin(t)], axis=1), "obs_index": (0,)}
+    >>> np.round(initial_state_guesses(a, 1, [0]), 2) + 0.0   # sin at 0: value 0, slope 1
+    array([[0., 1.]])
+    """
+    t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
+    N = t.shape[0]
+    nodes = np.asarray(nodes, dtype=int)
+    x = np.zeros((nodes.size, 2 * n))
+    if nodes.size == 0:
+        return x
+    w = min(window, N)
+    coef, use = _local_fits(t, y, nodes, w, N)
+    sigma = noise_level(y)  # (k,)
+    growing = np.broadcast_to((sigma > 0) & (w >= 3), coef.shape[:2]).copy()
+    if w >= 3:
+        half = ICI_GAMMA * sigma[None, :, None] * use[:, None, -2:]  # value and slope
+        lo, hi = coef[..., -2:] - half, coef[..., -2:] + half
+    while np.any(growing) and w < N:
+        w = min(N, max(w + 2, int(round(w * WINDOW_GROWTH))))
+        c2, use = _local_fits(t, y, nodes, w, N)
+        half = ICI_GAMMA * sigma[None, :, None] * use[:, None, -2:]
+        lo2, hi2 = np.maximum(lo, c2[..., -2:] - half), np.minimum(hi, c2[..., -2:] + half)
+        ok = growing & np.all(lo2 <= hi2, axis=-1)
+        coef = np.where(ok[..., None], c2, coef)
+        lo, hi = np.where(ok[..., None], lo2, lo), np.where(ok[..., None], hi2, hi)
+        growing = ok
+    for j, k in enumerate(idx):
+        x[:, k] = coef[:, j, -1]  # value at the node
         if k < n and (k + n) not in idx:
-            x[:, k + n] = coef[:, -2] if deg >= 1 else 0.0  # slope at the node
+            x[:, k + n] = coef[:, j, -2] if coef.shape[-1] >= 2 else 0.0  # slope at the node
     return x
+
+
+def state_ranges(a, n: int, nodes: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """The range ``(lo, hi)`` each state component shows in an experiment's data, ``(2n,)`` each: observed
+    components their data's, a velocity whose position alone is observed that of the slopes of
+    :func:`initial_state_guesses` at ``nodes`` points over the record, NaN otherwise (used to flag an
+    implausible estimated initial state)."""
+    y, idx = np.asarray(a["y"], dtype=float), a["obs_index"]
+    lo, hi = np.full(2 * n, np.nan), np.full(2 * n, np.nan)
+    N = y.shape[0]
+    g = initial_state_guesses(a, n, np.unique(np.linspace(0, N - 1, min(N, nodes)).astype(int)))
+    for j, k in enumerate(idx):
+        lo[k], hi[k] = np.min(y[:, j]), np.max(y[:, j])
+        if k < n and (k + n) not in idx:
+            lo[k + n], hi[k + n] = np.min(g[:, k + n]), np.max(g[:, k + n])
+    return lo, hi
 
 
 def initial_state_guess(arrays: dict, n: int, at: int = 0, window: int = 7) -> np.ndarray:
