@@ -82,7 +82,27 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class EquationErrorData:
-    """Samples for equation error: ``t (N,)``, ``q, qd, qdd (N, n)``, ``u (N, m)``."""
+    """Samples for equation error: ``t (N,)``, ``q, qd, qdd (N, n)``, ``u (N, m)``.
+
+    Usually made by :func:`equation_error_data` from an experiment; 1-D arrays are taken as one column.
+
+    Args:
+        t: sample times ``(N,)``.
+        q, qd, qdd: positions, velocities and accelerations ``(N, n)``.
+        u: inputs ``(N, m)`` (``(N, 0)`` for none).
+        info: free-form extras; per-sample arrays here (such as ``u_raw``) are cut by :meth:`window`.
+
+    Raises:
+        ValueError: an array with another number of samples than ``t``, or NaN/inf.
+
+    Example:
+        >>> import numpy as np
+        >>> from identification.equation_error import EquationErrorData
+        >>> t = np.linspace(0.0, 1.0, 5)
+        >>> d = EquationErrorData(t, np.sin(t), np.cos(t), -np.sin(t), np.zeros((5, 0)))
+        >>> d.n_samples, d.q.shape, d.trim(1).n_samples
+        (5, (5, 1), 3)
+    """
 
     t: np.ndarray
     q: np.ndarray
@@ -144,6 +164,33 @@ def equation_error_data(
     experiment's ``<coordinate>_dot`` observations) and differentiates it once for ``q̈``.
     ``smooth_inputs`` passes the inputs through the same zero-phase filter. ``trim`` drops the
     ``window // 2`` samples at each end.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        data: an :class:`~identification.Experiment` with every coordinate observed; or ``None`` and the
+            arrays ``t``, ``q``, ``u`` (and ``qd``).
+        t, q, u, qd: the arrays, when ``data`` is not given (``u`` default: zeros).
+        window, order: the Savitzky–Golay window (odd number of samples) and polynomial order.
+        smooth_inputs: filter the inputs with the same zero-phase filter.
+        velocity: ``"filter"`` or ``"measured"``, as above.
+        trim: drop the ``window // 2`` samples at each end.
+
+    Returns:
+        The :class:`EquationErrorData` (``info`` records the filter and the raw inputs ``u_raw``).
+
+    Raises:
+        ValueError: a coordinate not observed, ``velocity="measured"`` without velocities, an unknown
+            ``velocity``, or a window that does not fit (:func:`identification.derivatives.savgol`).
+        TypeError: ``data`` is not an :class:`~identification.Experiment`.
+
+    Example:
+        >>> import numpy as np, jaxlag
+        >>> from identification.equation_error import equation_error_data
+        >>> pend = jaxlag.models.damped_pendulum()
+        >>> t = np.linspace(0.0, 2.0, 201)
+        >>> d = equation_error_data(pend, t=t, q=np.sin(t), window=11, order=4)
+        >>> d.n_samples, bool(np.allclose(d.qdd[:, 0], -np.sin(d.t), atol=1e-5))
+        (191, True)
     """
     n, m = system.n, system.n_inputs
     if data is not None:
@@ -346,7 +393,24 @@ _predict_jit = jax.jit(_predict_jit_impl, static_argnums=0)
 
 
 def r2_score(measured, predicted) -> np.ndarray:
-    """Coefficient of determination per column: ``1 − Σ(y − ŷ)² / Σ(y − ȳ)²``."""
+    """Coefficient of determination per column: ``1 − Σ(y − ŷ)² / Σ(y − ȳ)²``.
+
+    Args:
+        measured: ``(N,)`` or ``(N, k)`` measured values.
+        predicted: the predictions, same shape.
+
+    Returns:
+        ``(k,)`` array of R² values (1: perfect; 0: no better than the mean).
+
+    Raises:
+        ValueError: (from NumPy) shapes that do not broadcast.
+
+    Example:
+        >>> import numpy as np
+        >>> from identification.equation_error import r2_score
+        >>> r2_score(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 4.0])).round(6).tolist()
+        [0.5]
+    """
     y = np.asarray(measured, dtype=float)
     yh = np.asarray(predicted, dtype=float)
     if y.ndim == 1:
@@ -359,7 +423,33 @@ def r2_score(measured, predicted) -> np.ndarray:
 # ---------------------------------------------------------------------- fitting
 @dataclass
 class EquationErrorResult:
-    """Outcome of :func:`fit_equation_error`; dicts keyed by parameter name."""
+    """Outcome of :func:`fit_equation_error`; dicts keyed by parameter name.
+
+    Attributes:
+        params: every parameter value, the estimates and the fixed ones.
+        free: the names of the estimated parameters.
+        fixed: the fixed values.
+        stderr: standard errors of the estimates (white-residual assumption; see the module's caveats).
+        method: ``"linear"`` or ``"lm"``: the method that produced the estimate.
+        affine: whether the residual was found affine in the free parameters.
+        cost: ``½ Σ ‖w ⊙ r‖²`` at the estimate.
+        rms: RMS of the residual per coordinate (in generalized-force units).
+        iterations: LM evaluations (1 for the linear solve).
+        converged: whether the fit converged.
+        reason: the stop reason's text.
+        n_samples: samples used, over all records.
+        weights: the per-coordinate weights ``w``.
+
+    Example:
+        >>> import jaxlag, identification as idf
+        >>> from identification.equation_error import equation_error_data, fit_equation_error
+        >>> duff = jaxlag.models.duffing()
+        >>> e = idf.synthetic_experiment(duff, duff.defaults, duration=20.0, rate=200.0)
+        >>> d = equation_error_data(duff, e, window=9, order=4)
+        >>> res = fit_equation_error(duff, d, guess={"d": 1.0, "k1": 2.0, "k3": 1.0}, fixed={"m": 1.0})
+        >>> sorted(res.guess()), res.converged
+        (['d', 'k1', 'k3'], True)
+    """
 
     params: dict[str, float]
     free: tuple[str, ...]
@@ -421,6 +511,34 @@ def fit_equation_error(
 
     ``weights`` — per-coordinate scalars ``(n,)`` (e.g. 1/noise of each joint's torque); default 1.
     ``guess``/``fixed`` as in :func:`identification.fit` (default guess: the model's defaults).
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        data: an :class:`EquationErrorData`, or a non-empty list of them (records sharing the parameters).
+        guess, fixed: starting values of the free parameters and the fixed values.
+        weights: per-coordinate weights ``(n,)``, as above.
+        method: ``"auto"`` (default), ``"linear"`` or ``"lm"`` (see the module docstring).
+        positive, bounds: as for :func:`identification.fit`.
+        max_iter: the LM evaluation limit.
+
+    Returns:
+        An :class:`EquationErrorResult`; its :meth:`~EquationErrorResult.guess` warm-starts
+        :func:`identification.fit`.
+
+    Raises:
+        ValueError: an unknown ``method``, unknown parameter names, or ``method="linear"`` for a residual
+            that is not affine in the free parameters.
+        TypeError: ``data`` is not an :class:`EquationErrorData` or a list of them.
+
+    Example:
+        >>> import jaxlag, identification as idf
+        >>> from identification.equation_error import equation_error_data, fit_equation_error
+        >>> duff = jaxlag.models.duffing()
+        >>> e = idf.synthetic_experiment(duff, duff.defaults, duration=20.0, rate=200.0)
+        >>> d = equation_error_data(duff, e, window=9, order=4)
+        >>> res = fit_equation_error(duff, d, guess={"d": 1.0, "k1": 2.0, "k3": 1.0}, fixed={"m": 1.0})
+        >>> res.method, round(res.params["k3"], 2)
+        ('linear', 0.5)
     """
     if method not in ("auto", "linear", "lm"):
         raise ValueError(f"method must be 'auto', 'linear' or 'lm', got {method!r}")

@@ -242,7 +242,29 @@ class Experiment:
 
 
 def stack(experiments: Sequence[Experiment], system) -> dict[str, np.ndarray]:
-    """Stack equal-length experiments into arrays with a leading batch axis (for ``fit_batch``)."""
+    """Stack equal-length experiments into arrays with a leading batch axis (for ``fit_batch``).
+
+    Args:
+        experiments: a non-empty sequence of :class:`Experiment` with the same observed channels, the same
+            number of samples, and all with or all without a known initial state.
+        system: the :class:`~jaxlag.LagrangianSystem` whose coordinate and input order the arrays follow.
+
+    Returns:
+        ``{"t": (B, N), "y": (B, N, n_obs), "u": (B, N, n_inputs), "w": (B, n_obs), "obs_index": (n_obs,)}``
+        (and ``"x0": (B, 2n)`` when the initial states are known), as :meth:`Experiment.arrays` per element.
+
+    Raises:
+        ValueError: no experiments, an experiment whose shapes or observed channels differ from the first
+            (named by its index), or any check of :meth:`Experiment.arrays`.
+
+    Example:
+        >>> import numpy as np, identification as idf, jaxlag
+        >>> pend = jaxlag.models.damped_pendulum()
+        >>> t = np.linspace(0, 1, 11)
+        >>> es = [idf.Experiment(t=t, observations={"theta": a * np.cos(t)}, inputs={"tau": 0 * t}) for a in (1, 2)]
+        >>> idf.stack(es, pend)["y"].shape
+        (2, 11, 1)
+    """
     if not experiments:
         raise ValueError("stack needs at least one experiment")
     arrs = [e.arrays(system) for e in experiments]

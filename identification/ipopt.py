@@ -410,6 +410,16 @@ def fit_ipopt(
     Raises:
         ValueError: a solver other than RK4, an option that does not apply (or flat options beside
             ``method=``), a segment count that does not fit, or ``model=`` for another system.
+
+    Example:
+        >>> import identification as idf, jaxlag
+        >>> from identification.ipopt import fit_ipopt
+        >>> pend = jaxlag.models.damped_pendulum()
+        >>> data = idf.synthetic_experiment(pend, pend.defaults, duration=2.0, rate=50.0, noise=1e-3, seed=0)
+        >>> res = fit_ipopt(pend, data, guess={"b": 0.15, "l": 1.2}, fixed={"m": 1.0, "g": 9.81},
+        ...                 method=idf.Ipopt(max_iter=100))
+        >>> res.converged, res.reason, sorted(res.params)
+        (True, 'Solve_Succeeded', ['b', 'l'])
     """
     t_start = time.perf_counter()
     flat = {

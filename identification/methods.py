@@ -107,6 +107,16 @@ class LevenbergMarquardt(Method):
 
     Raises:
         ValueError: a non-positive tolerance or count, or an unknown ``linear_solver``.
+
+    Example:
+        >>> import identification as idf
+        >>> lm = idf.LevenbergMarquardt(ftol=1e-10, max_iter=50)
+        >>> lm.name, lm.max_iter, lm.options()["ftol"]
+        ('lm', 50, 1e-10)
+        >>> idf.LevenbergMarquardt(gtol=0.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: LevenbergMarquardt: gtol must be positive, got 0.0
     """
 
     damping: float = 1.0
@@ -158,6 +168,12 @@ class GradientDescent(Method):
 
     Raises:
         ValueError: a non-positive tolerance or count, or an unknown ``line_search``.
+
+    Example:
+        >>> import identification as idf
+        >>> gd = idf.GradientDescent(max_iter=20000)
+        >>> gd.name, gd.line_search, gd.max_iter
+        ('gd', 'armijo', 20000)
     """
 
     step_size: float = 1.0
@@ -199,6 +215,15 @@ class Adam(Method):
 
     Raises:
         ValueError: a non-positive option, or ``b1``/``b2`` outside ``[0, 1)``.
+
+    Example:
+        >>> import identification as idf
+        >>> idf.Adam(learning_rate=0.05).learning_rate
+        0.05
+        >>> idf.Adam(b1=1.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: Adam: b1 must lie in [0, 1), got 1.0
     """
 
     learning_rate: float = 0.1
@@ -240,6 +265,12 @@ class Ipopt(Method):
 
     Raises:
         ValueError: a non-positive ``max_iter`` or ``tol``.
+
+    Example:
+        >>> import identification as idf
+        >>> m = idf.Ipopt({"linear_solver": "mumps"}, max_iter=200)
+        >>> m.name, m.max_iter, m.ipopt_options
+        ('ipopt', 200, {'linear_solver': 'mumps'})
     """
 
     options_: tuple = ()
@@ -335,7 +366,16 @@ def as_method(
 # ---------------------------------------------------------------------- shooting
 @dataclass(frozen=True)
 class SingleShooting:
-    """One simulation per experiment, from its (known or estimated) initial state."""
+    """One simulation per experiment, from its (known or estimated) initial state.
+
+    The default of :func:`identification.fit` (except for :class:`Ipopt`). It has no options; its string
+    alias is ``"single"``.
+
+    Example:
+        >>> import identification as idf
+        >>> idf.SingleShooting().name
+        'single'
+    """
 
     name = "single"
 
@@ -348,10 +388,18 @@ class MultipleShooting:
         segments: shooting segments per record (``None``: one per 200 samples, at least 2; for
             :class:`Ipopt`, one per sample interval).
         continuity_weight: weight of the continuity residuals, relative to the data weights.
-        polish: refine the estimate by single shooting from it.
+        polish: refine the estimate by single shooting from it (default ``True``): the returned estimate is
+            then the single-shooting optimum, reached from the wider basin of multiple shooting, and the
+            multiple-shooting stage's history is kept under ``"multiple_shooting_*"`` keys; ``False``
+            returns the multiple-shooting estimate itself.
 
     Raises:
         ValueError: ``segments`` not a positive integer, or a non-positive ``continuity_weight``.
+
+    Example:
+        >>> import identification as idf
+        >>> idf.MultipleShooting(segments=8)
+        MultipleShooting(segments=8, continuity_weight=10.0, polish=True)
     """
 
     segments: int | None = None

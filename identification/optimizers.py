@@ -168,6 +168,28 @@ def levenberg_marquardt(
 
     ``linear_solver``: ``"lapack"`` (Cholesky by LAPACK) or ``"jnp"`` (the same factorisation in
     ``jax.numpy`` vector operations, no custom call; see :func:`jaxlag.linalg.cholesky_solve`).
+
+    Args:
+        damping, gtol, ftol, xtol, max_damping, min_decrease, stationary, final_step: as the fields of
+            :class:`identification.LevenbergMarquardt` (initial damping; gradient, relative cost-decrease
+            and relative step tolerances; the damping at which it gives up; the floor of Nielsen's
+            decrease; the near-stationary level; the unevaluated final step).
+        residual_shape: the residual's shape, when known (saves an abstract evaluation in ``init``).
+        linear_solver: ``"lapack"`` or ``"jnp"``, as above.
+
+    Returns:
+        The :class:`Optimizer` (run it with :func:`minimize`).
+
+    Raises:
+        ValueError: an unknown ``linear_solver``.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from identification.optimizers import levenberg_marquardt, minimize
+        >>> A, b = jnp.array([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0]]), jnp.array([1.0, 3.0, 5.0])
+        >>> out = minimize(levenberg_marquardt(), lambda z: A @ z - b, jnp.zeros(2), max_iter=50)
+        >>> [round(float(v), 9) for v in out.z], bool(out.converged)  # the line y = 1 + 2 t
+        ([1.0, 2.0], True)
     """
     if linear_solver not in ("lapack", "jnp"):
         raise ValueError(f"linear_solver must be 'lapack' or 'jnp', got {linear_solver!r}")
@@ -309,6 +331,23 @@ def gradient_descent(
     residual and a scaled Jacobian column, as LM's gtol test) is below ``stationary``. The cost of a
     simulated residual is only determined to about ``1e-12`` relative (the simulation's own rounding),
     so near the optimum of a noisy problem this is how gradient descent ends; elsewhere it is reason 7.
+
+    Args:
+        step_size, line_search, precondition, gtol, xtol, armijo, max_backtracks, patience, stationary: as
+            the fields of :class:`identification.GradientDescent`.
+
+    Returns:
+        The :class:`Optimizer` (run it with :func:`minimize`).
+
+    Raises:
+        ValueError: an unknown ``line_search``.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from identification.optimizers import gradient_descent, minimize
+        >>> out = minimize(gradient_descent(), lambda z: jnp.array([z[0] - 3.0, 10 * (z[1] + 1.0)]), jnp.zeros(2))
+        >>> [round(float(v), 6) for v in out.z], bool(out.converged)
+        ([3.0, -1.0], True)
     """
     if line_search not in ("armijo", "fixed"):
         raise ValueError(f"line_search must be 'armijo' or 'fixed', got {line_search!r}")
@@ -409,7 +448,26 @@ def adam(
     gtol: float = 1e-12,
     xtol: float = 1e-13,
 ) -> Optimizer:
-    """Adam with bias correction and learning rate ``lr·2^(-k/decay_steps)``; keeps the best iterate."""
+    """Adam with bias correction and learning rate ``lr·2^(-k/decay_steps)``; keeps the best iterate.
+
+    Args:
+        learning_rate, b1, b2, eps, decay_steps, gtol, xtol: as the fields of :class:`identification.Adam`
+            (initial learning rate; moment decay rates; denominator floor; iterations per halving of the
+            learning rate; gradient and relative step tolerances).
+
+    Returns:
+        The :class:`Optimizer` (run it with :func:`minimize`); its result's ``z`` is the best iterate.
+
+    Raises:
+        Nothing at construction; :class:`identification.Adam` validates the options.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from identification.optimizers import adam, minimize
+        >>> out = minimize(adam(learning_rate=0.1), lambda z: z - jnp.array([1.0, -2.0]), jnp.zeros(2), max_iter=3000)
+        >>> [round(float(v), 4) for v in out.z]
+        [1.0, -2.0]
+    """
 
     def init(fun, z0):
         zeros = jnp.zeros_like(z0)
@@ -468,6 +526,29 @@ def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_flo
 
     ``iterations`` counts gradient/Jacobian evaluations (the first is at ``z0``); ``history`` has
     ``max_iter`` entries, entry ``i`` after evaluation ``i + 1``, NaN past the end.
+
+    Args:
+        opt: an :class:`Optimizer` (:func:`levenberg_marquardt`, :func:`gradient_descent`, :func:`adam`).
+        fun: the residual function ``fun(z) -> r`` (1-D), pure and traceable.
+        z0: the starting point (1-D float array).
+        max_iter: the evaluation limit (static: it fixes the history's length).
+        cost_floor: see above.
+
+    Returns:
+        A :class:`MinimizeResult`: ``state`` (the optimizer's final state), ``z``, ``cost``, ``iterations``,
+        ``reason`` (an :class:`identification.RESULTS` code), ``converged`` and ``history``
+        (:class:`StepInfo` of arrays).
+
+    Raises:
+        Nothing for a bad problem: a non-finite start or a failed search is reported by ``reason``; JAX's
+        own errors for a ``fun`` that cannot be traced.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from identification.optimizers import levenberg_marquardt, minimize
+        >>> out = minimize(levenberg_marquardt(), lambda z: jnp.array([z[0] - 3.0, 2 * (z[1] + 1.0)]), jnp.zeros(2))
+        >>> [round(float(v), 9) for v in out.z], int(out.reason) in (1, 2, 3, 4), out.history.cost.shape
+        ([3.0, -1.0], True, (200,))
     """
     s0 = opt.init(fun, z0)
     if cost_floor is not None and isinstance(s0, LMState):

@@ -29,7 +29,27 @@ __all__ = ["RESULTS", "REASONS"]
 
 
 class RESULTS(enum.IntEnum):
-    """Stop codes of the estimators (see the module docstring)."""
+    """Stop codes of the estimators: ``FitResult.status``, ``BatchFitResult.status``, ``MinimizeResult.reason``.
+
+    ``RESULTS(code)`` turns a code back into a member; each member has a :attr:`message` (what happened
+    and, for a failure, the remedy) and :attr:`converged`. The codes:
+
+    * ``0`` ``running`` — not stopped (never in a returned result);
+    * ``1`` ``gtol`` — converged: gradient below ``gtol``;
+    * ``2`` ``ftol`` — converged: relative cost decrease below ``ftol``;
+    * ``3`` ``xtol`` — converged: relative step below ``xtol``;
+    * ``4`` ``zero_residual`` — converged: the residual is at roundoff (noise-free data);
+    * ``5`` ``max_iter`` — not converged: the iteration limit was reached;
+    * ``6`` ``nonfinite_start`` — not converged: the residual is not finite at the guess;
+    * ``7`` ``no_progress`` — not converged: no step reduces the cost.
+
+    Example:
+        >>> from identification import RESULTS
+        >>> RESULTS(2).name, RESULTS(2).converged
+        ('ftol', True)
+        >>> RESULTS.max_iter.converged, int(RESULTS.no_progress)
+        (False, 7)
+    """
 
     running = 0
     gtol = 1

@@ -38,7 +38,39 @@ def synthetic_experiment(
     give_initial_state: bool = False,
     noise_known: bool = False,
 ) -> Experiment:
-    """Simulate ``system`` and return an :class:`Experiment` of noisy observations."""
+    """Simulate ``system`` and return an :class:`Experiment` of noisy observations.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        params: parameter values; missing names take the system's defaults (``None``: the defaults).
+        duration: record length in seconds (default 10 s).
+        rate: sample rate in Hz (default 100 Hz): ``round(duration·rate) + 1`` samples from t = 0.
+        noise: standard deviation of the Gaussian noise added to every observed channel, in its unit.
+        seed: seed of the noise (``numpy.random.default_rng``).
+        q0, qd0: initial state (default: the model's ``metadata["q0"]``/``["qd0"]``, else zeros).
+        inputs: input samples, reshaped to ``(N, n_inputs)`` (default: the model's default excitation,
+            ``metadata["excitation"]``, or zeros).
+        observe: the channels to observe, coordinate names or ``"<coordinate>_dot"`` (default: the
+            positions).
+        substeps: RK4 steps per sample interval (1: the fit's own discretisation).
+        free_response: zero inputs (no excitation), whatever the model's default.
+        give_initial_state: store the true ``q0``/``qd0`` in the experiment (the fit then uses them).
+        noise_known: store ``noise`` as the experiment's noise levels (weighted least squares).
+
+    Returns:
+        The :class:`~identification.Experiment`.
+
+    Raises:
+        ValueError: unknown parameter or channel names, or bad shapes (from :func:`jaxlag.simulate`);
+            ``jaxlag`` raises if the simulation fails (``throw=True``).
+
+    Example:
+        >>> import identification as idf, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> e = idf.synthetic_experiment(cart, duration=1.0, rate=50.0, noise=1e-3, seed=1)
+        >>> e.n_samples, e.observed, sorted(e.inputs)
+        (51, ('x', 'theta'), ['F1', 'F2'])
+    """
     params = dict(system.defaults if params is None else {**system.defaults, **params})
     N = int(round(duration * rate)) + 1
     ts = np.arange(N) / rate

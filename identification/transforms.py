@@ -69,7 +69,16 @@ class Transform:
 
 @dataclass(frozen=True)
 class Identity(Transform):
-    """``p = z``: an unconstrained parameter (e.g. an offset that may be negative)."""
+    """``p = z``: an unconstrained parameter (e.g. an offset that may be negative).
+
+    Any starting value is accepted. ``fit(..., transforms={"offset": Identity()})``; the name ``"none"``
+    (or ``"identity"``) stands for it.
+
+    Example:
+        >>> from identification import Identity
+        >>> Identity().to_z(-2.5), float(Identity().from_z(-2.5))
+        (-2.5, -2.5)
+    """
 
     name = "none"
 
@@ -85,7 +94,18 @@ class Identity(Transform):
 
 @dataclass(frozen=True)
 class Log(Transform):
-    """``p = exp(z)``: a positive parameter, fitted on a log scale."""
+    """``p = exp(z)``: a positive parameter, fitted on a log scale.
+
+    The default for every parameter that ``positive=`` selects. The Jacobian in ``z`` is the relative
+    sensitivity, and an interval formed on ``z`` stays positive. A starting value that is not positive
+    raises ``ValueError`` at the fit's start (:meth:`check`), naming the parameter and the remedy.
+
+    Example:
+        >>> import numpy as np
+        >>> from identification import Log
+        >>> round(Log().to_z(np.e), 12), float(Log().from_z(np.asarray(0.0)))
+        (1.0, 1.0)
+    """
 
     name = "log"
 
@@ -111,7 +131,25 @@ class Log(Transform):
 class Bounded(Transform):
     """``p = lo + (hi - lo)·sigmoid(z)``: a parameter inside the open interval ``(lo, hi)``.
 
-    Raises ``ValueError`` unless ``lo < hi`` are finite.
+    Args:
+        lo, hi: the bounds, finite, ``lo < hi``. The starting value must lie strictly inside.
+
+    Raises:
+        ValueError: unless ``lo < hi`` are finite; at the fit's start, a guess outside ``(lo, hi)``.
+
+    ``fit(..., bounds={name: (lo, hi)})`` is the shorthand. A parameter that runs into a bound is reported
+    as ``"at bound"`` with a one-sided interval (:class:`~identification.FitResult`).
+
+    Example:
+        >>> import numpy as np
+        >>> from identification import Bounded
+        >>> b = Bounded(0.02, 1.0)
+        >>> float(b.from_z(np.asarray(0.0)))  # the midpoint
+        0.51
+        >>> Bounded(1.0, 0.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: Bounded needs finite lo < hi, got (1.0, 0.0)
     """
 
     lo: float

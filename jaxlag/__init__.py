@@ -113,7 +113,33 @@ __version__ = "0.1.0"
 def enable_compilation_cache(path: str | None = None, min_compile_time_s: float = 0.2) -> str:
     """Switch on JAX's persistent compilation cache (default ``$JAXLAG_CACHE_DIR`` or
     ``~/.cache/jaxlag/xla``) so that a rerun of a script skips most XLA compile time. Programs with host
-    callbacks (e.g. ``fit(progress=True)``) are never cached by JAX. Returns the directory."""
+    callbacks (e.g. ``fit(progress=True)``) are never cached by JAX. Returns the directory.
+
+    It sets process-wide JAX options (``jax_compilation_cache_dir`` and the thresholds), so call it once,
+    early. The command line does this unless ``--no-cache`` is given.
+
+    Args:
+        path: the cache directory, created if missing (default: ``$JAXLAG_CACHE_DIR``, else
+            ``~/.cache/jaxlag/xla``).
+        min_compile_time_s: programs that compiled faster than this are not stored.
+
+    Returns:
+        The directory, as a string.
+
+    Raises:
+        OSError: the directory cannot be created.
+
+    Example:
+        >>> import os, tempfile, jax, jaxlag
+        >>> names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+        ...          "jax_persistent_cache_min_entry_size_bytes")
+        >>> before = {k: getattr(jax.config, k) for k in names}
+        >>> d = jaxlag.enable_compilation_cache(os.path.join(tempfile.mkdtemp(), "xla"))
+        >>> os.path.isdir(d), jax.config.jax_compilation_cache_dir == d
+        (True, True)
+        >>> for k, v in before.items():  # this example puts the settings back
+        ...     jax.config.update(k, v)
+    """
     import os
 
     d = path or os.environ.get("JAXLAG_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "jaxlag", "xla")
@@ -125,7 +151,21 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
 
 
 def usable_cores() -> int:
-    """The CPU cores this process may run on (its affinity set; ``os.cpu_count()`` where that is unknown)."""
+    """The CPU cores this process may run on (its affinity set; ``os.cpu_count()`` where that is unknown).
+
+    :func:`identification.fit_batch` starts one worker thread per usable core by default.
+
+    Returns:
+        The number of cores, at least 1.
+
+    Raises:
+        Nothing: it falls back to ``os.cpu_count()`` (or 1) where the affinity set is not available.
+
+    Example:
+        >>> import jaxlag
+        >>> jaxlag.usable_cores() >= 1
+        True
+    """
     try:
         return len(_os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -145,6 +185,22 @@ def use_cpu_devices(n: int | None = None) -> int:
 
     It sets ``jax_num_cpu_devices``, a process-wide JAX setting, so it is opt-in. Once JAX's backend is
     initialised the count can no longer change: a different request then raises ``RuntimeError``.
+
+    Args:
+        n: the number of CPU devices (default: :func:`usable_cores`).
+
+    Returns:
+        The device count now in effect.
+
+    Raises:
+        ValueError: ``n < 1``.
+        RuntimeError: JAX has already started with another device count.
+
+    Example:
+        >>> import jax, jaxlag
+        >>> n = jax.local_device_count()  # JAX has started: only the count in effect can be asked for
+        >>> jaxlag.use_cpu_devices(n) == n
+        True
     """
     from jax._src import xla_bridge
 

@@ -114,7 +114,26 @@ _f = operand
 
 # ---------------------------------------------------------------------- public translation
 def sx_elements(x: ca.SX, shape: tuple[int, ...] | None = None) -> np.ndarray:
-    """An object array of SX scalars from a CasADi column vector (``shape`` default ``(numel,)``)."""
+    """An object array of SX scalars from a CasADi column vector (``shape`` default ``(numel,)``).
+
+    The symbolic leaves that :func:`translate` takes.
+
+    Args:
+        x: a CasADi ``SX`` (or anything ``casadi.SX`` accepts), read column-major.
+        shape: the array's shape (default ``(x.numel(),)``).
+
+    Returns:
+        A NumPy object array of scalar ``SX``.
+
+    Raises:
+        ValueError: (from NumPy) a ``shape`` whose size is not ``x.numel()``.
+
+    Example:
+        >>> import casadi as ca
+        >>> from jaxlag.casadi import sx_elements
+        >>> sx_elements(ca.SX.sym("q", 2)).tolist()
+        [SX(q_0), SX(q_1)]
+    """
     x = ca.SX(x)
     k = x.numel()
     out = np.empty((k,), dtype=object)
@@ -125,14 +144,47 @@ def sx_elements(x: ca.SX, shape: tuple[int, ...] | None = None) -> np.ndarray:
 
 
 def sx_scalar(x) -> np.ndarray:
-    """A 0-d object array holding one SX scalar (NumPy would otherwise try to iterate it)."""
+    """A 0-d object array holding one SX scalar (NumPy would otherwise try to iterate it).
+
+    Args:
+        x: a scalar CasADi expression or number.
+
+    Returns:
+        A 0-d NumPy object array.
+
+    Raises:
+        NotImplementedError: (from CasADi) ``x`` cannot be made an ``SX``.
+
+    Example:
+        >>> import casadi as ca
+        >>> from jaxlag.casadi import sx_scalar
+        >>> sx_scalar(ca.SX.sym("t")).shape
+        ()
+    """
     out = np.empty((), dtype=object)
     out[()] = ca.SX(x)
     return out
 
 
 def to_sx(a: np.ndarray) -> ca.SX:
-    """An object array of scalars back to CasADi: a scalar, a column vector (1-D) or a matrix (2-D)."""
+    """An object array of scalars back to CasADi: a scalar, a column vector (1-D) or a matrix (2-D).
+
+    Args:
+        a: an object array of ``SX`` scalars or numbers (the output of :func:`translate`).
+
+    Returns:
+        The ``casadi.SX``.
+
+    Raises:
+        ValueError: ``a`` has more than 2 dimensions.
+
+    Example:
+        >>> import casadi as ca
+        >>> from jaxlag.casadi import sx_elements, to_sx
+        >>> q = ca.SX.sym("q", 2)
+        >>> to_sx(sx_elements(q) * 2).shape
+        (2, 1)
+    """
     a = np.asarray(a, dtype=object)
     if a.ndim == 0:
         return ca.SX(_f(a[()]))
@@ -214,6 +266,27 @@ class CasadiModel:
     ``casadi.Function`` objects; ``p`` is the parameter vector in :attr:`params_names` order. The SX
     expressions are in :attr:`expressions` (symbols :attr:`t`, :attr:`q`, :attr:`qd`, :attr:`p`,
     :attr:`u`, :attr:`x`); :attr:`timings` holds the translation and derivation times in seconds.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`; its user functions are translated by
+            :func:`translate`.
+        params_names: the order of the parameter vector ``p`` (default: ``system.parameter_names``); it
+            must hold every parameter of the system.
+
+    Raises:
+        ValueError: ``params_names`` lacks a parameter of the system.
+        UnsupportedPrimitiveError: a user function uses a JAX primitive outside :data:`SUPPORTED`.
+
+    Example:
+        >>> import numpy as np, jax.numpy as jnp, jaxlag
+        >>> from jaxlag.casadi import CasadiModel
+        >>> pend = jaxlag.models.damped_pendulum()
+        >>> model = CasadiModel(pend)
+        >>> p = [pend.defaults[k] for k in model.params_names]
+        >>> a = float(model.accelerations(0.0, [0.5], [0.0], p, [0.0]))
+        >>> ref = float(pend.accelerations(0.0, jnp.array([0.5]), jnp.zeros(1), pend.defaults, jnp.zeros(1))[0])
+        >>> bool(np.isclose(a, ref, rtol=1e-13))
+        True
     """
 
     def __init__(self, system, params_names: Sequence[str] | None = None):
@@ -381,6 +454,29 @@ def export_c(
     CasADi's C API (``int name(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     casadi_real* w, int mem)`` plus ``name_work``/``name_n_in``/...), with no dependency on CasADi.
     ``header=True`` also writes ``<stem>.h``. Returns the path of the ``.c`` file.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        path: the file to write (``.c`` is appended when missing).
+        name: the C function's name.
+        with_time: give the function a first input ``t``.
+        header: also write the header ``<stem>.h``.
+        model: a prebuilt :class:`CasadiModel` of ``system`` (default: built here).
+        options: extra ``casadi.CodeGenerator`` options.
+
+    Returns:
+        The path of the ``.c`` file, as a string.
+
+    Raises:
+        ValueError: the right-hand side depends on time and ``with_time`` is ``False``.
+        OSError: the file cannot be written.
+
+    Example:
+        >>> import os, tempfile, jaxlag
+        >>> from jaxlag.casadi import export_c
+        >>> path = export_c(jaxlag.models.damped_pendulum(), os.path.join(tempfile.mkdtemp(), "pend"))
+        >>> path.endswith("pend.c"), "int rhs(" in open(path).read()
+        (True, True)
     """
     model = model or CasadiModel(system)
     path = os.fspath(path)
@@ -414,7 +510,20 @@ _JIT_DIR: str | None = None
 
 def jit_directory() -> str:
     """The private temporary directory of this process for CasADi's JIT build files (created on first use,
-    removed with its contents at interpreter exit)."""
+    removed with its contents at interpreter exit).
+
+    Returns:
+        The directory's path.
+
+    Raises:
+        OSError: the temporary directory cannot be created.
+
+    Example:
+        >>> import os
+        >>> from jaxlag.casadi import jit_directory
+        >>> os.path.isdir(jit_directory()) and jit_directory() == jit_directory()
+        True
+    """
     global _JIT_DIR
     if _JIT_DIR is None or not os.path.isdir(_JIT_DIR):
         _JIT_DIR = tempfile.mkdtemp(prefix="jaxlag-casadi-jit-")
@@ -426,7 +535,23 @@ def with_jit_directory(options: Mapping | None) -> dict:
     """A copy of CasADi ``Function``/``nlpsol`` options in which a ``jit`` build with the ``shell`` compiler
     writes its files into :func:`jit_directory` (``jit_options["directory"]``, unless given) and CasADi's own
     removal of them is off (``jit_cleanup``, ``jit_options["cleanup"]``; the directory is removed at exit).
-    Options without ``jit`` or with another compiler are returned unchanged (copied)."""
+    Options without ``jit`` or with another compiler are returned unchanged (copied).
+
+    Args:
+        options: CasADi options, or ``None``.
+
+    Returns:
+        The new options dict.
+
+    Raises:
+        Nothing; options are not validated here (CasADi does that).
+
+    Example:
+        >>> from jaxlag.casadi import jit_directory, with_jit_directory
+        >>> opts = with_jit_directory({"jit": True, "compiler": "shell"})
+        >>> opts["jit_options"]["directory"].startswith(jit_directory())
+        True
+    """
     opts = dict(options or {})
     if not opts.get("jit") or opts.get("compiler", "clang") != "shell":
         return opts
@@ -441,7 +566,24 @@ def with_jit_directory(options: Mapping | None) -> dict:
 
 def jit_options(flags: Sequence[str] = ("-O1",), **options) -> dict:
     """Options that compile a CasADi ``Function`` (or an ``nlpsol``'s functions, with :func:`build_jit`) to C
-    with the system compiler (``compiler="shell"``, ``flags``), the build files in :func:`jit_directory`."""
+    with the system compiler (``compiler="shell"``, ``flags``), the build files in :func:`jit_directory`.
+
+    Args:
+        flags: compiler flags.
+        **options: further CasADi options, overriding the defaults.
+
+    Returns:
+        The options dict.
+
+    Raises:
+        Nothing here; a missing C compiler fails when CasADi builds the function.
+
+    Example:
+        >>> from jaxlag.casadi import jit_options
+        >>> o = jit_options(("-O2",))
+        >>> o["jit"], o["compiler"], o["jit_options"]["flags"]
+        (True, 'shell', ['-O2'])
+    """
     base = {
         "jit": True,
         "compiler": "shell",
@@ -455,7 +597,26 @@ def jit_options(flags: Sequence[str] = ("-O1",), **options) -> dict:
 def build_jit(build: Callable[[dict], ca.Function], options: Mapping | None) -> ca.Function:
     """``build(with_jit_directory(options))``, then move the generated C that an ``nlpsol`` wrote to the working
     directory into :func:`jit_directory` (see the module docstring). For example
-    ``build_jit(lambda o: casadi.nlpsol("s", "ipopt", nlp, o), jit_options())``."""
+    ``build_jit(lambda o: casadi.nlpsol("s", "ipopt", nlp, o), jit_options())``.
+
+    Args:
+        build: makes the CasADi function from an options dict.
+        options: CasADi options (with or without ``jit``).
+
+    Returns:
+        What ``build`` returns.
+
+    Raises:
+        Whatever ``build`` raises (e.g. CasADi's error when no C compiler is found).
+
+    Example:
+        >>> import casadi as ca
+        >>> from jaxlag.casadi import build_jit
+        >>> x = ca.SX.sym("x")
+        >>> f = build_jit(lambda o: ca.Function("f", [x], [x**2], o), None)  # no jit: built as is
+        >>> float(f(3.0))
+        9.0
+    """
     opts = with_jit_directory(options)
     jo = opts.get("jit_options") or {}
     d = jo.get("directory") if opts.get("jit") else None

@@ -89,6 +89,24 @@ class EnergyBalance(NamedTuple):
     ``input_work`` W_in(t) = ∫₀ᵗ q̇·Q_a dt' (point forces and direct generalized forces);
     ``residual`` E(t) − E(0) + W_diss(t) − W_in(t) (zero for the exact motion);
     ``dissipated_power`` and ``input_power`` at the samples (right limits; left limit at the last sample).
+
+    Attributes:
+        t: the sample times of the trajectory.
+        energy: mechanical energy ``E`` at each sample.
+        dissipated_work: ``W_diss(t)``, work removed by the Rayleigh dissipation since ``t[0]``.
+        input_work: ``W_in(t)``, work done by the point and direct generalized forces since ``t[0]``.
+        residual: ``E(t) − E(0) + W_diss(t) − W_in(t)``: the balance error, a measure of the simulation.
+        dissipated_power: ``q̇·∂D/∂q̇`` at each sample.
+        input_power: ``q̇·Q_a`` at each sample.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> traj = jaxlag.simulate(system=cart, params=cart.defaults, q0=jnp.array([0.1, 1.0]), qd0=jnp.zeros(2),
+        ...                        ts=jnp.linspace(0.0, 5.0, 501))
+        >>> eb = jaxlag.energy_balance(cart, cart.defaults, traj)  # no input: the damper takes what E loses
+        >>> eb._fields[:3], eb.energy.shape, float(eb.input_work[-1])
+        (('t', 'energy', 'dissipated_work'), (501,), 0.0)
     """
 
     t: jax.Array
@@ -179,6 +197,34 @@ def energy_balance(system, params, traj, inputs=None, *, quadrature: str = "herm
     ``inputs`` are the inputs the trajectory was simulated (or measured) with, as given to
     :func:`~jaxlag.simulate`. See the module docstring (:mod:`jaxlag.energy`) for the maths, the
     quadrature and its order.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        params: its parameter values (e.g. ``FitResult.all_params``).
+        traj: a :class:`~jaxlag.Trajectory`, or anything with ``t``, ``q`` and ``qd`` arrays of shapes
+            ``(N,)``, ``(N, n)``, ``(N, n)``.
+        inputs: the inputs: a :class:`~jaxlag.Signal`, a callable ``u(t)``, or samples ``(N, n_inputs)``
+            at ``traj.t`` (``None``: no inputs).
+        quadrature: ``"hermite"`` (default; fourth order, like RK4, from the powers and their rates) or
+            ``"trapezoid"`` (second order, for comparison).
+
+    Returns:
+        An :class:`EnergyBalance` at the samples ``traj.t``.
+
+    Raises:
+        ValueError: an unknown ``quadrature``, unknown or missing parameter names, or shapes that do not
+            fit the system.
+        TypeError: ``system`` is not a :class:`~jaxlag.LagrangianSystem`.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> traj = jaxlag.simulate(system=cart, params=cart.defaults, q0=jnp.array([0.1, 1.0]), qd0=jnp.zeros(2),
+        ...                        ts=jnp.linspace(0.0, 5.0, 501))
+        >>> eb = jaxlag.energy_balance(cart, cart.defaults, traj)
+        >>> lost = eb.energy[0] - eb.energy[-1]  # E lost = work dissipated, to the integrator's accuracy
+        >>> bool(lost > 0), bool(abs(lost - eb.dissipated_work[-1]) < 1e-6)
+        (True, True)
     """
     if quadrature not in QUADRATURES:
         raise ValueError(f"unknown quadrature {quadrature!r}; choose one of {QUADRATURES}")

@@ -87,7 +87,29 @@ def _solve_unrolled_cholesky(M, b):
 
 
 def spd_solve(M, b):
-    """Solve ``M x = b`` for a small symmetric positive-definite ``M`` (see module docstring)."""
+    """Solve ``M x = b`` for a small symmetric positive-definite ``M`` (see module docstring).
+
+    Closed forms for ``n`` = 1 and 2, an unrolled Cholesky factorisation up to ``UNROLL_MAX``, LAPACK's
+    Cholesky beyond; never a pseudo-inverse. Pure ``jax.numpy``: works under ``jit``, ``vmap`` and
+    ``grad``. The mass-matrix solve of every :class:`~jaxlag.LagrangianSystem`.
+
+    Args:
+        M: ``(n, n)`` symmetric positive-definite matrix.
+        b: ``(n,)`` right-hand side.
+
+    Returns:
+        ``x``, shape ``(n,)``. Definiteness is not checked here (under a trace no check is possible): the
+        Cholesky branches give non-finite values for a matrix that is not positive definite, and
+        :meth:`LagrangianSystem.check_state` checks a mass matrix eagerly.
+
+    Raises:
+        ValueError: shapes other than ``(n, n)`` and ``(n,)``.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> jaxlag.spd_solve(jnp.array([[4.0, 1.0], [1.0, 3.0]]), jnp.array([1.0, 2.0])).tolist()
+        [0.09090909090909091, 0.6363636363636364]
+    """
     M = jnp.asarray(M)
     b = jnp.asarray(b)
     n = M.shape[-1]

@@ -42,7 +42,28 @@ _KINDS = ("linear", "zoh")
 
 @jax.tree_util.register_pytree_node_class
 class Signal:
-    """Sampled input signal; see the module docstring for the interpolation contract."""
+    """Sampled input signal ``u(t)``; see the module docstring for the interpolation contract.
+
+    Args:
+        ts: sample times ``(N,)``, finite and strictly increasing.
+        values: samples ``(N, n_inputs)``, or ``(N,)`` for one input.
+        kind: ``"linear"`` (piecewise-linear interpolation, the default) or ``"zoh"`` (zero-order hold).
+            Outside ``[ts[0], ts[-1]]`` the end values are held.
+
+    Raises:
+        ValueError: an unknown ``kind``, shapes that do not match, NaN/inf, or times that are not strictly
+            increasing (naming the index). Checked eagerly; under a trace the caller is trusted.
+
+    ``Signal(ts, values)(t)`` evaluates it; it is a pytree (leaves ``ts`` and ``values``), so it can be
+    passed through ``jit``, ``vmap`` and ``grad``.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from jaxlag import Signal
+        >>> s = Signal(jnp.array([0.0, 1.0]), jnp.array([0.0, 2.0]), kind="zoh")
+        >>> s.n_inputs, s(0.5).tolist()
+        (1, [0.0])
+    """
 
     def __init__(self, ts, values, kind: str = "linear"):
         if kind not in _KINDS:
@@ -141,8 +162,26 @@ def as_input_fn(inputs, n_inputs: int) -> Callable:
 def multisine(ts, amplitude: float = 1.0, freqs=(0.2, 0.45, 0.7, 1.1, 1.6, 2.3), phases=None):
     """Samples of a multisine ``A/√K · Σ_k sin(2π f_k t + φ_k)`` with Schroeder phases by default.
 
-    Returns an array of shape ``(len(ts),)``. Schroeder phases ``φ_k = -π k (k-1) / K`` keep the crest
-    factor low, so the excitation is rich without large peaks.
+    Schroeder phases ``φ_k = -π k (k-1) / K`` keep the crest factor low, so the excitation is rich without
+    large peaks. The model library's default excitations are multisines.
+
+    Args:
+        ts: sample times (any 1-D array), in s.
+        amplitude: ``A``; the RMS of the sum is ``A/√2`` for distinct frequencies.
+        freqs: the ``K`` frequencies ``f_k`` in Hz.
+        phases: the phases ``φ_k`` in rad (default: Schroeder's).
+
+    Returns:
+        A ``jax.Array`` of shape ``(len(ts),)``.
+
+    Raises:
+        ValueError: (from ``jax.numpy``) ``phases`` whose length differs from ``freqs``'.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> u = jaxlag.multisine(jnp.linspace(0.0, 100.0, 100001), amplitude=2.0)
+        >>> u.shape, round(float(jnp.sqrt(jnp.mean(u**2))), 2)
+        ((100001,), 1.41)
     """
     ts = jnp.asarray(ts, dtype=jnp.float64)
     f = jnp.asarray(freqs, dtype=jnp.float64)

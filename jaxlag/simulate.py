@@ -66,7 +66,28 @@ __all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
 
 
 class Trajectory(NamedTuple):
-    """Sampled solution: ``t`` (N,), ``q`` (N, n), ``qd`` (N, n), ``status`` and solver ``stats``."""
+    """Sampled solution: ``t`` (N,), ``q`` (N, n), ``qd`` (N, n), ``status`` and solver ``stats``.
+
+    Returned by :func:`simulate` and :func:`simulate_core`; under ``vmap`` every field has the batch axes in
+    front.
+
+    Attributes:
+        t: the requested sample times ``ts``.
+        q, qd: positions and velocities at those times; ``q[0] == q0``, ``qd[0] == qd0``.
+        status: int32 code of :class:`jaxlag.RESULTS` (0 ``successful``; the enum lists the failures), one
+            per trajectory.
+        stats: solver counters, e.g. the steps taken by :class:`jaxlag.Dopri5`.
+        successful: ``status == 0`` (a property).
+        message: the status's text with its remedy; for a batch, how many failed and the first failure.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> traj = jaxlag.simulate(system=cart, params=cart.defaults, q0=jnp.array([0.1, 0.0]), qd0=jnp.zeros(2),
+        ...                        ts=jnp.linspace(0.0, 1.0, 101))
+        >>> traj.q.shape, bool(traj.successful), traj.message
+        ((101, 2), True, 'successful')
+    """
 
     t: jax.Array
     q: jax.Array

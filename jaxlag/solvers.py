@@ -72,7 +72,16 @@ class Solver:
     """Base class of the solver objects (:class:`RK4`, :class:`Dopri5`, :class:`ImplicitMidpoint`).
 
     Every solver has a ``name`` (its string alias), a ``fixed_step`` property and :attr:`options` (its
-    fields as a dict).
+    fields as a dict). Solvers are frozen and hashable: equal objects share one compiled program. The
+    subclasses own and validate their options (``Args`` and ``Raises`` there); use them, or
+    :func:`as_solver` for a string alias.
+
+    Example:
+        >>> import jaxlag
+        >>> [isinstance(s, jaxlag.Solver) for s in (jaxlag.RK4(), jaxlag.Dopri5(), jaxlag.ImplicitMidpoint())]
+        [True, True, True]
+        >>> jaxlag.RK4(substeps=2).options, jaxlag.RK4().fixed_step
+        ({'substeps': 2}, True)
     """
 
     name: ClassVar[str]

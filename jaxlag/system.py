@@ -53,7 +53,19 @@ class ParameterError(ValueError, KeyError):
     """Parameter names that do not match a system's: some are missing or some are unknown.
 
     A ``ValueError`` (bad input); also a ``KeyError``, so that code written when a missing name raised
-    ``KeyError`` keeps working. Raised by :meth:`LagrangianSystem.check_params`."""
+    ``KeyError`` keeps working. Raised by :meth:`LagrangianSystem.check_params` (and so by
+    :func:`jaxlag.simulate`, :func:`jaxlag.simulate_core` and the fits); the message lists the missing and
+    the unknown names and the system's parameters.
+
+    Example:
+        >>> import jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> try:
+        ...     cart.check_params({**cart.defaults, "mass": 1.0})
+        ... except jaxlag.ParameterError as e:
+        ...     isinstance(e, ValueError), "mass" in str(e)
+        (True, True)
+    """
 
     __str__ = Exception.__str__  # the message as written (KeyError would quote it)
 
@@ -101,6 +113,23 @@ class PointForce:
 
     Its generalized force follows from virtual work, ``Q = (∂r/∂q)ᵀ F``, with the Jacobian by
     autodiff. ``r`` and ``F`` must return vectors of the same length (2 in a plane, 3 in space).
+
+    Args:
+        point: ``r(q, params) -> (d,)``, the point of application in an inertial frame.
+        force: ``F(t, q, qd, params, u) -> (d,)``, the force there, in the same frame; ``u`` is the
+            system's input vector at time ``t``.
+        name: a label used in messages.
+
+    Raises:
+        ValueError: (when the :class:`LagrangianSystem` is built) ``point`` and ``force`` return vectors of
+            different lengths; the message names the force and the shapes.
+
+    Example:
+        >>> import jax.numpy as jnp, jaxlag
+        >>> push = jaxlag.PointForce(point=lambda q, p: jnp.array([q[0], 0.0]),
+        ...                          force=lambda t, q, qd, p, u: jnp.array([u[0], 0.0]), name="F at the cart")
+        >>> push.generalized(0.0, jnp.array([0.1, 0.2]), jnp.zeros(2), {}, jnp.array([3.0])).tolist()
+        [3.0, 0.0]
     """
 
     point: Callable
