@@ -58,7 +58,35 @@ def _as_1d(name: str, v, n: int | None) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Experiment:
-    """One experiment's data; see the module docstring."""
+    """One experiment's measured data, validated on construction (see the module docstring).
+
+    CSV format (:meth:`from_csv`, :meth:`to_csv`, and the command line's ``jaxlag fit DATA.csv``): a header
+    row, then one row per sample, comma-separated numbers. The columns are ``t`` (time in s), the observed
+    coordinates by name (``x``, ``theta``: in the system's units, m or rad, see ``system.units``), observed
+    velocities as ``<coordinate>_dot`` (``x_dot``: m/s, rad/s), and the inputs by name (``F1``: N, N·m),
+    in any order, e.g. ``t,x,theta,F1,F2``.
+
+    Args:
+        t: sample times, shape ``(N,)`` with ``N >= 3``, finite and strictly increasing.
+        observations: ``{name: (N,) array}`` for a subset of the coordinates; a velocity is observed by the
+            name ``"<coordinate>_dot"``.
+        inputs: ``{name: (N,) array}`` of the measured input samples.
+        noise: optional ``{observed name: σ}``; residuals are divided by σ and the covariance uses it.
+        q0, qd0: optional known initial state (both or neither); absent, the fit estimates it.
+        input_kind: ``"linear"`` (interpolate the input samples) or ``"zoh"`` (zero-order hold).
+
+    Raises:
+        ValueError: a column that is not 1-D, of the wrong length or with NaN/inf, ``t`` not strictly
+            increasing, fewer than 3 samples, no observations, a bad noise level, an unknown
+            ``input_kind``, or a non-finite ``q0``/``qd0``.
+
+    Example:
+        >>> import numpy as np, identification as idf
+        >>> t = np.linspace(0, 1, 11)
+        >>> e = idf.Experiment(t=t, observations={"x": np.sin(t)}, inputs={"F1": np.cos(t)})
+        >>> e.n_samples, e.observed
+        (11, ('x',))
+    """
 
     t: np.ndarray
     observations: Mapping[str, np.ndarray]

@@ -189,6 +189,23 @@ class LagrangianSystem:
     metadata:
         Free-form extras; the model library stores a default initial state (``"q0"``, ``"qd0"``) and a
         default excitation ``"excitation"(ts) -> (len(ts), n_inputs)`` here.
+
+    Raises
+    ------
+    ValueError
+        Neither ``lagrangian`` nor ``kinetic``, both, no ``coordinates``, or a function that returns the
+        wrong shape (the message names the function and the shapes found).
+    TypeError
+        An entry of ``forces`` that is not a :class:`PointForce`.
+
+    Example
+    -------
+    >>> import jax.numpy as jnp, jaxlag
+    >>> pend = jaxlag.LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd[0] ** 2,
+    ...                                potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
+    ...                                coordinates=("x",), parameters={"m": 2.0, "k": 8.0})
+    >>> pend.parameter_names, pend.accelerations(0.0, jnp.array([0.5]), jnp.zeros(1), pend.defaults).tolist()
+    (('m', 'k'), [-2.0])
     """
 
     kinetic: Callable | None = None
