@@ -81,8 +81,12 @@ def make_spec(
         system: the :class:`~jaxlag.LagrangianSystem`.
         guess: starting values of the free parameters.
         fixed: values held fixed.
-        positive: names fitted on a log scale (``"auto"``: the model's ``metadata["positive"]``, else every
-            parameter; ``None``: none).
+        positive: names fitted on a log scale. ``"auto"`` (default): the model's ``metadata["positive"]``
+            when it has one; otherwise every parameter whose default (``system.defaults``) is positive or
+            that has no default, while a parameter declared with a default ``<= 0`` (e.g. a force offset
+            of −0.3 N, or a term that is zero by default) is fitted unconstrained
+            (:class:`~identification.transforms.Identity`), since a log scale cannot hold the model's own
+            default. ``None`` or ``()``: none. A sequence: exactly those names.
         bounds: ``{name: (lo, hi)}``, fitted with :class:`~identification.transforms.Bounded`.
         transforms: ``{name: Transform}``, taking precedence over ``positive`` for those names.
 
@@ -117,8 +121,12 @@ def make_spec(
     free = tuple(k for k in valid if k in guess)
     if not free:
         raise ValueError(f"no free parameters: give at least one of {valid} in guess=")
-    if positive == "auto":
-        positive = system.metadata.get("positive", valid)
+    if isinstance(positive, str) and positive == "auto":
+        if "positive" in system.metadata:
+            positive = system.metadata["positive"]
+        else:
+            defaults = system.defaults
+            positive = [k for k in valid if k not in defaults or float(defaults[k]) > 0]
     elif positive is None:
         positive = ()
     chosen = []

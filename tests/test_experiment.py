@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import identification as idf
+import jaxlag
 from identification import experiment as experiment_module
 
 jax.config.update("jax_enable_x64", True)
@@ -155,11 +156,125 @@ def test_arrays_layout(cart, exp, columns):
         observations={"theta_dot": columns["x"]},
         inputs={"F2": columns["F2"]},
         noise={"theta_dot": 0.25},
+        zero_inputs=("F1",),
     )
     a = only_x.arrays(cart)
     assert list(a["obs_index"]) == [3]
-    np.testing.assert_array_equal(a["u"][:, 0], np.zeros(N))  # a missing input is zero
+    np.testing.assert_array_equal(a["u"][:, 0], np.zeros(N))  # an input declared zero
+    np.testing.assert_array_equal(a["u"][:, 1], columns["F2"])
     np.testing.assert_array_equal(a["w"], [4.0])  # weight 1/σ
+
+
+# ---------------------------------------------------------------------- missing inputs
+def test_missing_input_is_an_error_naming_it_and_the_fix(cart, columns):
+    """Issue 16: data without an input of the system were fitted with that input silently zero."""
+    e = idf.Experiment(t=columns["t"], observations={"x": columns["x"]}, inputs={"F1": columns["F1"]})
+    assert e.missing_inputs(cart) == ("F2",)
+    for call in (e.check_against, e.arrays):
+        with pytest.raises(ValueError) as err:
+            call(cart)
+        msg = str(err.value)
+        assert "['F2']" in msg and "zero_inputs=('F2',)" in msg and "F1" in msg, msg
+    no_inputs = idf.Experiment(t=columns["t"], observations={"x": columns["x"]})
+    assert no_inputs.missing_inputs(cart) == ("F1", "F2")
+    with pytest.raises(ValueError, match=r"\['F1', 'F2'\].*zero_inputs=\('F1', 'F2'\)"):
+        no_inputs.arrays(cart)
+    # fit and stack report it before compiling anything
+    with pytest.raises(ValueError, match=r"no data for input\(s\) \['F2'\]"):
+        idf.fit(cart, e, guess={"m1": 1.0, "m2": 0.5, "k": 20.0, "b": 0.3}, fixed={"l": 0.8, "g": 9.81})
+    with pytest.raises(ValueError, match=r"no data for input\(s\) \['F1', 'F2'\]"):
+        idf.stack([no_inputs, no_inputs], cart)
+
+
+@pytest.mark.parametrize("zero", [True, "all", ("F1", "F2"), ["F2", "F1"]])
+def test_zero_inputs_declared_for_every_missing_input(cart, columns, zero):
+    e = idf.Experiment(t=columns["t"], observations={"x": columns["x"]}, zero_inputs=zero)
+    assert e.missing_inputs(cart) == ()
+    e.check_against(cart)
+    np.testing.assert_array_equal(e.arrays(cart)["u"], np.zeros((N, 2)))
+    assert e.zero_inputs in (True, ("F1", "F2"), ("F2", "F1"))
+
+
+def test_zero_inputs_one_name_and_normalisation(cart, columns):
+    e = idf.Experiment(t=columns["t"], observations={"x": columns["x"]}, inputs={"F1": columns["F1"]}, zero_inputs="F2")
+    assert e.zero_inputs == ("F2",)
+    u = e.arrays(cart)["u"]
+    np.testing.assert_array_equal(u[:, 0], columns["F1"])
+    np.testing.assert_array_equal(u[:, 1], np.zeros(N))
+    for off in (False, None, (), np.bool_(False)):
+        assert idf.Experiment(t=columns["t"], observations={"x": columns["x"]}, zero_inputs=off).zero_inputs is False
+    assert idf.Experiment(t=columns["t"], observations={"x": columns["x"]}, zero_inputs=np.bool_(True)).zero_inputs
+
+
+def test_zero_inputs_errors(cart, columns):
+    t, x = columns["t"], columns["x"]
+    with pytest.raises(ValueError, match=r"\['F1'\] are both given in inputs= and declared zero"):
+        idf.Experiment(t=t, observations={"x": x}, inputs={"F1": columns["F1"]}, zero_inputs=("F1", "F2"))
+    with pytest.raises(TypeError, match="zero_inputs must be False, True, 'all' or a sequence"):
+        idf.Experiment(t=t, observations={"x": x}, zero_inputs=3)
+    with pytest.raises(TypeError, match="by strings"):
+        idf.Experiment(t=t, observations={"x": x}, zero_inputs=("F1", 2))
+    e = idf.Experiment(t=t, observations={"x": x}, inputs={"F1": columns["F1"]}, zero_inputs=("F3",))
+    with pytest.raises(ValueError, match=r"zero_inputs names 'F3'.*valid inputs: \['F1', 'F2'\]"):
+        e.check_against(cart)
+
+
+def test_system_without_inputs_needs_no_declaration(columns):
+    free = jaxlag.LagrangianSystem(
+        kinetic=lambda q, qd, p: 0.5 * p["m"] * qd[0] ** 2,
+        potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
+        coordinates=("x",),
+        parameters={"m": 1.0, "k": 4.0},
+        name="free_oscillator",
+    )
+    e = idf.Experiment(t=columns["t"], observations={"x": columns["x"]})
+    assert e.missing_inputs(free) == ()
+    assert e.arrays(free)["u"].shape == (N, 0)
+
+
+def test_synthetic_experiments_give_every_input(cart, pend):
+    """synthetic_experiment satisfies the rule: every input of the system is a column, also in a free
+    response (zeros, given explicitly)."""
+    for system in (cart, pend):
+        for kw in ({}, {"free_response": True}):
+            e = idf.synthetic_experiment(system, duration=0.5, rate=20.0, **kw)
+            assert set(e.inputs) == set(system.inputs) and e.zero_inputs is False
+            e.check_against(system)
+    e = idf.synthetic_experiment(cart, duration=0.5, rate=20.0, free_response=True)
+    np.testing.assert_array_equal(e.arrays(cart)["u"], np.zeros((11, 2)))
+
+
+def test_csv_missing_input_column_names_file_and_fix(cart, columns, tmp_path):
+    p = _write(tmp_path / "no_f2.csv", "t,x,F1\n0,0.1,1\n0.1,0.2,1\n0.2,0.3,1\n")
+    with pytest.raises(ValueError) as err:
+        idf.Experiment.from_csv(p, system=cart)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: ") and "['F2']" in msg and "zero_inputs=('F2',)" in msg and "--zero-inputs" in msg
+    e = idf.Experiment.from_csv(p, system=cart, zero_inputs=("F2",))
+    np.testing.assert_array_equal(e.arrays(cart)["u"], [[1.0, 0.0]] * 3)
+    e = idf.Experiment.from_csv(p, system=cart, zero_inputs=True)
+    np.testing.assert_array_equal(e.arrays(cart)["u"], [[1.0, 0.0]] * 3)
+    with pytest.raises(ValueError, match=rf"{re.escape(str(p))}: input\(s\) \['F1'\] are both given"):
+        idf.Experiment.from_csv(p, system=cart, zero_inputs=("F1", "F2"))
+    # without a system the reader cannot know the inputs; the declaration is kept for the fit
+    e = idf.Experiment.from_csv(_write(tmp_path / "x.csv", "t,x\n0,0.1\n0.1,0.2\n0.2,0.3\n"), zero_inputs=True)
+    assert e.missing_inputs(cart) == ()
+
+
+def test_zero_inputs_round_trips(cart, columns, tmp_path):
+    t, x = columns["t"], columns["x"]
+    for zero in (True, ("F2",)):
+        e = idf.Experiment(t=t, observations={"x": x}, inputs={"F1": columns["F1"]}, zero_inputs=zero)
+        e.to_npz(tmp_path / "z.npz")
+        back = idf.Experiment.from_npz(tmp_path / "z.npz")
+        assert back.zero_inputs == zero
+        np.testing.assert_array_equal(back.arrays(cart)["u"], e.arrays(cart)["u"])
+    # to_csv writes the inputs declared zero as columns of zeros: the file stands on its own
+    e = idf.Experiment(t=t, observations={"x": x}, inputs={"F1": columns["F1"]}, zero_inputs=("F2",))
+    e.to_csv(tmp_path / "z.csv")
+    back = idf.Experiment.from_csv(tmp_path / "z.csv", system=cart)
+    assert back.zero_inputs is False and list(back.inputs) == ["F1", "F2"]
+    np.testing.assert_array_equal(back.arrays(cart)["u"], e.arrays(cart)["u"])
 
 
 # ---------------------------------------------------------------------- CSV
@@ -218,10 +333,38 @@ def test_csv_empty_and_header_only(tmp_path):
         idf.Experiment.from_csv(_write(tmp_path / "f.csv", "t,x\n"))
 
 
-def test_csv_nan_row_reports_data_row(cart, tmp_path):
+def test_csv_nan_reports_the_file_line(tmp_path):
+    """Issue 16: CSV messages gave 0-based data rows for some problems and file lines for others; they
+    are file lines throughout (the header is line 1; blank lines count)."""
     p = _write(tmp_path / "g.csv", "t,x\n0,0.1\n0.1,nan\n0.2,0.3\n")
-    with pytest.raises(ValueError, match=r"'x'.*row 1"):
-        idf.Experiment.from_csv(p, system=cart)
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: column 'x' contains NaN or inf at line 3 "):
+        idf.Experiment.from_csv(p, system=jaxlag.models.cart_pendulum(), zero_inputs=True)
+    p = _write(tmp_path / "h.csv", "t,x\n0,0.1\n\n0.1,0.2\n0.2,inf\n0.3,inf\n")
+    with pytest.raises(ValueError, match=r"'x' contains NaN or inf at line 5 \(2 bad rows\)"):
+        idf.Experiment.from_csv(p)
+
+
+def test_csv_time_order_reports_file_lines(tmp_path):
+    p = _write(tmp_path / "i.csv", "t,x\n0,0.1\n0.1,0.2\n0.1,0.3\n0.3,0.4\n")
+    with pytest.raises(ValueError) as err:
+        idf.Experiment.from_csv(p)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: t must be strictly increasing: line 4 has t=0.1 <= t=0.1 at line 3"), msg
+    assert not re.search(r"row \d", msg), msg
+    p = _write(tmp_path / "j.csv", "t,x\n\n0,0.1\n0.2,0.2\n\n0.1,0.3\n")
+    with pytest.raises(ValueError, match=r"line 6 has t=0.1 <= t=0.2 at line 4"):
+        idf.Experiment.from_csv(p)
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: .*line 6"):
+        idf.Experiment.from_csv(p, system=jaxlag.models.cart_pendulum(), zero_inputs=True)
+
+
+def test_csv_other_errors_name_the_file(tmp_path):
+    p = _write(tmp_path / "k.csv", "t,x\n0,0.1\n0.1,0.2\n")
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: an experiment needs at least 3 samples"):
+        idf.Experiment.from_csv(p)
+    p = _write(tmp_path / "l.csv", "t,x\n0,0.1\n0.1,0.2\n0.2,0.3\n")
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: noise given for 'theta'"):
+        idf.Experiment.from_csv(p, noise={"theta": 0.1})
 
 
 # ---------------------------------------------------------------------- NPZ
