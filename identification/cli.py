@@ -39,7 +39,15 @@ __all__ = ["main", "build_parser", "load_model", "describe_model", "fit_figure",
 
 
 class CLIError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
+    """A user-facing error: :func:`main` prints it as one line, ``jaxlag: error: ...``, and exits with 2.
+
+    Raised before any compile or fit, with a message that names the flag, path or value at fault and
+    says what to do.
+
+    Example:
+        >>> str(CLIError("--max-iter must be a positive integer, got 0"))
+        '--max-iter must be a positive integer, got 0'
+    """
 
 
 def _one_line(e: BaseException) -> str:
@@ -825,7 +833,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_models, no_cache=True)
 
     d = sub.add_parser("demo", help="simulate the cart-pendulum, fit m1, m2, k, b, print and save the result")
-    d.add_argument("--out", default="jaxlag-demo", help="output folder, created if needed (default: ./jaxlag-demo)")
+    d.add_argument(
+        "--out", default="jaxlag-demo", metavar="DIR", help="output folder, created if needed (default: ./jaxlag-demo)"
+    )
     d.add_argument("--method", default="lm", choices=["lm", "gd", "adam"], help="default: lm")
     d.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
     d.add_argument("--no-plot", action="store_true", help="skip the PNG")
@@ -835,20 +845,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="simulate a model and write a CSV (t, coordinates, inputs)")
     s.add_argument("--model", required=True, help=model_help)
-    s.add_argument("--out", required=True, help="CSV file to write")
-    s.add_argument("--params", help="parameter values, e.g. m1=1.0,k=20 (default: the model's defaults)")
+    s.add_argument("--out", required=True, metavar="FILE.csv", help="CSV file to write")
+    s.add_argument(
+        "--params", metavar="NAME=VALUE,...", help="parameter values, e.g. m1=1.0,k=20 (default: the model's defaults)"
+    )
     s.add_argument(
         "--noise",
         type=float,
         default=0.0,
+        metavar="SIGMA",
         help="measurement noise σ on the observed columns, in their units (default: 0)",
     )
-    s.add_argument("--duration", type=float, default=10.0, help="length of the record in seconds (default: 10)")
-    s.add_argument("--rate", type=float, default=100.0, help="sampling rate in samples per second, Hz (default: 100)")
+    s.add_argument(
+        "--duration", type=float, default=10.0, metavar="SECONDS", help="length of the record in seconds (default: 10)"
+    )
+    s.add_argument(
+        "--rate", type=float, default=100.0, metavar="HZ", help="sampling rate in samples per second, Hz (default: 100)"
+    )
     s.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
-    s.add_argument("--q0", help="initial coordinates, comma-separated (default: the model's)")
-    s.add_argument("--qd0", help="initial velocities, comma-separated (default: the model's)")
-    s.add_argument("--observe", help="observed columns, e.g. x,theta or x_dot (default: all coordinates)")
+    s.add_argument("--q0", metavar="VALUES", help="initial coordinates, comma-separated (default: the model's)")
+    s.add_argument("--qd0", metavar="VALUES", help="initial velocities, comma-separated (default: the model's)")
+    s.add_argument(
+        "--observe", metavar="NAMES", help="observed columns, e.g. x,theta or x_dot (default: all coordinates)"
+    )
     s.add_argument("--free-response", action="store_true", help="no input (default: the model's excitation)")
     s.add_argument("--substeps", type=int, default=4, help="RK4 steps per sample interval (default: 4)")
     s.add_argument("--json", action="store_true", help="print what was written as JSON")
@@ -858,18 +877,25 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fit", help="fit parameters of a model to a CSV of measurements")
     f.add_argument("data", help="CSV with header t,<coordinates>,<inputs> (velocities as <coordinate>_dot)")
     f.add_argument("--model", required=True, help=model_help)
-    f.add_argument("--free", help="free parameters, e.g. m1,m2,k,b (default: all not fixed)")
-    f.add_argument("--fixed", help="fixed values, e.g. l=0.8,g=9.81 (others not free take the model defaults)")
-    f.add_argument("--guess", help="starting values, e.g. m1=1.4,k=28 (default: the model defaults)")
+    f.add_argument("--free", metavar="NAMES", help="free parameters, e.g. m1,m2,k,b (default: all not fixed)")
+    f.add_argument(
+        "--fixed",
+        metavar="NAME=VALUE,...",
+        help="fixed values, e.g. l=0.8,g=9.81 (others not free take the model defaults)",
+    )
+    f.add_argument(
+        "--guess", metavar="NAME=VALUE,...", help="starting values, e.g. m1=1.4,k=28 (default: the model defaults)"
+    )
     f.add_argument(
         "--method",
         default="lm",
         choices=["lm", "gd", "adam", "ipopt"],
         help="optimiser (default: lm, Levenberg-Marquardt)",
     )
-    f.add_argument("--max-iter", type=int, help="iteration limit of the method (default: the method's)")
+    f.add_argument("--max-iter", type=int, metavar="N", help="iteration limit of the method (default: the method's)")
     f.add_argument(
         "--positive",
+        metavar="NAMES|none|auto",
         help="parameters fitted on a log scale (kept positive), e.g. m1,k; 'none' for none; "
         "'auto' (default): the model's choice, else every parameter",
     )
@@ -879,23 +905,37 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["single", "multiple"],
         help="default: single for lm/gd/adam, multiple for ipopt",
     )
-    f.add_argument("--segments", type=int, help="multiple shooting: segments per record (default: one per 200 samples)")
-    f.add_argument("--continuity-weight", type=float, help="multiple shooting: weight of the continuity residuals")
+    f.add_argument(
+        "--segments",
+        type=int,
+        metavar="N",
+        help="multiple shooting: segments per record (default: one per 200 samples)",
+    )
+    f.add_argument(
+        "--continuity-weight",
+        type=float,
+        metavar="W",
+        help="multiple shooting: weight of the continuity residuals (default: 10)",
+    )
     f.add_argument(
         "--no-polish",
         action="store_true",
         help="multiple shooting: return its own estimate, without the single-shooting polish",
     )
-    f.add_argument("--q0", help="known initial coordinates, comma-separated (with --qd0; default: estimated)")
-    f.add_argument("--qd0", help="known initial velocities, comma-separated (with --q0)")
+    f.add_argument(
+        "--q0", metavar="VALUES", help="known initial coordinates, comma-separated (with --qd0; default: estimated)"
+    )
+    f.add_argument("--qd0", metavar="VALUES", help="known initial velocities, comma-separated (with --q0)")
     f.add_argument(
         "--zero-inputs",
         metavar="NAMES|all",
         help="inputs that were zero and have no column in the data file, e.g. F2 (default: every input needs a column)",
     )
-    f.add_argument("--substeps", type=int, default=1, help="RK4 steps per sample interval (default: 1)")
-    f.add_argument("--out", help="write the result as JSON to this file")
-    f.add_argument("--plot", help="save a PNG of measured versus fitted and the residuals to this file")
+    f.add_argument("--substeps", type=int, default=1, metavar="N", help="RK4 steps per sample interval (default: 1)")
+    f.add_argument("--out", metavar="FILE.json", help="write the result as JSON to this file")
+    f.add_argument(
+        "--plot", metavar="FILE.png", help="save a PNG of measured versus fitted and the residuals to this file"
+    )
     f.add_argument("--json", action="store_true", help="print the result as JSON")
     f.add_argument("--no-cache", action="store_true", help="disable the persistent compilation cache")
     f.set_defaults(func=cmd_fit)
