@@ -372,15 +372,10 @@ def _zero_inputs(path: str, header: list[str], system, zero_inputs) -> tuple[str
 
 def _read_data(path: str, system, zero: tuple[str, ...]):
     """The experiment in ``path`` for ``system``, the inputs ``zero`` having no column (checked before)."""
-    import inspect
-
     from .experiment import Experiment
 
-    kw = {}
-    if zero and "zero_inputs" in inspect.signature(Experiment.from_csv).parameters:
-        kw["zero_inputs"] = zero
     try:
-        return Experiment.from_csv(path, system=system, **kw)
+        return Experiment.from_csv(path, system=system, zero_inputs=zero or False)
     except (ValueError, KeyError, OSError) as e:
         msg = _one_line(e)
         raise CLIError(msg if path in msg else f"data file {path!r}: {msg}") from None
