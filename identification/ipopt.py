@@ -39,7 +39,7 @@ prefixed with ``ipopt.`` for CasADi); ``nlpsol_options`` are CasADi ``nlpsol`` o
 Built once, solved many times
 -----------------------------
 The NLP is built once per *problem structure* and cached (``cache=True``, least recently used of 16):
-the system (by identity), the free/fixed names, transforms and bounds, per experiment the number of
+the system (by content), the free/fixed names, transforms and bounds, per experiment the number of
 samples, the observed coordinates, whether the initial state is known and the shooting segments, the
 substeps and input kind, and the options. Everything that changes from one data set to the next
 enters as CasADi NLP *parameters* (``nlpsol(..., {"x": w, "p": data, ...})``): the observations, the
@@ -240,7 +240,7 @@ def _lru_put(cache: OrderedDict, key, value) -> None:
 
 
 def _model_for(system) -> tuple[CasadiModel, bool]:
-    """The cached :class:`CasadiModel` of ``system`` (systems hash by identity), and whether it was cached."""
+    """The cached :class:`CasadiModel` of ``system`` (equal systems share one), and whether it was cached."""
     m = _MODELS.get(system)
     if m is not None:
         _MODELS.move_to_end(system)

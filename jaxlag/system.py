@@ -3,7 +3,8 @@
 Contract
 --------
 A :class:`LagrangianSystem` is an immutable, hashable description that closes over plain JAX
-functions and holds no arrays. Parameters are always an explicit argument ``params``: a dict of named
+functions and holds no arrays; two built from the same definitions are equal (see "Equality and
+compiled programs" below). Parameters are always an explicit argument ``params``: a dict of named
 scalars (any pytree works, but parameter-name checks need a dict). With ``q, qd`` of shape ``(n,)``
 and inputs ``u`` of shape ``(n_inputs,)``:
 
@@ -23,6 +24,48 @@ and ``jacfwd`` with respect to params, states and inputs. Definitions are checke
 force whose point and force dimensions differ, raises a ``ValueError`` naming the function and the
 shapes found.
 
+Equality and compiled programs
+------------------------------
+A system is a static argument of every compiled program (``jaxlag.simulate``, the fits, the energy
+checks, the IPOPT solvers), so its ``==`` and ``hash`` decide when a program is reused. Two systems are
+equal when they were built from the same definitions, *compared by content*, so that rebuilding a system
+(a re-run notebook cell, a second ``jaxlag.models.cart_pendulum()``) reuses the compiled programs:
+
+* ``name``, ``coordinates``, ``inputs``, the declared ``parameters`` (names, order and default values),
+  ``units`` and ``metadata`` are compared by value;
+* each user function (``kinetic``, ``potential``, ``lagrangian``, ``dissipation``,
+  ``generalized_forces``, each :class:`PointForce`'s ``point`` and ``force`` and its ``name``) is compared
+  by what decides its numbers: its code object (bytecode, constants, names, line numbers), its default
+  arguments, the values in its closure cells and the value of every global name its code reads. A
+  function defined anew from the same source (a fresh ``def`` or ``lambda``) is therefore equal to the
+  old one when it refers to equal values; a closure over a different number, a global bound to a
+  different value, or the same source moved to other lines (the line numbers are part of the code
+  object), makes a different system.
+
+Values (in closures, globals, defaults, parameters, metadata) are compared as follows: ``None``, bools,
+ints, strings and bytes by value, floats and complex numbers by their bits (``0.0 != -0.0``), tuples,
+lists, dicts and sets item by item, NumPy and JAX arrays by dtype, shape and bytes, Python functions by
+content as above (recursively; ``functools.partial`` by function and arguments), bound methods by
+function and the identity of their object, :class:`PointForce` by content; anything else (modules,
+classes, ``jax.jit``-wrapped or ``custom_jvp`` functions, other systems, other objects) by identity.
+
+Changes after a system was built. A system is fixed when it is built, and JAX's caches need a static
+argument that never changes, so what its functions refer to is watched: a global name a function reads
+that is rebound, a closure variable that is rebound, a function's ``__code__``/``__defaults__``/
+``__kwdefaults__`` that is replaced and a NumPy array it refers to that is changed in place. When one of
+these now holds different content, the system's ``hash`` (so every call that compiles or reuses a
+program for it: ``jaxlag.simulate``, the fits) raises a ``ValueError`` that names the change and says to
+build the system again, and the system equals only itself. So a program is traced with the values the
+system was built with, and is reused only by systems built with equal ones. Rebinding to equal content
+(a re-run cell that defines the same helper or constant again) is not a change, and binding the old
+value back makes the system usable again. Not watched, but read once, when the system is built: the
+contents of lists, dicts and sets a function refers to (a list that a function appends to while it is
+traced, a trace counter, must not make the system unusable), attributes of objects compared by identity
+(``module.attr``, ``obj.attr``), and the system's ``parameters``, ``units`` and ``metadata`` (stored as
+read-only copies). A global or closure variable that the function itself assigns (``global n; n += 1``)
+is compared by where it lives, not by value. To use new contents of a list or an object, build the
+system again after the change: the new system differs from the old one and compiles its own programs.
+
 Example
 -------
 >>> import jax.numpy as jnp, jaxlag
@@ -37,12 +80,17 @@ Array([-4.70316...], dtype=float64)
 
 from __future__ import annotations
 
+import dis
+import functools
+import types
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .linalg import spd_solve
 
@@ -107,6 +155,257 @@ def check_param_names(params, names: Sequence[str], label: str, caller: str | No
         raise ParameterError(f"{where}: {what}; the system's parameters are {list(names)}")
 
 
+# ---------------------------------------------------------------------------------------------- content keys
+# A system's equality and hash come from a *content key* (see "Equality and compiled programs" in the module
+# docstring) and a *watch list*: the objects whose rebinding would change the key. The key is computed when
+# the system is built and recomputed only when a watched object changed, so a hash costs a few identity checks.
+
+_MISSING = object()  # a name or cell with no value (watch entries compare by identity)
+_NO_REF = float("inf")
+_ABSENT = ("<absent>",)  # its key
+_READS_GLOBAL = frozenset({"LOAD_GLOBAL", "LOAD_NAME", "LOAD_FROM_DICT_OR_GLOBALS"})
+_WRITES_GLOBAL = frozenset({"STORE_GLOBAL", "DELETE_GLOBAL", "STORE_NAME", "DELETE_NAME"})
+_WRITES_CELL = frozenset({"STORE_DEREF", "DELETE_DEREF"})
+
+
+class _Identity:
+    """Key of an object compared by identity (it holds the object, so the id is not reused meanwhile)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other):
+        return type(other) is _Identity and other.obj is self.obj
+
+    def __hash__(self):
+        return id(self.obj)
+
+    def __repr__(self):
+        return f"<identity of {type(self.obj).__name__} at {id(self.obj):#x}>"
+
+
+class _ReadOnlyDict(dict):
+    """A ``dict`` that cannot be changed: a system's ``parameters``, ``units`` and ``metadata``.
+
+    A dict subclass, so ``json.dumps``, ``dict(...)``, ``{**...}`` and ``isinstance(x, dict)`` work."""
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError(
+            "a LagrangianSystem's parameters, units and metadata are read-only (the system is immutable and "
+            "compared by content); build a new one, e.g. dataclasses.replace(system, metadata={**system.metadata, "
+            "'key': value})"
+        )
+
+    __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _read_only
+
+    def __reduce__(self):
+        return (_ReadOnlyDict, (dict(self),))
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@functools.lru_cache(maxsize=4096)
+def _code_names(code: types.CodeType) -> tuple[tuple[str, ...], frozenset[str], frozenset[str]]:
+    """Global names read, global names written and cell names written by ``code`` and the code nested in it."""
+    reads: dict[str, None] = {}
+    writes, cells = set(), set()
+    stack = [code]
+    while stack:
+        c = stack.pop()
+        for ins in dis.get_instructions(c):
+            if ins.opname in _READS_GLOBAL:
+                reads[ins.argval] = None
+            elif ins.opname in _WRITES_GLOBAL:
+                writes.add(ins.argval)
+            elif ins.opname in _WRITES_CELL:
+                cells.add(ins.argval)
+        stack.extend(k for k in c.co_consts if isinstance(k, types.CodeType))
+    return tuple(reads), frozenset(writes), frozenset(cells)
+
+
+class _Keyer:
+    """Builds content keys of values; with ``watch=True`` it also records what :func:`_changed` re-checks."""
+
+    def __init__(self, watch: bool = True):
+        self.watch = watch
+        self.done: dict[int, tuple] = {}  # id(function) -> its key, when it does not depend on where it is
+        self.stack: dict[int, int] = {}  # id(function) -> depth, for the functions being keyed (recursion)
+        self.outer = _NO_REF  # the smallest depth a back reference in the key being built points to
+        self.active: set[int] = set()  # ids of containers being keyed (a list that holds itself)
+        self.keep: list = []  # what the ids above refer to, alive while the keyer is
+        self.where = "?"  # the function being keyed, for messages
+        self.globals: dict = {}  # (id(dict), name) -> (dict, name, value, where)
+        self.cells: dict = {}  # id(cell) -> (cell, value, where, variable)
+        self.funcs: dict = {}  # id(fn) -> (fn, code, defaults, kwdefaults)
+        self.arrays: dict = {}  # id(array) -> (array, dtype, shape, bytes, where)
+
+    def watches(self) -> tuple:
+        return (
+            tuple(self.globals.values()),
+            tuple(self.cells.values()),
+            tuple(self.funcs.values()),
+            tuple(self.arrays.values()),
+        )
+
+    def value(self, v):
+        t = type(v)
+        if v is None or t in (bool, int, str, bytes):
+            return (t.__name__, v)
+        if t is float:
+            return ("float", v.hex())
+        if t is complex:
+            return ("complex", v.real.hex(), v.imag.hex())
+        if isinstance(v, types.FunctionType):
+            return self.function(v)
+        if isinstance(v, np.ndarray):
+            if v.dtype.hasobject:
+                return _Identity(v)
+            key = ("ndarray", v.dtype.str, v.shape, v.tobytes())
+            if self.watch:
+                self.arrays.setdefault(id(v), (v, v.dtype.str, v.shape, key[3], self.where))
+            return key
+        if isinstance(v, np.generic):
+            return _Identity(v) if v.dtype.hasobject else ("numpy", v.dtype.str, v.tobytes())
+        if isinstance(v, jax.Array) and not isinstance(v, jax.core.Tracer):
+            try:
+                a = np.asarray(v)
+            except Exception:  # not addressable from this host: by identity
+                return _Identity(v)
+            return ("jax.Array", a.dtype.str, a.shape, a.tobytes())
+        if isinstance(v, (tuple, list, dict, set, frozenset)):
+            if id(v) in self.active:
+                return _Identity(v)
+            self.active.add(id(v))
+            self.keep.append(v)
+            try:
+                kind = t.__name__ if t in (tuple, list, dict, set, frozenset, _ReadOnlyDict) else _Identity(t)
+                if isinstance(v, dict):
+                    return (kind, tuple((self.value(k), self.value(x)) for k, x in v.items()))
+                if isinstance(v, (set, frozenset)):
+                    return (kind, frozenset(self.value(x) for x in v))
+                return (kind, tuple(self.value(x) for x in v))
+            finally:
+                self.active.discard(id(v))
+        if isinstance(v, functools.partial):
+            return ("partial", self.value(v.func), self.value(v.args), self.value(v.keywords))
+        if isinstance(v, types.MethodType):
+            return ("method", self.value(v.__func__), _Identity(v.__self__))
+        if isinstance(v, PointForce):
+            return ("PointForce", self.value(v.point), self.value(v.force), v.name)
+        return _Identity(v)
+
+    def function(self, f: types.FunctionType):
+        fid = id(f)
+        key = self.done.get(fid)
+        if key is not None:
+            return key
+        depth = self.stack.get(fid)
+        if depth is not None:  # recursion: a reference by how many levels up the function is being keyed
+            self.outer = min(self.outer, depth)
+            return ("function-ref", len(self.stack) - depth)
+        depth, outer = len(self.stack), self.outer
+        self.stack[fid], self.outer = depth, _NO_REF
+        self.keep.append(f)
+        where, self.where = self.where, getattr(f, "__qualname__", "?")
+        try:
+            key = self._function(f)
+        finally:
+            del self.stack[fid]
+            self.where = where
+        if self.outer >= depth:  # no reference to a function above this one: the key holds anywhere
+            self.done[fid] = key
+            self.outer = outer
+        else:
+            self.outer = min(outer, self.outer)
+        return key
+
+    def _function(self, f: types.FunctionType):
+        code = f.__code__
+        reads, writes, cell_writes = _code_names(code)
+        g = f.__globals__
+        glob = []
+        for name in reads:
+            if name in writes:  # state the function itself assigns (a counter): where it lives, not its value
+                glob.append((name, "assigned", _Identity(g)))
+                continue
+            v = g.get(name, _MISSING)
+            if self.watch:
+                self.globals.setdefault((id(g), name), (g, name, v, self.where))
+            glob.append((name, _ABSENT if v is _MISSING else self.value(v)))
+        closure = []
+        for name, cell in zip(code.co_freevars, f.__closure__ or (), strict=True):
+            if name in cell_writes:
+                closure.append(("assigned", _Identity(cell)))
+                continue
+            try:
+                v = cell.cell_contents
+            except ValueError:  # an empty cell (a name assigned later in the enclosing function)
+                v = _MISSING
+            if self.watch:
+                self.cells.setdefault(id(cell), (cell, v, self.where, name))
+            closure.append(_ABSENT if v is _MISSING else self.value(v))
+        if self.watch:
+            self.funcs.setdefault(id(f), (f, code, f.__defaults__, f.__kwdefaults__))
+        return (
+            "function",
+            code,
+            self.value(f.__defaults__),
+            self.value(f.__kwdefaults__),
+            tuple(closure),
+            tuple(glob),
+        )
+
+
+class _Key:
+    """A content key and its hash, interned (:func:`_intern`): equal keys are one object, so comparing two
+    systems is an identity check."""
+
+    __slots__ = ("key", "hash", "__weakref__")
+
+    def __init__(self, key: tuple):
+        self.key, self.hash = key, hash(key)
+
+
+_INTERNED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
+def _intern(key: tuple) -> _Key:
+    """The one :class:`_Key` of ``key`` (alive while a system holds it)."""
+    k = _INTERNED.get(key)
+    if k is None:
+        k = _INTERNED[key] = _Key(key)
+    return k
+
+
+def _changed(watches) -> str | None:
+    """``None`` if every watched binding still holds the object it held when the key was computed, else
+    what changed first (for the message)."""
+    globals_, cells, funcs, arrays = watches
+    for g, name, v, where in globals_:
+        if g.get(name, _MISSING) is not v:
+            return f"the global {name!r} read by {where} was rebound"
+    for cell, v, where, name in cells:
+        try:
+            now = cell.cell_contents
+        except ValueError:
+            now = _MISSING
+        if now is not v:
+            return f"the closure variable {name!r} of {where} was rebound"
+    for f, code, defaults, kwdefaults in funcs:
+        if f.__code__ is not code or f.__defaults__ is not defaults or f.__kwdefaults__ is not kwdefaults:
+            return f"the __code__, __defaults__ or __kwdefaults__ of {f.__qualname__} was replaced"
+    for a, dtype, shape, data, where in arrays:
+        if a.shape != shape or a.dtype.str != dtype or a.tobytes() != data:
+            return f"an array of shape {shape} that {where} refers to was changed in place"
+    return None
+
+
 @dataclass(frozen=True, eq=False)
 class PointForce:
     """A force ``F(t, q, qd, params, u)`` applied at the point ``r(q, params)``.
@@ -136,6 +435,16 @@ class PointForce:
     force: Callable
     name: str = "point force"
 
+    def __eq__(self, other):
+        """Equal when ``point`` and ``force`` are equal by content (see :class:`LagrangianSystem`) and the
+        names are equal."""
+        if not isinstance(other, PointForce):
+            return NotImplemented
+        return self is other or _Keyer(watch=False).value(self) == _Keyer(watch=False).value(other)
+
+    def __hash__(self):
+        return hash(_Keyer(watch=False).value(self))
+
     def generalized(self, t, q, qd, params, u):
         J = jax.jacfwd(self.point)(q, params)
         return J.T @ self.force(t, q, qd, params, u)
@@ -164,6 +473,14 @@ class _KeyRecorder(dict):
 @dataclass(frozen=True, eq=False)
 class LagrangianSystem:
     """A mechanism described by its Lagrangian, dissipation and applied forces.
+
+    ``parameters``, ``units`` and ``metadata`` are stored as read-only copies (a ``dict`` subclass whose
+    changes raise ``TypeError``). Two systems built from the same definitions are equal and hash alike,
+    so they share compiled programs: the user functions are compared by their code, defaults, closure
+    values and the globals they read, everything else by value (the rules, and what is re-checked when a
+    global is rebound or an array changed after the system was built, are in the module docstring
+    "Equality and compiled programs": such a change makes ``hash(system)``, and so every compiled call,
+    raise a ``ValueError`` that says to build the system again).
 
     Parameters
     ----------
@@ -197,15 +514,16 @@ class LagrangianSystem:
         wrong shape (the message names the function and the shapes found).
     TypeError
         An entry of ``forces`` that is not a :class:`PointForce`.
+    KeyError
+        A user function reads a parameter that is not among the declared ``parameters``.
 
     Example
     -------
-    >>> import jax.numpy as jnp, jaxlag
-    >>> pend = jaxlag.LagrangianSystem(kinetic=lambda q, qd, p: 0.5 * p["m"] * qd[0] ** 2,
-    ...                                potential=lambda q, p: 0.5 * p["k"] * q[0] ** 2,
-    ...                                coordinates=("x",), parameters={"m": 2.0, "k": 8.0})
-    >>> pend.parameter_names, pend.accelerations(0.0, jnp.array([0.5]), jnp.zeros(1), pend.defaults).tolist()
-    (('m', 'k'), [-2.0])
+    >>> import jaxlag
+    >>> jaxlag.models.cart_pendulum() == jaxlag.models.cart_pendulum()  # rebuilt: equal, one compiled program
+    True
+    >>> jaxlag.models.cart_pendulum(l=1.0) == jaxlag.models.cart_pendulum()  # other defaults
+    False
     """
 
     kinetic: Callable | None = None
@@ -222,6 +540,7 @@ class LagrangianSystem:
     metadata: Mapping[str, object] = field(default_factory=dict)
     _parameter_names: tuple[str, ...] = field(init=False, repr=False)
     _parameter_set: frozenset[str] = field(init=False, repr=False)
+    _key_state: tuple = field(init=False, repr=False)  # (interned content key, watch list)
 
     def __post_init__(self):
         if self.lagrangian is None and self.kinetic is None:
@@ -237,10 +556,81 @@ class LagrangianSystem:
             if not isinstance(f, PointForce):
                 raise TypeError(f"forces= takes jaxlag.PointForce objects, got {type(f).__name__}")
         object.__setattr__(self, "forces", forces)
-        object.__setattr__(self, "units", dict(self.units))
-        object.__setattr__(self, "metadata", dict(self.metadata))
+        if isinstance(self.parameters, Mapping):
+            object.__setattr__(self, "parameters", _ReadOnlyDict(self.parameters))
+        elif self.parameters is not None:
+            object.__setattr__(self, "parameters", tuple(self.parameters))
+        object.__setattr__(self, "units", _ReadOnlyDict(self.units))
+        object.__setattr__(self, "metadata", _ReadOnlyDict(self.metadata))
         object.__setattr__(self, "_parameter_names", self._check_definitions())
         object.__setattr__(self, "_parameter_set", frozenset(self._parameter_names))
+        key, watches = self._content_key()
+        object.__setattr__(self, "_key_state", (_intern(key), watches))
+
+    # ------------------------------------------------------------------ equality (see the module docstring)
+    def _content_key(self) -> tuple[tuple, tuple]:
+        """``(key, watches)``: the content key and what :func:`_changed` re-checks before it is used."""
+        fns, data = _Keyer(), _Keyer(watch=False)  # the user functions are watched; our read-only copies need not be
+        fn = lambda f: None if f is None else fns.value(f)  # noqa: E731
+        key = (
+            self.name,
+            self.coordinates,
+            self.inputs,
+            fn(self.kinetic),
+            fn(self.potential),
+            fn(self.lagrangian),
+            fn(self.dissipation),
+            tuple(fns.value(f) for f in self.forces),
+            fn(self.generalized_forces),
+            data.value(self.parameters),
+            self._parameter_names,
+            data.value(self.units),
+            data.value(self.metadata),
+        )
+        return key, fns.watches()
+
+    def _stale(self) -> str | None:
+        """What changed in the definitions since the system was built, or ``None``.
+
+        A watched binding that now holds another object with the same content (a re-run cell that
+        defines the same helper again) is not a change: the watch list is renewed and ``None`` returned.
+        """
+        key, watches = self._key_state
+        what = _changed(watches)
+        if what is None:
+            return None
+        new_key, new_watches = self._content_key()
+        if new_key == key.key:
+            object.__setattr__(self, "_key_state", (key, new_watches))
+            return None
+        return what
+
+    def __eq__(self, other):
+        """Equal when built from the same definitions, by content (see the module docstring); a system
+        whose definitions changed since it was built equals only itself."""
+        if self is other:
+            return True
+        if not isinstance(other, LagrangianSystem):
+            return NotImplemented
+        # interned: equal keys are one object while a system holds them
+        return self._key_state[0] is other._key_state[0] and self._stale() is None and other._stale() is None
+
+    def __hash__(self):
+        """The hash of the content key (fixed when the system is built).
+
+        Raises:
+            ValueError: what a user function refers to changed since the system was built (a global or
+                closure variable rebound to another value, a default replaced, an array changed in place),
+                so a compiled program of this system could hold the old numbers; build the system again.
+        """
+        what = self._stale()
+        if what is not None:
+            raise ValueError(
+                f"{self.name}: {what} after this LagrangianSystem was built, so its compiled programs may "
+                "hold the old value; build the system again (a system is fixed when it is built and shares "
+                "compiled programs with every system built from the same definitions)"
+            )
+        return self._key_state[0].hash
 
     # ------------------------------------------------------------------ sizes and names
     @property
