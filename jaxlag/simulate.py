@@ -23,10 +23,19 @@ Status
 ------
 ``Trajectory.status`` is an int32 code, a value of the enum :class:`~jaxlag.RESULTS`:
 ``successful`` (0), ``diverged`` (1: the state became non-finite; ``q``/``qd`` after that point are
-not meaningful), ``max_steps_reached`` (2: the adaptive solver ran out of steps). ``Trajectory.message``
-gives the member's remedy text. Called eagerly, ``simulate`` warns on a non-zero status, or raises if
-``throw=True``; under ``jit``/``vmap`` the status is returned per trajectory. Known gap: a state that
-grows huge but stays finite (a step far too large for a stiff system) still reports ``successful``.
+not meaningful), ``max_steps_reached`` (2: the adaptive solver ran out of steps), ``blew_up`` (3: the
+state stayed finite but some sampled component exceeds ``1e6 · (1 + max|y0|)`` in magnitude, with
+``y0 = (q0, qd0)``, :data:`jaxlag.solvers.BLOW_UP_FACTOR` = 1e6: a step far too large for a stiff
+system, or a model made unstable by its parameters). ``Trajectory.message`` gives the member's remedy
+text. Called eagerly, ``simulate`` warns on a non-zero status, or raises if ``throw=True``; under
+``jit``/``vmap`` the status is returned per trajectory.
+
+The blow-up bound is relative to each trajectory's own initial state (a cart that starts at 1e3 m may
+travel to 1e8 m), with an absolute floor of 1e6 for a start at rest at the origin. It is not scaled by
+the parameters: parameter values carry arbitrary units, and the stiff case the bound exists for is one
+with a large parameter (a pendulum with ``g`` = 1e9 integrated with ``h`` = 0.1 s reaches ``|θ|`` ≈ 1e8
+from ``θ0`` = 0.5 with every value finite). It is checked once on the sampled trajectory, after the
+integration (one reduction; nothing in the time loop).
 
 Inputs are validated eagerly (outside a trace): shapes, NaN/inf, strictly increasing ``ts``, missing
 parameter names, and a mass matrix that is not positive definite at ``q0``.
@@ -60,7 +69,7 @@ from . import integrators as _int
 from . import sensitivity as _sens
 from .scalarize import FAST_TRIG, scalarize
 from .signals import Signal, as_input_fn
-from .solvers import RESULTS, RK4, SOLVERS, Dopri5, ImplicitMidpoint, Solver, as_solver
+from .solvers import BLOW_UP_FACTOR, RESULTS, RK4, SOLVERS, Dopri5, ImplicitMidpoint, Solver, as_solver
 
 __all__ = ["simulate", "Trajectory", "RESULTS", "SOLVERS"]
 
@@ -423,6 +432,11 @@ def simulate_core(
         )
 
     ys = jnp.concatenate([y0[None], ys], axis=0)
+    # blow-up: a finite state far beyond its initial scale (see RESULTS.blew_up); NaN compares False,
+    # and a non-finite state is reported as diverged below
+    bound = BLOW_UP_FACTOR * (1.0 + jnp.max(jnp.abs(y0)))
+    blew_up = jnp.max(jnp.abs(ys)) > bound
+    status = jnp.where(blew_up & (status == 0), int(RESULTS.blew_up), status)
     finite = jnp.all(jnp.isfinite(ys))
     status = jnp.where(finite, status, int(RESULTS.diverged))
     return Trajectory(t=ts, q=ys[:, :n], qd=ys[:, n:], status=status.astype(jnp.int32), stats=stats)

@@ -42,7 +42,22 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, ClassVar, Union
 
-__all__ = ["Solver", "RK4", "Dopri5", "ImplicitMidpoint", "AnySolver", "as_solver", "SOLVERS", "RESULTS"]
+__all__ = [
+    "Solver",
+    "RK4",
+    "Dopri5",
+    "ImplicitMidpoint",
+    "AnySolver",
+    "as_solver",
+    "SOLVERS",
+    "RESULTS",
+    "BLOW_UP_FACTOR",
+]
+
+#: A trajectory "blew up" (:attr:`RESULTS.blew_up`) when some sampled state component exceeds
+#: ``BLOW_UP_FACTOR * (1 + max|y0|)`` in magnitude, ``y0 = (q0, qd0)`` its initial state.
+BLOW_UP_FACTOR = 1e6
+_FACTOR_TEXT = f"{BLOW_UP_FACTOR:.0e}".replace("e+0", "e").replace("e+", "e")  # "1e6"
 
 
 def _positive_int(owner: str, name: str, value) -> int:
@@ -323,9 +338,22 @@ class RESULTS(enum.IntEnum):
     trajectory under ``vmap``). Each member carries its remedy text as ``.message``.
 
     Members:
-        successful (0): every sample was reached with a finite state.
+        successful (0): every sample was reached with a finite state within the blow-up bound.
         diverged (1): the state became non-finite (``q``/``qd`` after that point are not meaningful).
         max_steps_reached (2): the adaptive solver ran out of steps in some sample interval.
+        blew_up (3): the state stayed finite but left the bound ``|y_i(t_k)| <= BLOW_UP_FACTOR ·
+            (1 + max_j |y0_j|)`` at some sample ``t_k`` (``y = (q, qd)``, ``y0`` the initial state,
+            ``BLOW_UP_FACTOR = 1e6``): the signature of a step far too large for a stiff system (RK4 at
+            ``h`` = 0.1 s on a pendulum with ``g`` = 1e9 reaches ``|θ|`` ≈ 1e8 from 0.5), or of a model
+            made unstable by its parameters (e.g. negative damping). The bound is per trajectory
+            (per element under ``vmap``) and relative to the initial state, with an absolute floor of
+            ``BLOW_UP_FACTOR`` for a start at rest at the origin; it is checked on the sampled
+            trajectory after the integration (one reduction, no cost in the time loop). A legitimate
+            motion that grows a millionfold over its initial scale (e.g. an unforced drift over a very
+            long horizon) is flagged too: the status then says so, it does not change ``q``/``qd``.
+
+    A status has one value: ``diverged`` takes precedence over ``max_steps_reached``, which takes
+    precedence over ``blew_up``.
 
     Example:
         >>> import jaxlag
@@ -353,5 +381,15 @@ class RESULTS(enum.IntEnum):
         (
             "max_steps reached: the adaptive solver needed more steps per sample interval; "
             "raise jaxlag.Dopri5(max_steps=...) or loosen its rtol/atol"
+        ),
+    )
+    blew_up = (
+        3,
+        (
+            f"blew up: the state stayed finite but grew beyond {_FACTOR_TEXT} x (1 + max|q0, qd0|) "
+            "(jaxlag.solvers.BLOW_UP_FACTOR); "
+            "the step is too large for the system (reduce it: more substeps, e.g. solver=jaxlag.RK4(substeps=10), "
+            "or solver=jaxlag.Dopri5()), or the parameters make the model unstable (check signs of damping and "
+            "stiffness); q/qd after that point are not meaningful"
         ),
     )

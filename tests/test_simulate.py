@@ -447,6 +447,126 @@ def test_dopri5_out_of_steps_sets_status_two(pend):
         _sim(pend, pend.defaults, PEND_Y0, ts, inputs=tau, **DOPRI, throw=True)
 
 
+def _numpy_rk4_pendulum(p, y0, ts):
+    """Plain numpy RK4 of m l² θ̈ = −m g l sin θ − b θ̇ (no input), one step per sample interval."""
+    m, l, b, g = (float(p[k]) for k in ("m", "l", "b", "g"))
+
+    def f(y):
+        return np.array([y[1], (-m * g * l * np.sin(y[0]) - b * y[1]) / (m * l * l)])
+
+    ys = [np.asarray(y0, dtype=float)]
+    for h in np.diff(ts):
+        y = ys[-1]
+        k1 = f(y)
+        k2 = f(y + h / 2 * k1)
+        k3 = f(y + h / 2 * k2)
+        k4 = f(y + h * k3)
+        ys.append(y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+    return np.array(ys)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"g": 1e9}, {"b": -1e5}],
+    ids=["stiff_g1e9", "negative_damping"],
+)
+def test_finite_blow_up_sets_status_three_and_warns(pend, change):
+    """Issue 16: a state that explodes without becoming non-finite reported status 0 'successful'. Here a
+    pendulum too stiff for the step (g = 1e9, h = 0.1 s over 2 s: |θ| ≈ 1e8 from θ0 = 0.5) and one with
+    b = −1e5 (|θ̇| ≈ 1e288): every value finite, both past the bound 1e6 · (1 + max|y0|)."""
+    p = {**pend.defaults, **change}
+    y0 = np.array([0.5, 0.0])
+    bound = jaxlag.solvers.BLOW_UP_FACTOR * (1.0 + 0.5)
+    ref = _numpy_rk4_pendulum(p, y0, TS_B)  # independent: the trajectory is finite and past the bound
+    assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 10 * bound
+    with pytest.warns(RuntimeWarning, match="blew up"):
+        traj = _sim(pend, p, y0, TS_B)
+    X = _state(traj)
+    assert np.all(np.isfinite(X)) and np.abs(X).max() > bound
+    assert int(traj.status) == jaxlag.RESULTS.blew_up == 3 and not bool(traj.successful)
+    assert traj.message == jaxlag.RESULTS.blew_up.message
+    with pytest.raises(RuntimeError, match="blew up.*substeps"):
+        _sim(pend, p, y0, TS_B, throw=True)
+
+
+def test_blow_up_for_every_solver(pend, pend_tau, ivp):
+    """An unstable model (b = −10: θ̇ grows like e^{10 t}, ×5e8 over 2 s) is flagged by the fixed-step
+    solvers; Dopri5 (rtol 1e-6, the program of the tolerance test) follows the growth past the bound but
+    runs out of its 16 steps per interval on it, and max_steps_reached takes precedence over blew_up
+    (documented). With positive damping the same
+    programs report success."""
+    unstable = {**pend.defaults, "b": -10.0}
+    bound = jaxlag.solvers.BLOW_UP_FACTOR * (1 + np.abs(PEND_Y0).max())
+    ref = ivp.piecewise(_pend_ode(unstable), PEND_TS, PEND_Y0)  # the exact motion blows up
+    assert np.abs(ref).max() > 100 * bound
+    loose = {**DOPRI, "rtol": 1e-6, "atol": 1e-8}
+    for kw, code, msg in ((loose, 2, "max_steps"), ({"solver": "midpoint"}, 3, "blew up"), ({}, 3, "blew up")):
+        with pytest.warns(RuntimeWarning, match=msg):
+            bad = _sim(pend, unstable, PEND_Y0, PEND_TS, inputs=pend_tau, **kw)
+        X = _state(bad)
+        assert int(bad.status) == code and np.all(np.isfinite(X)) and np.abs(X).max() > bound, kw
+        good = _sim(pend, pend.defaults, PEND_Y0, PEND_TS, inputs=pend_tau, **kw)
+        assert int(good.status) == 0, kw
+
+
+def _free_particle():
+    return jaxlag.LagrangianSystem(
+        kinetic=lambda q, qd, p: 0.5 * p["m"] * qd[0] ** 2,
+        potential=lambda q, p: 0.0 * q[0],
+        coordinates=("x",),
+        parameters={"m": 1.0},
+        name="free_particle",
+    )
+
+
+def test_blow_up_bound_is_relative_to_the_initial_state():
+    """x(t) = x0 + v0 t exactly (RK4 integrates uniform motion exactly): the bound is
+    1e6 · (1 + max(|x0|, |v0|)), per trajectory, so large but legitimate motion is not flagged."""
+    free = _free_particle()
+    factor = jaxlag.solvers.BLOW_UP_FACTOR
+
+    def run(x0, v0, T):
+        return jaxlag.simulate(
+            system=free, params={"m": 1.0}, q0=jnp.array([x0]), qd0=jnp.array([v0]), ts=jnp.array([0.0, T])
+        )
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        near = run(0.0, 1.0, 0.99 * 2 * factor)  # x = 1.98e6 < 2e6
+        cart_like = run(1e3, 10.0, 1e5)  # 1e3 m -> 1.001e6 m; bound 1.001e9
+        back = run(-1e3, 0.0, 1e3)  # |x0| counts, whatever its sign
+    for tr in (near, cart_like, back):
+        assert int(tr.status) == 0
+    np.testing.assert_allclose(float(cart_like.q[-1, 0]), 1e3 + 10.0 * 1e5, rtol=1e-14)
+    with pytest.warns(RuntimeWarning, match="blew up"):
+        past = run(0.0, 1.0, 1.01 * 2 * factor)  # x = 2.02e6 > 2e6
+    assert int(past.status) == 3 and float(past.q[-1, 0]) == pytest.approx(2.02 * factor, rel=1e-14)
+    # per trajectory under vmap, and nothing warns there
+    batch = jax.vmap(
+        lambda x0, v0: (
+            jaxlag.simulate(system=free, params={"m": 1.0}, q0=x0[None], qd0=v0[None], ts=jnp.array([0.0, 3e6])).status
+        )
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        status = batch(jnp.array([0.0, 0.0, 1e3]), jnp.array([1.0, 0.1, 1.0]))
+    np.testing.assert_array_equal(np.asarray(status), [3, 0, 0])  # 3e6 > 2e6; 3e5 < 1.1e6; 3e6 < 1e9
+
+
+def test_large_legitimate_cart_trajectory_is_not_flagged(cart):
+    """A cart 1e3 m down a track without spring (k = 0) stays near 1e3 m: large, legitimate, not flagged;
+    and, the track being uniform, its motion is the one started at x = 0 shifted by 1e3 m."""
+    p = {**cart.defaults, "k": 0.0}
+    far, near = np.array([1e3, 0.3, 2.0, 0.0]), np.array([0.0, 0.3, 2.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a = _sim(cart, p, far, TS_B, throw=True)
+        b = _sim(cart, p, near, TS_B, throw=True)
+    assert int(a.status) == int(b.status) == 0 and np.abs(_state(a)).max() > 1e3
+    np.testing.assert_allclose(np.asarray(a.q[:, 0]) - 1e3, np.asarray(b.q[:, 0]), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(a.q[:, 1]), np.asarray(b.q[:, 1]), rtol=0, atol=1e-10)
+
+
 # ---------------------------------------------------------------------------------------- validation
 @pytest.fixture(scope="module")
 def good(cart):

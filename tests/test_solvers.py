@@ -291,13 +291,23 @@ def test_one_compile_per_distinct_solver_object(pend):
 # ---------------------------------------------------------------------------------------- status enum
 def test_results_enum_members_and_messages():
     R = jaxlag.RESULTS
-    assert [(m.name, int(m)) for m in R] == [("successful", 0), ("diverged", 1), ("max_steps_reached", 2)]
+    assert [(m.name, int(m)) for m in R] == [
+        ("successful", 0),
+        ("diverged", 1),
+        ("max_steps_reached", 2),
+        ("blew_up", 3),
+    ]
     assert R(1) is R.diverged and R.diverged == 1 and R["max_steps_reached"] is R(2)
     assert R.successful.message == "successful"
     assert R.diverged.message.startswith("diverged: the state became non-finite")
     assert "jaxlag.RK4(substeps=" in R.diverged.message and "jaxlag.Dopri5()" in R.diverged.message
     assert R.max_steps_reached.message.startswith("max_steps reached")
     assert "jaxlag.Dopri5(max_steps=...)" in R.max_steps_reached.message and "rtol/atol" in R.max_steps_reached.message
+    # issue 16: a finite blow-up has its own status, whose text states the criterion and the remedies
+    assert R(3) is R.blew_up and jaxlag.solvers.BLOW_UP_FACTOR == 1e6
+    assert R.blew_up.message.startswith("blew up: the state stayed finite but grew beyond 1e6 x (1 + max|q0, qd0|)")
+    for hint in ("jaxlag.RK4(substeps=", "jaxlag.Dopri5()", "unstable", "BLOW_UP_FACTOR"):
+        assert hint in R.blew_up.message, hint
 
 
 def test_trajectory_message_uses_the_enum():
@@ -306,6 +316,8 @@ def test_trajectory_message_uses_the_enum():
     assert one.message == jaxlag.RESULTS.max_steps_reached.message and not bool(one.successful)
     batch = Trajectory(t=z, q=z, qd=z, status=jnp.asarray([0, 2, 1], jnp.int32), stats={})
     assert batch.message == f"2 of 3 trajectories failed; first (index 1): {jaxlag.RESULTS.max_steps_reached.message}"
+    mixed = Trajectory(t=z, q=z, qd=z, status=jnp.asarray([0, 0, 3], jnp.int32), stats={})
+    assert mixed.message == f"1 of 3 trajectories failed; first (index 2): {jaxlag.RESULTS.blew_up.message}"
     ok = Trajectory(t=z, q=z, qd=z, status=jnp.zeros(3, jnp.int32), stats={})
     assert ok.message == "successful"
 
