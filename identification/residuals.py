@@ -178,17 +178,18 @@ def make_residual(problem: Problem, data, fixed):
     p = problem.spec.n_free
     sizes = problem.nuisance_sizes()
     offs = np.concatenate([[p], p + np.cumsum(sizes)]).astype(int)
-    # stage inputs depend on the data only: formed here, once, not in every evaluation of fun
-    tables = [_stage_tables(problem, e, d) for e, d in zip(problem.experiments, data, strict=True)]
+    # stage inputs depend on the data only: formed here, once, not in every evaluation of fun (for a
+    # group of equal experiments, by one vmap over their stacked data)
     groups = _groups(problem, data)
-    stacked = {}
+    tables, stacked = {}, {}
     for g in groups:
-        if len(g) > 1:
-            stack = lambda *xs: jnp.stack(xs)  # noqa: E731
-            stacked[g[0]] = (
-                jax.tree_util.tree_map(stack, *[data[i] for i in g]),
-                jax.tree_util.tree_map(stack, *[tables[i] for i in g]) if tables[g[0]] is not None else None,
-            )
+        e = problem.experiments[g[0]]
+        if len(g) == 1:
+            tables[g[0]] = _stage_tables(problem, e, data[g[0]])
+            continue
+        D = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[data[i] for i in g])
+        U = jax.vmap(lambda d, e=e: _stage_tables(problem, e, d))(D) if problem.solver.fixed_step else None
+        stacked[g[0]] = (D, U)
 
     def fun(z):
         params = problem.spec.params(z[:p], fixed)
