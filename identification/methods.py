@@ -9,7 +9,8 @@ share one executable) and validates its options on construction.
 Methods:
 
 * :class:`LevenbergMarquardt` — the default; measured fastest and most robust (``benchmarks/fit.py``).
-* :class:`GradientDescent` — preconditioned steepest descent with Armijo backtracking.
+* :class:`GradientDescent` — gradient descent preconditioned by the Gauss–Newton matrix, with
+  Barzilai–Borwein steps and Armijo backtracking; converged only at a stationary point.
 * :class:`Adam`.
 * :class:`Ipopt` — the CasADi + IPOPT reference estimator (:func:`identification.ipopt.fit_ipopt`).
 
@@ -39,7 +40,8 @@ True
 Traceback (most recent call last):
 ...
 ValueError: option 'damping' does not apply to method 'gd' (GradientDescent); its options are ['step_size', \
-'line_search', 'precondition', 'gtol', 'xtol', 'armijo', 'max_backtracks', 'patience', 'stationary', 'max_iter']
+'line_search', 'precondition', 'levenberg', 'gtol', 'ftol', 'xtol', 'armijo', 'max_backtracks', 'window', \
+'linear_solver', 'max_iter']
 """
 
 from __future__ import annotations
@@ -155,51 +157,71 @@ class LevenbergMarquardt(Method):
 class GradientDescent(Method):
     """Preconditioned gradient descent (:func:`identification.optimizers.gradient_descent`).
 
+    It reports convergence only at a stationary point, by a scale-free test (the residual's cosine with
+    the Jacobian's column space); a run that cannot get there ends with status ``stalled``.
+
     Args:
         step_size: first trial step.
-        line_search: ``"armijo"`` (backtracking) or ``"fixed"``.
-        precondition: Jacobi preconditioning by ``diag(JᵀJ)`` at the start.
-        gtol, xtol: gradient and relative step tolerances.
+        line_search: ``"armijo"`` (Barzilai–Borwein trial steps, backtracking) or ``"fixed"``.
+        precondition: ``"gauss-newton"`` (default; ``True``): ``JᵀJ`` plus a Levenberg term that fades at
+            stationarity, refreshed every iteration; ``"jacobi"``: the running maximum of ``diag(JᵀJ)``;
+            ``"none"`` (``False``).
+        levenberg: weight of the Levenberg term of the Gauss–Newton preconditioner.
+        gtol: stationarity tolerance on the cosine between the residual and the Jacobian's column space.
+        ftol: relative cost decrease, predicted by the Gauss–Newton model, below which a point counts as
+            converged when the step is also below ``xtol`` or no step lowers the cost.
+        xtol: relative Gauss–Newton step tolerance.
         armijo: sufficient-decrease constant.
         max_backtracks: halvings per line search.
-        patience: failed line searches before giving up.
-        stationary: scaled-gradient level below which a failed line search counts as convergence.
+        window: iterations between progress checks (a run that ends at ``max_iter`` with under 1 % of the
+            predicted remaining decrease achieved in its last window is ``stalled``).
+        linear_solver: ``None`` (LAPACK for one fit, ``jax.numpy`` in ``fit_batch``), ``"lapack"`` or ``"jnp"``.
         max_iter: maximum number of gradient evaluations.
 
     Raises:
-        ValueError: a non-positive tolerance or count, or an unknown ``line_search``.
-
-    Example:
-        >>> import identification as idf
-        >>> gd = idf.GradientDescent(max_iter=20000)
-        >>> gd.name, gd.line_search, gd.max_iter
-        ('gd', 'armijo', 20000)
+        ValueError: a non-positive tolerance or count, or an unknown ``line_search``, ``precondition`` or
+            ``linear_solver``.
     """
 
     step_size: float = 1.0
     line_search: str = "armijo"
-    precondition: bool = True
-    gtol: float = 1e-12
-    xtol: float = 1e-13
+    precondition: str = "gauss-newton"
+    levenberg: float = 1.0
+    gtol: float = 1e-10
+    ftol: float = 1e-12
+    xtol: float = 1e-10
     armijo: float = 1e-4
     max_backtracks: int = 30
-    patience: int = 3
-    stationary: float = 1e-4
+    window: int = 100
+    linear_solver: str | None = None
     max_iter: int = 5000
     name = "gd"
 
     def __post_init__(self):
-        for k in ("step_size", "gtol", "xtol", "armijo", "stationary"):
+        for k in ("step_size", "gtol", "ftol", "xtol", "armijo"):
             object.__setattr__(self, k, _positive("GradientDescent", k, getattr(self, k)))
-        for k in ("max_backtracks", "patience", "max_iter"):
+        object.__setattr__(self, "levenberg", _positive("GradientDescent", "levenberg", self.levenberg, True))
+        for k in ("max_backtracks", "window", "max_iter"):
             object.__setattr__(self, k, _positive_int("GradientDescent", k, getattr(self, k)))
         if self.line_search not in ("armijo", "fixed"):
             raise ValueError(f"GradientDescent: line_search must be 'armijo' or 'fixed', got {self.line_search!r}")
-        object.__setattr__(self, "precondition", bool(self.precondition))
+        pre = {True: "gauss-newton", False: "none"}.get(self.precondition, self.precondition)
+        if pre not in ("gauss-newton", "jacobi", "none"):
+            raise ValueError(
+                f"GradientDescent: precondition must be 'gauss-newton', 'jacobi' or 'none', got {self.precondition!r}"
+            )
+        object.__setattr__(self, "precondition", pre)
+        if self.linear_solver not in (None, "lapack", "jnp"):
+            raise ValueError(
+                f"GradientDescent: linear_solver must be None, 'lapack' or 'jnp', got {self.linear_solver!r}"
+            )
 
     def optimizer(self, residual_size: int | None = None, *, batched: bool = False) -> _opt.Optimizer:
-        """The :class:`~identification.optimizers.Optimizer` (``residual_size``, ``batched``: unused)."""
-        return _opt.gradient_descent(**self.options())
+        """The :class:`~identification.optimizers.Optimizer`; ``batched``: for a vmapped program (the
+        ``jax.numpy`` Cholesky unless ``linear_solver`` says otherwise)."""
+        lin = self.linear_solver or ("jnp" if batched else "lapack")
+        kw = {k: v for k, v in self.options().items() if k != "linear_solver"}
+        return _opt.gradient_descent(linear_solver=lin, **kw)
 
 
 @dataclass(frozen=True)

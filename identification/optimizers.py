@@ -28,14 +28,16 @@ Algorithms
   ``final_step`` and the contraction of successive steps bounds the error left after it below
   ``xtol``, it takes that step without evaluating it and stops (``r`` and ``J`` are then those of the
   point one step before).
-* ``gradient_descent`` — Jacobi-preconditioned steepest descent ``δ = -α D⁻¹ g``, with
-  Barzilai–Borwein trial steps and Armijo backtracking (``line_search="armijo"``) or a fixed step.
+* ``gradient_descent`` — preconditioned gradient descent ``δ = -α P⁻¹ g`` with the Gauss–Newton matrix
+  plus a Levenberg term that fades at stationarity as ``P`` (refreshed every iteration), Barzilai–Borwein
+  trial steps and Armijo backtracking; it converges only where a scale-free stationarity test holds
+  (see :func:`gradient_descent`).
 * ``adam`` — Kingma & Ba with bias correction and an exponentially decaying learning rate, so it
   converges to a point rather than hovering at the learning-rate scale.
 
 Stop codes: :class:`identification.status.RESULTS` (0 running, 1 gradient small (gtol), 2 cost decrease
 small (ftol), 3 step small (xtol), 4 zero residual, 5 max iterations, 6 non-finite start, 7 cannot make
-progress), each with its remedy text.
+progress, 8 gradient descent stalled), each with its remedy text.
 
 Example
 -------
@@ -292,16 +294,20 @@ def levenberg_marquardt(
 
 # ---------------------------------------------------------------------- gradient descent
 class GDState(NamedTuple):
-    z: jax.Array
-    cost: jax.Array
+    z: jax.Array  # the next point to evaluate
+    cost: jax.Array  # cost at z_prev, the last evaluated point
     g: jax.Array
-    precond: jax.Array
+    scale: jax.Array  # running max of diag(JᵀJ) (MINPACK's scaling)
     alpha: jax.Array
     z_prev: jax.Array
     g_prev: jax.Array
-    small_steps: jax.Array  # consecutive steps below xtol (BB steps are non-monotone: one is not enough)
+    cost_mark: jax.Array  # cost at the last progress checkpoint (every `window` iterations)
+    slow: jax.Array  # the last window removed < 1 % of the decrease the Gauss–Newton model says remains
+    cost0: jax.Array
+    cost_floor: jax.Array
     iteration: jax.Array
     reason: jax.Array
+    cosine: jax.Array  # ‖P_J r‖ / ‖r‖ at z_prev (the stationarity measure)
 
 
 def _value_grad_precond(fun, z):
@@ -313,87 +319,127 @@ def gradient_descent(
     *,
     step_size: float = 1.0,
     line_search: str = "armijo",
-    precondition: bool = True,
-    gtol: float = 1e-12,
-    xtol: float = 1e-13,
+    precondition: str | bool = "gauss-newton",
+    levenberg: float = 1.0,
+    gtol: float = 1e-10,
+    ftol: float = 1e-12,
+    xtol: float = 1e-10,
     armijo: float = 1e-4,
     max_backtracks: int = 30,
-    patience: int = 3,
-    stationary: float = 1e-4,
+    window: int = 100,
+    linear_solver: str = "lapack",
 ) -> Optimizer:
-    """Preconditioned steepest descent with Barzilai–Borwein steps and Armijo backtracking.
+    """Preconditioned gradient descent ``δ = -α P⁻¹ g`` with Barzilai–Borwein steps and Armijo backtracking.
 
-    The Jacobi preconditioner ``D = diag(JᵀJ)`` is taken at the starting point and kept fixed, so the
-    iteration is plain gradient descent in rescaled coordinates.
+    Preconditioner (``precondition``), refreshed at every iteration from the Jacobian that the gradient
+    ``g = Jᵀr`` needs anyway:
 
-    When no backtracked step lowers the cost beyond its roundoff, the fit has converged (reason 2) if
-    the point is near-stationary: the scaled gradient ``max|g|/√D / √(2·cost)`` (the cosine between the
-    residual and a scaled Jacobian column, as LM's gtol test) is below ``stationary``. The cost of a
-    simulated residual is only determined to about ``1e-12`` relative (the simulation's own rounding),
-    so near the optimum of a noisy problem this is how gradient descent ends; elsewhere it is reason 7.
+    * ``"gauss-newton"`` (default, also ``True``): ``P = JᵀJ + levenberg·c·S``, the Gauss–Newton matrix plus a
+      Levenberg term, ``S`` the running maximum of ``diag(JᵀJ)`` (MINPACK's scaling) and ``c`` the
+      stationarity measure below (``c ≤ 1``). Far from a stationary point the step leans toward the
+      scaled gradient; near it ``P`` becomes ``JᵀJ`` and the iteration converges like Gauss–Newton.
+    * ``"jacobi"``: ``P = S``; ``"none"`` (also ``False``): ``P = I``.
 
-    Args:
-        step_size, line_search, precondition, gtol, xtol, armijo, max_backtracks, patience, stationary: as
-            the fields of :class:`identification.GradientDescent`.
+    Why: with ``diag(JᵀJ)`` taken at the start and kept fixed (the former design), a BB step that pushes
+    a log-parameter (e.g. a damper) onto a plateau — where its sensitivity ``∂r/∂log c`` has fallen by
+    orders of magnitude — leaves the preconditioner 10¹²× too large in that coordinate; the iteration
+    never comes back (measured on a 2-DOF spring chain: a damper at 1e-6× its optimum after 5000
+    iterations). The running maximum ``S`` keeps the Levenberg term from collapsing on such a plateau.
 
-    Returns:
-        The :class:`Optimizer` (run it with :func:`minimize`).
+    Step: BB1 in the metric ``P`` (``sᵀPs / sᵀy``; ``step_size`` at the first iteration), halved until
+    Armijo's sufficient decrease holds, or — once the decrease is below the cost's roundoff
+    ``4√m·ε·cost`` — until the cost does not rise beyond it. ``line_search="fixed"``: ``α = step_size``.
 
-    Raises:
-        ValueError: an unknown ``line_search``.
+    Convergence is a stationary point, tested scale-free with the cosine between the residual and the
+    column space of ``J``, ``c = √(gᵀ(JᵀJ)⁺g / (2·cost))`` (the square root of the relative Gauss–Newton
+    decrement; invariant to the scaling of the parameters; at a point with ``c``, every parameter is
+    within ``c·√(m − n)`` standard errors of the least-squares optimum of the local linear model):
 
-    Example:
-        >>> import jax.numpy as jnp
-        >>> from identification.optimizers import gradient_descent, minimize
-        >>> out = minimize(gradient_descent(), lambda z: jnp.array([z[0] - 3.0, 10 * (z[1] + 1.0)]), jnp.zeros(2))
-        >>> [round(float(v), 6) for v in out.z], bool(out.converged)
-        ([3.0, -1.0], True)
+    * reason 1: ``c ≤ gtol``;
+    * reason 3: the Gauss–Newton step ``(JᵀJ)⁻¹g`` is below ``xtol`` relative to ``z`` and predicts a
+      relative decrease ``c²/2 ≤ ftol``;
+    * reason 2: the line search finds no lower cost, and the decrease the Gauss–Newton model still
+      predicts is within ``ftol`` (or the roundoff) of the cost: converged to the cost's resolution;
+    * reason 4: zero residual (the cost fell to roundoff);
+    * reason 8 (``stalled``): the line search finds no lower cost while the point is not stationary, or
+      ``max_iter`` ends a run whose last ``window`` iterations removed under 1 % of the decrease the
+      Gauss–Newton model says remains. Otherwise ``max_iter`` is reason 5.
+
+    ``linear_solver``: as :func:`levenberg_marquardt`'s (``"jnp"`` in batched programs).
     """
     if line_search not in ("armijo", "fixed"):
         raise ValueError(f"line_search must be 'armijo' or 'fixed', got {line_search!r}")
+    if precondition is True:
+        precondition = "gauss-newton"
+    elif precondition is False:
+        precondition = "none"
+    if precondition not in ("gauss-newton", "jacobi", "none"):
+        raise ValueError(f"precondition must be 'gauss-newton', 'jacobi' or 'none', got {precondition!r}")
+    if linear_solver not in ("lapack", "jnp"):
+        raise ValueError(f"linear_solver must be 'lapack' or 'jnp', got {linear_solver!r}")
+    ridge = 1e-12  # relative ridge of the stationarity solve (Jacobi-scaled JᵀJ has a unit diagonal)
 
     def init(fun, z0):
         nan = jnp.asarray(jnp.nan, z0.dtype)
+        i0 = jnp.zeros((), jnp.int32)
         return GDState(
             z0,
             nan,
             jnp.zeros_like(z0),
-            jnp.ones_like(z0),
+            jnp.full(z0.shape, 1e-300, z0.dtype),
             jnp.asarray(step_size, z0.dtype),
             z0,
             jnp.zeros_like(z0),
-            jnp.zeros((), jnp.int32),
-            jnp.zeros((), jnp.int32),
-            jnp.zeros((), jnp.int32),
+            jnp.asarray(jnp.inf, z0.dtype),
+            jnp.asarray(False),
+            jnp.asarray(jnp.inf, z0.dtype),
+            jnp.asarray(-jnp.inf, z0.dtype),
+            i0,
+            i0,
+            nan,
         )
 
     def step(fun, s: GDState):
         first = s.iteration == 0
-        cost, g, P, ok = _value_grad_precond(fun, s.z)
-        if precondition:
-            P = jnp.maximum(P, 1e-12 * jnp.max(P))
-            precond = jnp.where(first, P, s.precond)
+        r, J = residual_and_jacobian(fun, s.z)
+        cost = _cost(r)
+        g = J.T @ r
+        ok = _finite(r) & _finite(J) & jnp.isfinite(cost)
+        A = J.T @ J
+        D = jnp.diagonal(A)
+        D = jnp.maximum(D, 1e-12 * jnp.max(D) + 1e-300)
+        scale = jnp.maximum(s.scale, jnp.diagonal(A))
+        # stationarity: Gauss–Newton step and decrement, in Jacobi-scaled coordinates
+        sd = jnp.sqrt(D)
+        n = g.shape[0]
+        gs = g / sd
+        ds = _normal_solve(A / (sd[:, None] * sd[None, :]) + ridge * jnp.eye(n, dtype=A.dtype), gs, linear_solver)
+        dec = jnp.maximum(gs @ ds, 0.0)
+        cosine = jnp.sqrt(dec / jnp.maximum(2.0 * cost, 1e-300))
+        newton_rel = jnp.linalg.norm(ds / sd) / (jnp.linalg.norm(s.z) + xtol)
+        if precondition == "gauss-newton":
+            P = A + levenberg * jnp.minimum(cosine, 1.0) * jnp.diag(scale)
+            d = -_normal_solve(P, g, linear_solver)
+            metric = lambda v: P @ v
+        elif precondition == "jacobi":
+            d = -g / scale
+            metric = lambda v: scale * v
         else:
-            precond = s.precond
-        d = -g / precond
-        sv, yv = s.z - s.z_prev, g - s.g_prev
-        step_rel = jnp.linalg.norm(sv) / (jnp.linalg.norm(s.z) + xtol)
-        gscaled = jnp.max(jnp.abs(g) / jnp.sqrt(precond)) / jnp.maximum(jnp.sqrt(2 * cost), 1e-300)
+            d = -g
+            metric = lambda v: v
+        cost0 = jnp.where(first, cost, s.cost0)
         reason = jnp.where(first & ~ok, 6, 0)
-        reason = jnp.where((reason == 0) & (cost <= 1e-300), 4, reason)
-        reason = jnp.where((reason == 0) & (gscaled <= gtol), 1, reason)
-        small = jnp.where(~first & (step_rel <= xtol), s.small_steps + 1, 0)
-        reason = jnp.where((reason == 0) & (small >= patience), 3, reason)
+        zero = (cost <= 1e-24 * cost0) | (cost <= s.cost_floor) | (cost <= 1e-300)
+        reason = jnp.where((reason == 0) & zero, 4, reason)
+        reason = jnp.where((reason == 0) & (cosine <= gtol), 1, reason)
+        reason = jnp.where((reason == 0) & ~first & (newton_rel <= xtol) & (0.5 * dec <= ftol * cost), 3, reason)
+        roundoff = 4.0 * (r.size**0.5) * jnp.finfo(cost.dtype).eps * cost
         if line_search == "armijo":
+            sv, yv = s.z - s.z_prev, g - s.g_prev
             sy = sv @ yv
-            bb = jnp.where((sy > 0) & ~first, (sv @ (precond * sv)) / jnp.where(sy > 0, sy, 1.0), s.alpha)
+            bb = jnp.where((sy > 0) & ~first, (sv @ metric(sv)) / jnp.where(sy > 0, sy, 1.0), s.alpha)
             alpha0 = jnp.clip(bb, 1e-12, 1e6)
             slope = g @ d
-
-            # Accept Armijo's sufficient decrease, or -- once the decrease is below the cost's roundoff
-            # (near the optimum of a non-zero-residual problem) -- any step that does not raise the cost
-            # beyond roundoff: the BB step then keeps converging on gradient information alone.
-            roundoff = 8.0 * jnp.finfo(cost.dtype).eps * jnp.abs(cost)
 
             def acceptable(a, cost_a):
                 return jnp.isfinite(cost_a) & ((cost_a <= cost + armijo * a * slope) | (cost_a <= cost + roundoff))
@@ -409,14 +455,22 @@ def gradient_descent(
 
             alpha, cost_a, _ = jax.lax.while_loop(cond, body, (alpha0, _cost(fun(s.z + alpha0 * d)), 0))
             moved = acceptable(alpha, cost_a)
-            reason = jnp.where((reason == 0) & ~moved, jnp.where(gscaled <= stationary, 2, 7), reason)
+            resolved = 0.5 * dec <= jnp.maximum(ftol * cost, roundoff)
+            reason = jnp.where((reason == 0) & ~moved, jnp.where(resolved, 2, 8), reason)
         else:
             alpha = s.alpha
             moved = jnp.asarray(True)
+        # progress over the last `window` iterations, against the decrease the Gauss–Newton model predicts
+        at_mark = s.iteration % window == 0
+        made = s.cost_mark - cost
+        slow = jnp.where(at_mark & ~first, (made < 0.01 * (made + 0.5 * dec)) & (0.5 * dec > ftol * cost), s.slow)
+        cost_mark = jnp.where(at_mark, cost, s.cost_mark)
         reason = reason.astype(jnp.int32)
         go = moved & (reason == 0)
         z_new = jnp.where(go, s.z + alpha * d, s.z)
-        new = GDState(z_new, cost, g, precond, alpha, s.z, g, small, s.iteration + 1, reason)
+        new = GDState(
+            z_new, cost, g, scale, alpha, s.z, g, cost_mark, slow, cost0, s.cost_floor, s.iteration + 1, reason, cosine
+        )
         return new, StepInfo(cost, jnp.max(jnp.abs(g)), alpha, go)
 
     def terminate(s):
@@ -551,7 +605,7 @@ def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_flo
         ([3.0, -1.0], True, (200,))
     """
     s0 = opt.init(fun, z0)
-    if cost_floor is not None and isinstance(s0, LMState):
+    if cost_floor is not None and isinstance(s0, LMState | GDState):
         s0 = s0._replace(cost_floor=jnp.asarray(cost_floor, s0.cost.dtype))
     nan = jnp.full((max_iter,), jnp.nan, dtype=z0.dtype)
     hist0 = StepInfo(nan, nan, nan, jnp.zeros((max_iter,), bool))
@@ -573,7 +627,10 @@ def minimize(opt: Optimizer, fun: Callable, z0, *, max_iter: int = 200, cost_flo
         return s, h
 
     s, hist = jax.lax.while_loop(cond, body, (s0, hist0))
-    reason = jnp.where(s.reason == 0, 5, s.reason).astype(jnp.int32)
+    reason = jnp.where(s.reason == 0, 5, s.reason)
+    if isinstance(s, GDState):  # max_iter on a run that has stopped making progress: stalled, not max_iter
+        reason = jnp.where((s.reason == 0) & s.slow, 8, reason)
+    reason = reason.astype(jnp.int32)
     if isinstance(s, AdamState):
         z, cost = s.best_z, s.best_cost
     elif isinstance(s, GDState):

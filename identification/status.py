@@ -59,6 +59,7 @@ class RESULTS(enum.IntEnum):
     max_iter = 5
     nonfinite_start = 6
     no_progress = 7
+    stalled = 8
 
     @property
     def message(self) -> str:
@@ -82,6 +83,9 @@ _MESSAGES = {
     "the data",
     RESULTS.no_progress: "not converged: no step reduces the cost (damping exhausted); the problem may be "
     "non-identifiable or the simulation unstable near the guess",
+    RESULTS.stalled: "not converged: gradient descent stalled away from a stationary point (no step lowers the "
+    "cost, or it falls too slowly to get there); raising max_iter will not help: use LevenbergMarquardt or "
+    "start from a better guess",
 }
 
 #: ``{code: message}``, the same content as :class:`RESULTS`.
