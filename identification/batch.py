@@ -59,7 +59,6 @@ import jaxlag
 
 from ._program import compile_cached, compiled_fit
 from .experiment import Experiment
-from .fit import _estimate_from
 from .methods import Ipopt, Method, MultipleShooting, SingleShooting, as_method, as_shooting
 from .problem import SENSITIVITIES, known_noise, prepare
 from .result import BatchFitResult, SolveOutput, host_analysis, package_batch
@@ -242,7 +241,7 @@ def fit_batch(
         "shooting": shooting.name,
         "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
         "continuity_weight": shooting.continuity_weight if isinstance(shooting, MultipleShooting) else None,
-        "estimate_from": _estimate_from(shooting),
+        "estimate_from": shooting.estimate_from,
         "max_iter": method.max_iter,
         "options": method.options(),
         "devices": n_dev if use_shard else 1,

@@ -230,7 +230,7 @@ def fit(
         "segments": [e.n_segments for e in problem.experiments],
         "polish": polish_ if isinstance(shooting, MultipleShooting) else None,
         "continuity_weight": shooting.continuity_weight if isinstance(shooting, MultipleShooting) else None,
-        "estimate_from": _estimate_from(shooting),
+        "estimate_from": shooting.estimate_from,
         "max_iter": method.max_iter,
         "options": method.options(),
         "estimate_initial_state": [not e.x0_known for e in problem.experiments],
@@ -242,11 +242,3 @@ def fit(
         "sensitivity": sensitivity,
     }
     return package(problem.single_shooting(), out, an, fixed_v, exps, settings, timings, n_z)
-
-
-def _estimate_from(shooting) -> str:
-    """What produced the returned estimate: ``"single shooting"``, ``"single-shooting polish"`` (multiple
-    shooting, then single shooting from its optimum) or ``"multiple shooting"`` (without the polish)."""
-    if not isinstance(shooting, MultipleShooting):
-        return "single shooting"
-    return "single-shooting polish" if shooting.polish else "multiple shooting"

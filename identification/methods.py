@@ -401,6 +401,11 @@ class SingleShooting:
 
     name = "single"
 
+    @property
+    def estimate_from(self) -> str:
+        """What produces the returned estimate (recorded as ``settings["estimate_from"]``)."""
+        return "single shooting"
+
 
 @dataclass(frozen=True)
 class MultipleShooting:
@@ -436,6 +441,12 @@ class MultipleShooting:
             self, "continuity_weight", _positive("MultipleShooting", "continuity_weight", self.continuity_weight)
         )
         object.__setattr__(self, "polish", bool(self.polish))
+
+    @property
+    def estimate_from(self) -> str:
+        """What produces the returned estimate: ``"single-shooting polish"`` (multiple shooting, then single
+        shooting from its optimum) or ``"multiple shooting"`` (without the polish)."""
+        return "single-shooting polish" if self.polish else "multiple shooting"
 
 
 def as_shooting(
