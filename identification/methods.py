@@ -181,6 +181,12 @@ class GradientDescent(Method):
     Raises:
         ValueError: a non-positive tolerance or count, or an unknown ``line_search``, ``precondition`` or
             ``linear_solver``.
+
+    Example:
+        >>> import identification as idf
+        >>> gd = idf.GradientDescent(max_iter=2000)
+        >>> gd.name, gd.precondition, gd.max_iter
+        ('gd', 'gauss-newton', 2000)
     """
 
     step_size: float = 1.0

@@ -42,6 +42,8 @@ class RESULTS(enum.IntEnum):
     * ``5`` ``max_iter`` — not converged: the iteration limit was reached;
     * ``6`` ``nonfinite_start`` — not converged: the residual is not finite at the guess;
     * ``7`` ``no_progress`` — not converged: no step reduces the cost.
+    * ``8`` ``stalled`` — not converged: gradient descent stalled away from a stationary point; raising
+      ``max_iter`` does not help (use :class:`~identification.LevenbergMarquardt` or a better guess).
 
     Example:
         >>> from identification import RESULTS

@@ -54,6 +54,11 @@ def build(name: str, out: Path | None = None, execute: bool = True, timeout_s: f
     ``out`` defaults to the stored ``notebooks/<name>.ipynb``; the kernel's working directory is ``notebooks/``.
     """
     nb, out = notebook(name), Path(out or HERE / f"{name}.ipynb")
+    # the kernel runs this checkout's code and data, also after a non-editable install (as in CI)
+    root = str(HERE.parent)
+    os.environ.setdefault("JAXLAG_DATA", str(HERE.parent / "data"))
+    if root not in os.environ.get("PYTHONPATH", "").split(os.pathsep):
+        os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
     if execute:
         DeadlineClient(
             nb, timeout_s, kernel_name=KERNEL["name"], record_timing=False, resources={"metadata": {"path": str(HERE)}}

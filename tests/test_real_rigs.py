@@ -532,7 +532,7 @@ def test_multiarm_single_pendulum_multiple_shooting_warm_started():
     assert omega2 == pytest.approx(64.05, abs=0.05)
 
 
-def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
+def test_equation_error_standard_errors_and_node_guesses_use_real_solves(monkeypatch):
     """The equation-error standard errors come from the SVD of J (no pseudo-inverse): equal to
     σ²(JᵀJ)⁻¹ by numpy.linalg.inv on a well-posed J, infinite for parameters in a column dependence.
     The initial-state guesses (batched QR least squares, also IPOPT's node guesses) equal numpy.polyfit
@@ -550,6 +550,10 @@ def test_equation_error_standard_errors_and_node_guesses_use_real_solves():
 
     t = np.cumsum(rng.uniform(0.008, 0.012, 60))
     y = np.stack([np.sin(3 * t), np.cos(2 * t)], axis=1) + 1e-3 * rng.normal(size=(60, 2))
+    # zero-width intervals: the window stays at its first 7 samples (its growth: tests/test_honest.py)
+    import identification.problem
+
+    monkeypatch.setattr(identification.problem, "ICI_GAMMA", 0.0)
     a = {"t": t, "y": y, "obs_index": np.array([0, 1])}
     nodes = np.array([0, 1, 17, 58, 59])
     got = initial_state_guesses(a, 2, nodes)
