@@ -32,8 +32,8 @@ solver=jaxlag.RK4(), ...) -> FitResult``
 * ``solver`` — a :class:`jaxlag.RK4`, :class:`jaxlag.Dopri5` or :class:`jaxlag.ImplicitMidpoint`
   object, or its alias with ``substeps=``;
 * ``transforms={name: Log() | Bounded(lo, hi) | Identity()}`` (:mod:`identification.transforms`); the
-  shorthands ``positive=`` (default: every parameter, or the model's ``metadata["positive"]``, on a
-  log scale) and ``bounds={name: (lo, hi)}`` remain;
+  shorthands ``positive=`` (default: the model's ``metadata["positive"]``, else every parameter whose
+  default is positive or absent, on a log scale) and ``bounds={name: (lo, hi)}`` remain;
 * the unknown initial state is estimated as a nuisance (the default when the data do not give it), from
   a guess by local polynomial fits whose window adapts to the noise
   (:func:`identification.problem.initial_state_guesses`); an estimate far outside the range the data show
@@ -126,7 +126,8 @@ def fit(
         solver: a :class:`jaxlag.RK4` / ``Dopri5`` / ``ImplicitMidpoint`` object or its alias (IPOPT:
             RK4 only).
         transforms: ``{name: Transform}`` (:mod:`identification.transforms`).
-        positive: names fitted on a log scale (``"auto"``: the model's choice, else every parameter).
+        positive: names fitted on a log scale (``"auto"``: the model's ``metadata["positive"]``, else every
+            parameter whose default is positive or absent; see :func:`identification.parameters.make_spec`).
         bounds: ``{name: (lo, hi)}``, fitted with a logistic transform.
         estimate_initial_state: ``None``: estimate the initial state where the data do not give it.
         identifiability_rtol: relative singular value below which a direction counts as undetermined.
