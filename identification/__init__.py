@@ -12,12 +12,17 @@ Modules, by job (DESIGN.md has the picture): ``experiment`` (data), ``parameters
 (free/fixed split), ``problem`` (the static problem and its preparation), ``residuals``, ``optimizers``,
 ``methods``, ``_program`` (the compiled programs and their cache), ``uncertainty``, ``result`` (the typed
 raw output and the packaged results), ``fit`` / ``batch`` / ``ipopt`` (the front doors), ``status``,
-``equation_error``, ``derivatives``, ``synthetic``, ``cli``.
+``equation_error``, ``derivatives``, ``synthetic``, ``cli``; ``base_parameters`` (:func:`base_parameters`,
+:func:`fit_base_parameters`: the identifiable combinations of standard inertial parameters and their
+equation-error fit) and ``inertia`` (``identification.inertia``: the log-Cholesky parametrisation of physically
+consistent inertia, :func:`identification.inertia.consistent`, :func:`identification.inertia.to_physical`).
 """
 
 import jaxlag as _jaxlag  # noqa: F401  (switches on x64)
 
+from . import inertia as inertia  # noqa: E402  (a module: identification.inertia, not in __all__)
 from . import optimizers  # noqa: E402
+from .base_parameters import BaseParameterFit, BaseParameters, base_parameters, fit_base_parameters  # noqa: E402
 from .batch import fit_batch  # noqa: E402
 from .experiment import Experiment, stack  # noqa: E402
 from .fit import fit  # noqa: E402
@@ -55,4 +60,8 @@ __all__ = [
     "Bounded",
     "Identity",
     "RESULTS",
+    "base_parameters",
+    "fit_base_parameters",
+    "BaseParameters",
+    "BaseParameterFit",
 ]
