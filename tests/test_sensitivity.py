@@ -116,9 +116,10 @@ def test_data_tangents_inputs_and_times(cart_case, layout):
         return fn(params, y0, t[:-1], t[1:], U)[-1]
 
     ref = lambda *a: plain_scan(rhs, 2, *a)
-    for argnum in (0, 1):
-        Jc = jax.jit(jax.jacfwd(lambda s, h: through(path, s, h), argnums=argnum))(1.0, 0.0)
-        Jr = jax.jit(jax.jacfwd(lambda s, h: through(ref, s, h), argnums=argnum))(1.0, 0.0)
+    # both tangents (input scale, time shift) in one program each for the custom path and the reference
+    Jcs = jax.jit(jax.jacfwd(lambda s, h: through(path, s, h), argnums=(0, 1)))(1.0, 0.0)
+    Jrs = jax.jit(jax.jacfwd(lambda s, h: through(ref, s, h), argnums=(0, 1)))(1.0, 0.0)
+    for Jc, Jr in zip(Jcs, Jrs, strict=True):
         assert _rel(Jc, Jr) <= 1e-11
         assert float(jnp.max(jnp.abs(Jc))) > 1e-3  # non-vacuous: the data do matter
 
