@@ -41,8 +41,19 @@ jax.config.update("jax_enable_compilation_cache", False)
 
 # the tables of each benchmark, in the order they are printed and written to benchmarks/README.md
 TABLE_ORDER = {
-    "simulate": ("throughput", "per_call", "compile", "ratios", "other_diffs", "params_traced"),
-    "fit": ("single", "batch", "batch_ratios", "jax_vs_ipopt", "ipopt_profile", "translation", "demo_cache"),
+    "simulate": ("throughput", "per_call", "compile", "ratios", "c_limit", "c_build", "other_diffs", "params_traced"),
+    "fit": (
+        "single",
+        "overhead",
+        "batch",
+        "batch_ratios",
+        "c_fit",
+        "user_fits",
+        "jax_vs_ipopt",
+        "ipopt_profile",
+        "translation",
+        "demo_cache",
+    ),
     "grad": ("grad_times", "grad_compile", "grad_vs"),
 }
 VERSION_PACKAGES = ("python", "jax", "jaxlib", "numpy", "scipy", "numba", "diffrax", "equinox", "casadi")

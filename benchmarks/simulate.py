@@ -14,6 +14,14 @@ Candidates
 * ``numba``: the same closed form and RK4 compiled with ``@njit`` (``parallel=False``): a scalar loop
   (B = 1), a loop over the batch of scalar trajectories (AoS) and a time loop with the batch as the
   innermost contiguous loop (SoA);
+* ``jaxlag`` with per-trajectory parameters: ``jax.vmap`` over ``(params, q0)`` with ``m1, m2, k, b``
+  different for every trajectory (the scalarizer cannot fold them), and the same with the input samples
+  passed per trajectory (``jaxlag.Signal(ts, U_b)`` inside the vmapped function; B ≤ 1024);
+* ``C limit``: :mod:`benchmarks.c_limit` (``c_limit.c`` built at run time with the system compiler,
+  struct of arrays, batch innermost, ``#pragma omp simd`` over blocks of trajectories), IEEE (scalar
+  libm) and ``-ffast-math`` (libmvec's vector ``sin``/``cos``), on one thread and on every usable core
+  (OpenMP), with the per-trajectory parameters of the row above; every jaxlag row is also reported as a
+  percentage of it;
 * ``jaxlag scalar=False``: ``simulate_core(..., scalar=False)``, the autodiff EOM without
   :func:`jaxlag.scalarize.scalarize`;
 * ``diffrax``: classical RK4 (a ``diffrax.AbstractERK`` with the RK4 Butcher tableau; diffrax 0.7 has
@@ -40,6 +48,7 @@ adaptive solvers). Compile time is ``jax.jit(f).lower(x).compile()`` for JAX, fi
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -50,6 +59,7 @@ import numpy as np
 
 import jaxlag
 
+from . import c_limit
 from . import closed_form as cf
 from .common import (
     TABLE_ORDER,
@@ -110,6 +120,18 @@ CA_JIT = {
     "jit_options": {"flags": ["-O2"], "verbose": False},
     "jit_temp_suffix": True,
 }
+JAXLAG_PP = "jaxlag (vmap), per-trajectory params"
+JAXLAG_PPU = "jaxlag (vmap), per-trajectory params and inputs"
+PP_MAX_B_INPUTS = 1024  # per-trajectory input samples: B x 1001 x 2 doubles per call (262 MB at B = 16384)
+C_IEEE_1 = "C limit, IEEE (scalar libm), 1 thread"
+C_IEEE_N = "C limit, IEEE (scalar libm), all cores"
+C_FAST_1 = "C limit, fast-math (libmvec), 1 thread"
+C_FAST_N = "C limit, fast-math (libmvec), all cores"
+C_ROWS = {C_IEEE_1: ("ieee", False), C_IEEE_N: ("ieee", True), C_FAST_1: ("fast", False), C_FAST_N: ("fast", True)}
+# relative agreement of the C limit with jaxlag.simulate (max |dq| / max |q| over all trajectories and samples):
+# IEEE arithmetic differs by rounding only; -ffast-math reassociates and libmvec's sin/cos are within 4 ulp
+C_TOL = {"ieee": 1e-12, "fast": 1e-10}
+JAXLAG_ROWS = (JAXLAG, JAXLAG_B1, PUBLIC, JAXLAG_PP, JAXLAG_PPU, JAXLAG_TP, NOSCALAR, JL_DP5)
 CA_MAX_B = 1024  # CasADi's map(B) takes ~20 s to build and its VM ~30 s per call at B = 16384
 CA_VM_MAX_B = 64  # the VM's throughput is flat in B (~0.5e6 steps/s): 2 s per call at B = 1024
 
@@ -129,6 +151,9 @@ class Setup:
         self.q0_bank = np.stack(
             [0.05 + 0.05 * rng.uniform(-1, 1, max_batch), 0.2 + 0.3 * rng.uniform(-1, 1, max_batch)], axis=1
         )
+        # per-trajectory parameters (the batch-estimation case): m1, m2, k, b within ±20 % of the defaults, l and g
+        # fixed; not constant across the batch, so the scalarizer cannot fold them
+        self.p_bank = {n: self.params[n] * (1.0 + 0.2 * rng.uniform(-1, 1, max_batch)) for n in ("m1", "m2", "k", "b")}
         self.notes: list[str] = []
         self.signal_inside = self._signal_inside_jit_ok()
 
@@ -158,6 +183,15 @@ class Setup:
     def q0(self, B: int):
         return jnp.asarray(self.q0_bank[:B])
 
+    def pp(self, B: int) -> dict:
+        """Per-trajectory parameters ``{m1, m2, k, b: (B,)}`` (``l``, ``g`` stay the model's constants)."""
+        return {n: jnp.asarray(v[:B]) for n, v in self.p_bank.items()}
+
+    def P_matrix(self, B: int) -> np.ndarray:
+        """The same parameters as the C kernel's ``(6, B)`` rows ``m1, m2, k, b, l, g``."""
+        rows = [self.p_bank[n][:B] if n in self.p_bank else np.full(B, self.params[n]) for n in cf.P_NAMES]
+        return np.ascontiguousarray(np.stack(rows))
+
 
 # ---------------------------------------------------------------------- candidate builders
 def jaxlag_fn(s: Setup, scalar: bool = True, solver: str = "rk4", params=None):
@@ -166,6 +200,24 @@ def jaxlag_fn(s: Setup, scalar: bool = True, solver: str = "rk4", params=None):
 
     def one(q0):
         return jaxlag.simulate_core(s.cart, params, q0, s.qd0, s.ts, s.signal(), scalar=scalar, **kw).q
+
+    return one
+
+
+def jaxlag_pp_fn(s: Setup, inputs: bool = False):
+    """``(p, q0[, U]) -> q``: per-trajectory parameters (and, with ``inputs``, per-trajectory input samples
+    made into a ``jaxlag.Signal`` inside the traced function), for ``vmap``."""
+    fixed = {n: v for n, v in s.params.items() if n not in s.p_bank}
+
+    if inputs:
+
+        def one_u(p, q0, U):
+            return jaxlag.simulate_core(s.cart, {**fixed, **p}, q0, s.qd0, s.ts, jaxlag.Signal(s.ts, U)).q
+
+        return one_u
+
+    def one(p, q0):
+        return jaxlag.simulate_core(s.cart, {**fixed, **p}, q0, s.qd0, s.ts, s.signal()).q
 
     return one
 
@@ -423,8 +475,32 @@ def run(
                 "~30 s per call"
             )
 
+    kernels = {fl: c_limit.build(fl) for fl in c_limit.FLAVOURS}
+    nt = c_limit.threads()
+    doc["c_limit"] = {
+        "threads_all_cores": nt,
+        "builds": {
+            fl: (k.info() if k is not None else {"error": c_limit.UNAVAILABLE[fl]}) for fl, k in kernels.items()
+        },
+        "tolerance_rel": C_TOL,
+        "source": "benchmarks/c_limit.c",
+    }
+    for fl, k in kernels.items():
+        if k is None:
+            notes.append(
+                f"C limit ({c_limit.LABELS[fl]}) not built: {c_limit.UNAVAILABLE[fl]}; its rows and targets skip"
+            )
+        else:
+            log(
+                f"C limit {fl}: built in {k.build_s:.2f} s, {len(k.vectorized_loops)} loops vectorized, "
+                f"vector math {k.vector_math_symbols or 'none'}"
+            )
+    if nt < 2:
+        notes.append("one usable core: the C limit's all-cores rows are the 1-thread rows and are not repeated")
+
     results: dict[str, dict[int, dict[str, Any]]] = {}
     checks: dict[int, dict[str, float]] = {}
+    c_checks: dict[int, dict[str, float]] = {}
 
     def put(name, B, **kw):
         results.setdefault(name, {})[B] = kw
@@ -445,6 +521,13 @@ def run(
             pj = {k: jnp.asarray(v) for k, v in s.params.items()}
             jax_cands[JAXLAG_TP] = (lambda q0, p: jaxlag_fn(s, params=p)(q0), q0s[0], pj)
             jax_cands[CF_VEC_TP] = (lambda q0, p: cf.jax_positions(p, q0, s.qd0, s.F, s.ts, state="vector"), q0s[0], pj)
+        # per-trajectory parameters (and, up to PP_MAX_B_INPUTS, per-trajectory input samples: B copies of the
+        # multisine passed as data, so the row can be checked against the shared-input one)
+        pp = s.pp(B)
+        jax_cands[JAXLAG_PP] = (jax.vmap(jaxlag_pp_fn(s)), pp, q0s)
+        if B <= PP_MAX_B_INPUTS:
+            UB = jnp.broadcast_to(s.U, (B, *s.U.shape)) + 0.0
+            jax_cands[JAXLAG_PPU] = (jax.vmap(jaxlag_pp_fn(s, inputs=True)), pp, q0s, UB)
         # the quick run keeps only what the targets need; the biggest batch skips the slow extras
         extras = not quick and B <= 1024
         if extras:
@@ -478,6 +561,17 @@ def run(
                 cands[NB_SCALAR] = nb.scalar(q0np_b[0])
             cands[NB_AOS] = nb.aos(q0np_b)
             cands[NB_SOA] = nb.soa(q0np_b)
+        c_info: dict[str, dict] = {}
+        Pm = s.P_matrix(B)
+        Y0 = np.ascontiguousarray(np.concatenate([q0np_b, np.zeros_like(q0np_b)], axis=1).T)
+        hs = np.diff(np.asarray(s.ts))
+        for name, (fl, all_cores) in C_ROWS.items():
+            k = kernels[fl]
+            if k is None or (all_cores and nt < 2):
+                continue
+            n_thr = nt if all_cores else 1
+            cands[name] = k.simulator(Pm, Y0, np.asarray(s.F), hs, n_thr)
+            c_info[name] = {"threads": n_thr, "flavour": fl, "compile_s": k.build_s, "compile_note": "C build"}
         ca_build: dict[str, float] = {}
         ca_info: dict[str, dict] = {}
         if cap is not None and B <= CA_MAX_B and (not quick or B <= 64):
@@ -524,14 +618,26 @@ def run(
                     model_and_step_build_s=cap.build_s,
                     compile_note="CasadiModel + RK4 step (once) + map(B) [+ C compile] for this B",
                 )
+            if name in c_info:
+                extra.update(c_info[name])
             if name in sp_info:
                 extra.update(sp_info[name], extrapolated="B trajectories cost B times as much (serial loop)")
             put(name, B, seconds=per_call, steps_per_s=B * N_STEPS / per_call, timing=tm, **extra)
 
         # correctness: the last output of every candidate's timed calls, compared with jaxlag
         ref = np.asarray(outs.pop(JAXLAG))
+        ref_pp = np.asarray(outs.pop(JAXLAG_PP))
         chk: dict[str, float] = {}
+        cchk: dict[str, float] = {}
         for name, out in outs.items():
+            if name in C_ROWS:  # (N+1, 2, B) against the per-trajectory-params jaxlag row, relative
+                d = _maxdiff(np.transpose(out, (2, 0, 1)), ref_pp)
+                chk[name] = d
+                cchk[name] = d / float(np.max(np.abs(ref_pp)))
+                continue
+            if name == JAXLAG_PPU:
+                chk[name] = _maxdiff(out, ref_pp)
+                continue
             if isinstance(out, tuple):  # diffrax: (ys, num_steps)
                 out, nsteps = out
                 results[name][B]["mean_steps"] = float(np.mean(np.asarray(nsteps)))
@@ -544,9 +650,11 @@ def run(
                 out = np.transpose(out, (2, 0, 1))
             chk[name] = _maxdiff(out, ref if out.ndim == 3 else ref[0])
         checks[B] = chk
-        del ref, outs, cands, compiled
+        c_checks[B] = cchk
+        del ref, ref_pp, outs, cands, compiled
     doc["results"] = results
     doc["max_abs_diff_vs_jaxlag"] = checks
+    doc["c_limit"]["max_rel_diff_vs_jaxlag"] = c_checks
     doc["numba_build_s"] = nb.build_s if nb is not None else None
     if cap is not None:
         doc["casadi"] = {
@@ -615,6 +723,14 @@ def ratios(results, sizes) -> dict[int, dict[str, Any]]:
                 r[key] = _get(results, name, B) / jl
         if _get(results, NOSCALAR, B):
             r["scalarize_speedup"] = _get(results, NOSCALAR, B) / jl
+        # every jaxlag figure as a fraction of the C limit at the same B (throughput, %), per flavour and cores
+        lim = {n: _get(results, n, B, "steps_per_s") for n in C_ROWS if _get(results, n, B)}
+        if lim:
+            r["pct_of_c_limit"] = {
+                n: {c: 100.0 * _get(results, n, B, "steps_per_s") / v for c, v in lim.items()}
+                for n in JAXLAG_ROWS
+                if _get(results, n, B)
+            }
         if _get(results, JAXLAG_TP, B) and _get(results, CF_VEC_TP, B):
             r["traced_params_jaxlag_over_closed_form_time"] = _get(results, JAXLAG_TP, B) / _get(results, CF_VEC_TP, B)
             r["traced_params_slowdown_jaxlag"] = _get(results, JAXLAG_TP, B) / _get(results, JAXLAG_B1, B)
@@ -733,6 +849,88 @@ def targets(doc, quick: bool) -> list[Target]:
             "all B, all trajectories, all samples",
         )
     )
+    t += c_limit_targets(doc)
+    return t
+
+
+def _c_skip(doc, flavour) -> str:
+    b = doc.get("c_limit", {}).get("builds", {}).get(flavour, {})
+    return f"C limit not built: {b['error']}" if "error" in b else "C limit row not measured"
+
+
+def c_limit_targets(doc) -> list[Target]:
+    """The issue's targets against the C limit (per-trajectory parameters) and its agreement with jaxlag."""
+    res, rat, sizes = doc["results"], doc["ratios"], doc["sizes"]
+    Bmax = max(sizes)
+    note_big = "" if Bmax == 16384 else f"quick run: measured at B={Bmax}, not 16384"
+    t: list[Target] = []
+    lim_name = C_FAST_N if _get(res, C_FAST_N, Bmax) else C_FAST_1
+    pct = rat.get(Bmax, {}).get("pct_of_c_limit", {}).get(JAXLAG_PP, {}).get(lim_name)
+    thr = _get(res, lim_name, Bmax, "threads")
+    t.append(
+        Target(
+            "simulate per-trajectory params, B=16384",
+            "≥ 25 % of the fast-math C limit, same cores",
+            fmt_pct(pct),
+            None if pct is None else pct / 100,
+            None if pct is None else pct >= 25.0,
+            "; ".join(
+                x
+                for x in (
+                    f"jaxlag {_get(res, JAXLAG_PP, Bmax, 'steps_per_s'):.3g} vs C "
+                    f"{_get(res, lim_name, Bmax, 'steps_per_s'):.3g} "
+                    f"steps/s ({thr} thread{'s' if thr != 1 else ''})"
+                    if pct is not None
+                    else _c_skip(doc, "fast"),
+                    note_big,
+                )
+                if x
+            ),
+        )
+    )
+    p1 = None
+    if _get(res, C_IEEE_1, 1) and _get(res, JAXLAG_B1, 1):
+        p1 = 100.0 * _get(res, JAXLAG_B1, 1, "steps_per_s") / _get(res, C_IEEE_1, 1, "steps_per_s")
+    t.append(
+        Target(
+            "simulate B=1 vs the scalar IEEE C kernel",
+            "≥ 50 % of its throughput",
+            fmt_pct(p1),
+            None if p1 is None else p1 / 100,
+            None if p1 is None else p1 >= 50.0,
+            "un-vmapped jaxlag (params constant) vs C IEEE, 1 thread, B=1" if p1 is not None else _c_skip(doc, "ieee"),
+        )
+    )
+    cc = doc.get("c_limit", {}).get("max_rel_diff_vs_jaxlag", {})
+    for fl, tol in C_TOL.items():
+        vals = [v for c in cc.values() for n, v in c.items() if C_ROWS[n][0] == fl]
+        worst = max(vals) if vals else None
+        t.append(
+            Target(
+                f"C limit ({c_limit.LABELS[fl]}) agrees with jaxlag.simulate",
+                f"max rel. Δq ≤ {tol:.0e}",
+                "—" if worst is None else f"{worst:.2e}",
+                None if worst is None else worst / tol,
+                None if worst is None else worst <= tol,
+                "per-trajectory params, every B, trajectory and sample; relative to max |q|"
+                if worst is not None
+                else _c_skip(doc, fl),
+            )
+        )
+    fast = doc.get("c_limit", {}).get("builds", {}).get("fast", {})
+    syms = fast.get("vector_math_symbols")
+    t.append(
+        Target(
+            "C limit fast-math: sin/cos are vector calls",
+            "libmvec symbols imported",
+            ", ".join(syms) if syms else ("not built" if "error" in fast else "none"),
+            None,
+            None if "error" in fast or not fast else bool(syms),
+            f"{len(fast.get('vectorized_loops', []))} loops vectorized (-fopt-info-vec)"
+            if "error" not in fast and fast
+            else _c_skip(doc, "fast"),
+        )
+    )
     return t
 
 
@@ -764,6 +962,12 @@ ORDER = (
     CA_C,
     CA_RK,
     CA_CVODES,
+    JAXLAG_PP,
+    JAXLAG_PPU,
+    C_IEEE_1,
+    C_IEEE_N,
+    C_FAST_1,
+    C_FAST_N,
 )
 
 
@@ -850,6 +1054,7 @@ def tables(doc) -> dict[str, str]:
             )
         )
     return {
+        **c_limit_tables(doc),
         "params_traced": tp,
         "throughput": "Throughput, trajectory-steps/s (median; higher is better)\n\n" + md_table(hdr, thr),
         "per_call": "Time per call (median after warm-up)\n\n" + md_table(hdr, per),
@@ -861,6 +1066,65 @@ def tables(doc) -> dict[str, str]:
         "last column: mean steps (diffrax/jaxlag dopri5, cvodes) or nfev (scipy))\n\n"
         + md_table(["B", "candidate", "max abs Δq", "steps / nfev"], other, align="llrr"),
     }
+
+
+def c_limit_tables(doc) -> dict[str, str]:
+    """The C limit: how it was built (the vectorization evidence) and every jaxlag figure as a fraction of it."""
+    cl = doc.get("c_limit")
+    if not cl:
+        return {}
+    res, rat, sizes = doc["results"], doc["ratios"], doc["sizes"]
+    rows = []
+    for fl, b in cl["builds"].items():
+        if "error" in b:
+            rows.append([c_limit.LABELS[fl], "not built: " + b["error"], "—", "—", "—", "—"])
+            continue
+        flags = b["commands"][0].split(" -fPIC")[0].split(" ", 1)[1]
+        worst = max(
+            (v for c in cl.get("max_rel_diff_vs_jaxlag", {}).values() for n, v in c.items() if C_ROWS[n][0] == fl),
+            default=None,
+        )
+        rows.append(
+            [
+                c_limit.LABELS[fl],
+                f"`{os.path.basename(b['compiler'])} {flags}` ({b['compiler_version']}; OpenMP {b['openmp'] or 'off'}; "
+                f"widest SIMD enabled {8 * b['simd_bytes']}-bit, loops vectorized with "
+                f"{8 * b.get('vector_bytes_used', 0)}-bit vectors)",
+                fmt_time(b["build_s"]),
+                str(len(b["vectorized_loops"])),
+                ", ".join(f"`{x}`" for x in b["vector_math_symbols"]) or "none (scalar libm calls)",
+                worst,
+            ]
+        )
+    build = (
+        f"The C limit (`benchmarks/c_limit.c`, built at run time; all cores = {cl['threads_all_cores']} OpenMP "
+        "threads): compiler flags, loops vectorized (`-fopt-info-vec`), the vector-math symbols the library "
+        "imports, and its agreement with jaxlag.simulate (per-trajectory params, max |Δq| / max |q|)\n\n"
+        + md_table(
+            ["flavour", "built with", "build", "loops vectorized", "vector sin/cos", "max rel. Δq vs jaxlag"],
+            rows,
+            align="llrrlr",
+        )
+    )
+    frac = []
+    cols = [n for n in C_ROWS if any(_get(res, n, B) for B in sizes)]
+    for B in sizes:
+        pc = rat.get(B, {}).get("pct_of_c_limit", {})
+        for n in JAXLAG_ROWS:
+            if n in pc:
+                frac.append([f"B={B}", n, _get(res, n, B, "steps_per_s"), *[fmt_pct(pc[n].get(c)) for c in cols]])
+    out = {"c_build": build}
+    if frac:
+        out["c_limit"] = (
+            "jaxlag as a fraction of the C limit (throughput %, same B; the C kernel takes per-trajectory "
+            "parameters; 'all cores' rows against jaxlag, which may use every core of the process)\n\n"
+            + md_table(
+                ["B", "jaxlag candidate", "steps/s", *[f"% of {c[len('C limit, ') :]}" for c in cols]],
+                frac,
+                align="ll" + "r" * (1 + len(cols)),
+            )
+        )
+    return out
 
 
 def print_report(doc) -> None:

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks import docs, suite
@@ -195,3 +196,82 @@ def test_results_go_under_the_current_directory_and_quick_apart(checkout):
     assert json.loads(Path(quick["path"]).read_text())["figure"] == 2.0
     assert not finish({"quick": True}, "grad", 0.0, write=False).get("path")
     assert sorted(os.listdir(root / "benchmarks" / "results")) == ["fit.json", "quick"]
+
+
+# ----------------------------------------------------------------------------- the C limit (benchmarks/c_limit.c)
+def _numpy_rk4(P, Y0, F, h):
+    """Positions (N+1, 2, B) by a plain NumPy RK4 of the closed form (benchmarks.closed_form.accel)."""
+    from benchmarks.closed_form import accel
+
+    y = [np.array(v, dtype=float) for v in Y0]
+    out = [np.stack(y[:2])]
+    for i in range(len(h)):
+        u0, um, u1, hh = F[i], 0.5 * (F[i] + F[i + 1]), F[i + 1], h[i]
+
+        def f(s, u):
+            a, b = accel(s[0], s[1], s[2], s[3], u, *P, sin=np.sin, cos=np.cos)
+            return [s[2], s[3], a, b]
+
+        k1 = f(y, u0)
+        k2 = f([a + 0.5 * hh * b for a, b in zip(y, k1, strict=True)], um)
+        k3 = f([a + 0.5 * hh * b for a, b in zip(y, k2, strict=True)], um)
+        k4 = f([a + hh * b for a, b in zip(y, k3, strict=True)], u1)
+        y = [a + hh / 6.0 * (p + 2.0 * (q + r) + s) for a, p, q, r, s in zip(y, k1, k2, k3, k4, strict=True)]
+        out.append(np.stack(y[:2]))
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def c_kernels():
+    from benchmarks import c_limit
+
+    if c_limit.compiler() is None:
+        pytest.skip("no C compiler on this machine: the benchmarks report the C limit as not built")
+    ks = {fl: c_limit.build(fl) for fl in c_limit.FLAVOURS}
+    assert all(ks.values()), c_limit.UNAVAILABLE
+    return ks
+
+
+def test_c_limit_against_numpy_and_finite_differences(c_kernels):
+    import platform
+
+    rng = np.random.default_rng(3)
+    B, N = 5, 200
+    h = np.full(N, 0.01)
+    F = 2.0 * np.sin(np.arange(N + 1) * 0.05)
+    base = np.array([1.0, 0.3, 25.0, 0.2, 0.8, 9.81])
+    P = base[:, None] * np.vstack([1.0 + 0.2 * rng.uniform(-1, 1, (4, B)), np.ones((2, B))])
+    Y0 = np.vstack([rng.uniform(-0.1, 0.1, B), rng.uniform(-0.5, 0.5, B), np.zeros(B), rng.uniform(-1, 1, B)])
+    ref = _numpy_rk4(P, Y0, F, h)
+    scale = np.max(np.abs(ref))
+    for fl, tol in (("ieee", 1e-12), ("fast", 1e-10)):
+        for threads in (1, 2):
+            out = c_kernels[fl].simulator(P, Y0, F, h, threads)()
+            assert np.max(np.abs(out - ref)) <= tol * scale, (fl, threads)
+    # the residual of one trajectory, and J^T r, J^T J against central differences of the NumPy residual
+    k = c_kernels["ieee"]
+    y = ref[:, :, 0] + 1e-3 * rng.standard_normal((N + 1, 2))
+    z = np.concatenate([np.log(P[:4, 0]), Y0[:, 0]])
+
+    def r_np(z):
+        Pz = np.concatenate([np.exp(z[:4]), base[4:]])[:, None]
+        return (y - _numpy_rk4(Pz, z[4:, None], F, h)[:, :, 0]).ravel()
+
+    assert np.max(np.abs(k.residual(F, h, y, 0.8, 9.81)(z) - r_np(z))) <= 1e-12 * scale
+    J = np.stack([(r_np(z + e) - r_np(z - e)) / 2e-6 for e in 1e-6 * np.eye(8)], axis=1)
+    cost, g, H = k.normal(F, h, y[:, :, None], 0.8, 9.81)(z[:, None])
+    r = r_np(z)
+    assert cost[0] == pytest.approx(0.5 * r @ r, rel=1e-12)
+    assert np.max(np.abs(g[0] - J.T @ r)) <= 1e-6 * np.max(np.abs(J.T @ r))
+    assert np.max(np.abs(H[0] - J.T @ J)) <= 1e-6 * np.max(np.abs(J.T @ J))
+    # LM from 20 % off recovers the parameters of noise-free data (two elements, masked lock-step)
+    Yd = np.ascontiguousarray(ref[:, :, :2])
+    Z0 = np.vstack([np.log(P[:4, :2]) + np.log(1.2), Y0[:, :2] + 0.01])
+    fit = c_kernels["fast"].lm(F, h, Yd, 0.8, 9.81, nthreads=2)(Z0)
+    assert np.all(fit["status"] > 0), fit["status"]
+    np.testing.assert_allclose(np.exp(fit["z"][:4]), P[:4, :2], rtol=1e-7)
+    # the fast-math build calls libmvec's vector sin/cos and leaves the process's subnormals alone
+    if platform.machine() == "x86_64" and platform.libc_ver()[0] == "glibc":
+        assert c_kernels["fast"].vector_math_symbols, c_kernels["fast"].info()
+        assert c_kernels["fast"].vectorized_loops
+    assert np.array([5e-324]) * 1.0 != 0.0  # no flush-to-zero: crtfastmath.o is not linked in
