@@ -54,7 +54,8 @@ theirs), with optional per-coordinate weights ``w`` (rows of coordinate ``j`` sc
 ``β̂ = argmin ‖W (Y_B β + r₀)‖²`` by QR of the column-scaled ``W Y_B``, covariance ``σ² (Y_BᵀW²Y_B)⁻¹`` with
 ``σ² = ‖W r‖² / (N·n − n_b)``, 95 % intervals with Student's t quantile, and R² per coordinate of the
 predicted against the measured generalized force. ``weights="auto"`` estimates the noise of each
-coordinate from an unweighted fit (``σ_j² = ‖r_j‖² / (N − n_b/n)``) and refits with ``w_j = 1/σ_j``.
+coordinate from an unweighted fit (``σ_j² = ‖r_j‖² / (N − n_b/n)``) and refits with ``w_j = 1/σ_j`` (an error
+when a coordinate's residual RMS is below 1e-10 of its measured force: noise-free data).
 The caveats of :mod:`identification.equation_error` apply (filtered residuals are correlated, so on real
 data the standard errors are optimistic).
 
@@ -824,11 +825,12 @@ def _fit(base: BaseParameters, data, weights) -> BaseParameterFit:
             raise ValueError(f"fit: weights must be None, an array of {n} positive numbers or 'auto', got {weights!r}")
         _, _, res = solve(np.ones(n))
         s2 = np.sum(res**2, axis=0) / max(N - nb / n, 1.0)
-        zero = [sys_.coordinates[j] for j in range(n) if not s2[j] > 0]
+        signal = np.sqrt(np.mean(r0**2, axis=0))
+        zero = [sys_.coordinates[j] for j in range(n) if not s2[j] > (1e-10 * signal[j]) ** 2]
         if zero:
             raise ValueError(
-                f"fit: weights='auto' found residuals exactly zero in {zero} (noise-free data): the noise level "
-                "cannot be estimated; give weights= explicitly"
+                f"fit: weights='auto' found residuals exactly zero in {zero} (RMS below 1e-10 of the measured "
+                "force: noise-free data), so their noise level cannot be estimated; give weights= explicitly"
             )
         w = 1.0 / np.sqrt(s2)
     else:
