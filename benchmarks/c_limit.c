@@ -379,11 +379,11 @@ int normal_batch(int B, int N, const double *F, const double *h, const double *y
 }
 
 /* ------------------------------------------------------------------ Levenberg-Marquardt */
-/* solve (H + lam diag(H)) d = -g by Cholesky; 0 on success */
-static int lm_solve(const double *H, const double *gv, double lam, double *d) {
+/* solve (H + lam D) d = -g by Cholesky (D: the Marquardt scaling); 0 on success */
+static int lm_solve(const double *H, const double *gv, double lam, const double *D, double *d) {
     double A[NZ][NZ], y[NZ];
     for (int p = 0; p < NZ; p++)
-        for (int q = 0; q < NZ; q++) A[p][q] = H[p * NZ + q] + (p == q ? lam * (H[p * NZ + p] + 1e-300) : 0.0);
+        for (int q = 0; q < NZ; q++) A[p][q] = H[p * NZ + q] + (p == q ? lam * D[p] : 0.0);
     for (int p = 0; p < NZ; p++) {
         double s = A[p][p];
         for (int k = 0; k < p; k++) s -= A[p][k] * A[p][k];
@@ -409,18 +409,28 @@ static int lm_solve(const double *H, const double *gv, double lam, double *d) {
 }
 
 /* Fit every element of the batch: z (8, B) in (the starting point) and out (the estimate); per element the
-   iterations, the status (1: relative cost decrease <= ftol, 2: step <= xtol, 3: gradient <= gtol,
-   0: max_iter reached, -1: damping blew up) and the final cost. Per block, lock-step: one residual +
-   Jacobian evaluation and one trial cost evaluation of every lane per iteration; a converged lane keeps
-   its estimate (its lane is masked) and the block stops when all its lanes have stopped. */
+   iterations, the status (1: relative cost decrease and predicted decrease <= ftol, 2: step <= xtol,
+   3: gradient cosine <= gtol, 4: the cost fell
+   below 1e-24 of the first, 0: max_iter reached, -1: damping blew up) and the final cost.
+   The rules of identification's Levenberg-Marquardt (identification/optimizers.py): Marquardt scaling
+   D = running max of diag(J^T J) (as MINPACK), initial damping 1, gain ratio rho = actual / predicted
+   decrease, accept when rho > 1e-4, Nielsen's update (lam *= max(1/3, 1 - (2 rho - 1)^3) on success,
+   lam *= nu, nu *= 2 on failure). Per block, lock-step: one residual + Jacobian evaluation and one trial
+   cost evaluation of every lane per iteration; a stopped lane keeps its estimate (masked) and the block
+   ends when all its lanes have stopped. */
 static void lm_block(int B, int N, const double *F, const double *h, const double *y, double l, double g, double *z,
                      int j0, int nb, int max_iter, double ftol, double xtol, double gtol, int *iters, int *status,
                      double *cost_out) {
-    double zb[NZ * NBLK], zt[NZ * NBLK], c[NBLK], ct[NBLK], gv[NBLK * NZ], H[NBLK * NZ * NZ], lam[NBLK];
+    double zb[NZ * NBLK], zt[NZ * NBLK], c[NBLK], ct[NBLK], gv[NBLK * NZ], H[NBLK * NZ * NZ], lam[NBLK], nu[NBLK];
+    double D[NBLK * NZ], pred[NBLK], gcos[NBLK], c0[NBLK];
     int done[NBLK], it[NBLK];
     for (int j = 0; j < nb; j++) {
-        for (int q = 0; q < NZ; q++) zb[q * nb + j] = z[q * B + j0 + j];
-        lam[j] = 1e-3;
+        for (int q = 0; q < NZ; q++) {
+            zb[q * nb + j] = z[q * B + j0 + j];
+            D[j * NZ + q] = 0.0;
+        }
+        lam[j] = 1.0;
+        nu[j] = 2.0;
         done[j] = 0;
         it[j] = 0;
         status[j0 + j] = 0;
@@ -430,23 +440,39 @@ static void lm_block(int B, int N, const double *F, const double *h, const doubl
         int active = 0;
         for (int j = 0; j < nb; j++) active += !done[j];
         if (!active) break;
+        /* J^T r, J^T J at the current points (a lane whose last trial was rejected gets the same again) */
         normal_block(N, F, h, l, g, y + j0, B, zb, nb, nb, 1, c, gv, H);
         for (int j = 0; j < nb; j++) {
             double d[NZ];
             for (int q = 0; q < NZ; q++) zt[q * nb + j] = zb[q * nb + j];
             if (done[j]) continue;
+            const double *Hj = H + (size_t)j * NZ * NZ, *gj = gv + (size_t)j * NZ;
             double gmax = 0.0;
-            for (int q = 0; q < NZ; q++) gmax = fmax(gmax, fabs(gv[j * NZ + q]));
-            if (gmax <= gtol * fmax(c[j], 1e-300)) {
+            for (int q = 0; q < NZ; q++) {
+                D[j * NZ + q] = fmax(D[j * NZ + q], Hj[q * NZ + q]);
+                gmax = fmax(gmax, fabs(gj[q]) / fmax(sqrt(Hj[q * NZ + q] * 2.0 * c[j]), 1e-300));
+            }
+            gcos[j] = gmax;
+            if (iter == 0) c0[j] = c[j];
+            if (c[j] <= 1e-24 * c0[j]) { /* a zero-residual problem: the residual fell to roundoff */
+                done[j] = 1;
+                status[j0 + j] = 4;
+                continue;
+            }
+            if (gmax <= gtol) {
                 done[j] = 1;
                 status[j0 + j] = 3;
                 continue;
             }
-            if (lm_solve(H + (size_t)j * NZ * NZ, gv + (size_t)j * NZ, lam[j], d)) {
-                lam[j] *= 10.0;
-                continue;
+            while (lm_solve(Hj, gj, lam[j], D + (size_t)j * NZ, d)) lam[j] = lam[j] * 10.0 + 1e-12;
+            double p = 0.0;
+            for (int q = 0; q < NZ; q++) {
+                double Hd = 0.0;
+                for (int k = 0; k < NZ; k++) Hd += Hj[q * NZ + k] * d[k];
+                p -= gj[q] * d[q] + 0.5 * d[q] * Hd;
+                zt[q * nb + j] = zb[q * nb + j] + d[q];
             }
-            for (int q = 0; q < NZ; q++) zt[q * nb + j] = zb[q * nb + j] + d[q];
+            pred[j] = p;
         }
         normal_block(N, F, h, l, g, y + j0, B, zt, nb, nb, 0, ct, NULL, NULL);
         for (int j = 0; j < nb; j++) {
@@ -458,27 +484,33 @@ static void lm_block(int B, int N, const double *F, const double *h, const doubl
                 dn += dq * dq;
                 zn += zb[q * nb + j] * zb[q * nb + j];
             }
-            if (isfinite(ct[j]) && ct[j] < c[j]) {
-                double dec = c[j] - ct[j];
+            double actual = c[j] - ct[j];
+            double rho = (isfinite(ct[j]) && pred[j] > 0.0) ? actual / pred[j] : -1.0;
+            double tiny = 4.0 * sqrt(2.0 * (N + 1)) * 2.220446049250313e-16 * c[j];
+            int accept = isfinite(ct[j]) && (rho > 1e-4 || (pred[j] <= tiny && ct[j] <= c[j] + tiny));
+            double frel = fabs(actual) / fmax(c[j], 1e-300), prel = pred[j] / fmax(c[j], 1e-300);
+            if (accept) {
                 for (int q = 0; q < NZ; q++) zb[q * nb + j] = zt[q * nb + j];
+                double f = 1.0 - pow(2.0 * rho - 1.0, 3);
+                lam[j] *= fmax(1.0 / 3.0, f);
+                nu[j] = 2.0;
                 c[j] = ct[j];
-                lam[j] = fmax(lam[j] / 3.0, 1e-12);
-                if (dec <= ftol * ct[j]) {
-                    done[j] = 1;
-                    status[j0 + j] = 1;
-                } else if (sqrt(dn) <= xtol * (sqrt(zn) + xtol)) {
-                    done[j] = 1;
-                    status[j0 + j] = 2;
-                }
-            } else if (sqrt(dn) <= xtol * (sqrt(zn) + xtol)) {
-                done[j] = 1; /* at the optimum to rounding: even a tiny step does not decrease the cost */
-                status[j0 + j] = 2;
             } else {
-                lam[j] *= 4.0;
-                if (lam[j] > 1e16) {
-                    done[j] = 1;
-                    status[j0 + j] = -1;
-                }
+                lam[j] *= nu[j];
+                nu[j] *= 2.0;
+            }
+            /* as identification: the ftol and xtol tests (which also apply to a rejected trial) ask for a
+               near-stationary point (gradient cosine <= 1e-4), since growing damping shrinks steps anywhere */
+            int near = gcos[j] <= 1e-4;
+            if (near && frel <= ftol && prel <= ftol) {
+                done[j] = 1;
+                status[j0 + j] = 1;
+            } else if (near && sqrt(dn) <= xtol * (sqrt(zn) + xtol)) {
+                done[j] = 1;
+                status[j0 + j] = 2;
+            } else if (lam[j] > 1e16) {
+                done[j] = 1;
+                status[j0 + j] = -1;
             }
         }
     }

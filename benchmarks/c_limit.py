@@ -180,7 +180,7 @@ class Kernel:
         max_iter=100,
         ftol=1e-12,
         xtol=1e-10,
-        gtol=0.0,
+        gtol=1e-10,
     ):
         """``fit(Z0) -> dict(z (8, B), iterations, status, cost)``: a Levenberg–Marquardt fit of every element."""
         F, hs, Y = (np.ascontiguousarray(a, float) for a in (F, hs, Y))

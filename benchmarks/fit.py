@@ -34,6 +34,15 @@ Figures
   B; Python loops of scipy+numba fits and of CasADi + IPOPT fits over the batch's first experiments (a
   documented number timed, extrapolated: each fit is independent). The fit_batch targets are evaluated
   against the faster of the two configurations, the one-device figure beside it;
+* **the public calls**: the wall time of every ``identification.fit`` / ``fit_batch`` call beside its
+  ``run_s``; the LM fit and fit_batch (smallest B) again with the initial state known (stored in the
+  data) as the contrast to the default, where the fit estimates it;
+* **the C limit** (:mod:`benchmarks.c_limit`): ``scipy.optimize.least_squares`` over the C residual
+  with a finite-difference Jacobian (a peer), one C residual + Jacobian evaluation (checked against
+  ``jax.jacfwd`` of the closed-form JAX residual), the C Levenberg–Marquardt fit of one experiment and of
+  the largest batch on one thread and on every core;
+* **fits users run** (:mod:`benchmarks.user_fits`): the DFKI two-run output-error fit and a three-arm
+  chain, compile and run time;
 * **translation**: ``jaxlag.casadi.CasadiModel(system)`` for every model of ``jaxlag.models.REGISTRY``;
 * **persistent compilation cache** (full run only): ``jaxlag demo`` in two new processes sharing a new,
   empty ``JAXLAG_CACHE_DIR``; the first is the cold demo, the second reads the cache.
@@ -57,6 +66,7 @@ import identification as idf
 import jaxlag
 from identification.problem import initial_state_guess
 
+from . import c_limit, user_fits
 from . import closed_form as cf
 from .common import (
     TABLE_ORDER,
@@ -117,6 +127,13 @@ QUICK = {
     "demo_cache": False,
     "devices_sizes": (64,),
 }
+# the fit compile of the stored full run at the start of session 8 (benchmarks/results/all.json of commit 6e0d4f5,
+# 2026-12-16): "today's" figure of the no-regression target (same machine type; the same-run ratio
+# fit_batch compile / fit compile is the other compile target)
+BASE_FIT_COMPILE_S = 1.253
+KNOWN = "lm, initial state known"
+SCIPY_NUMBA = "scipy least_squares lm + numba RK4"
+SCIPY_C = "scipy least_squares lm + C residual (FD Jacobian)"
 IPOPT = "identification.fit ipopt (CasADi + IPOPT)"
 IPOPT_JIT = "fit_ipopt jit=True (CasADi C code + IPOPT)"
 IPOPT_VARIANTS = {IPOPT: False, IPOPT_JIT: True}
@@ -128,8 +145,18 @@ def cart_model():
     return jaxlag.models.cart_pendulum()
 
 
-def experiment(cart, seed: int):
-    return idf.synthetic_experiment(cart, cart.defaults, duration=DURATION, rate=RATE, noise=NOISE, seed=seed)
+def experiment(cart, seed: int, known: bool = False):
+    """The benchmark's data; ``known``: the true initial state is stored, so the fit does not estimate it."""
+    return idf.synthetic_experiment(
+        cart, cart.defaults, duration=DURATION, rate=RATE, noise=NOISE, seed=seed, give_initial_state=known
+    )
+
+
+def timed_fit(*args, **kw):
+    """``identification.fit(*args, **kw)`` and the wall time of the public call."""
+    t0 = time.perf_counter()
+    res = idf.fit(*args, **kw)
+    return res, time.perf_counter() - t0
 
 
 def rel_err(p: dict, ref: dict) -> float:
@@ -174,6 +201,122 @@ class ScipyNumba:
             "status": int(sol.status),
             "cost": float(sol.cost),
         }
+
+
+class ScipyC:
+    """``scipy.optimize.least_squares(method="lm")`` over the C reference residual (``benchmarks/c_limit.c``,
+    IEEE build), finite-difference Jacobian: what a scipy user with a compiled residual writes."""
+
+    def __init__(self, kernel):
+        from scipy.optimize import least_squares
+
+        self.least_squares = least_squares
+        self.k = kernel
+
+    def fit(self, t, y, F, z0) -> dict[str, Any]:
+        fun = self.k.residual(F, np.diff(t), y, FIXED["l"], FIXED["g"])
+        t0 = time.perf_counter()
+        sol = self.least_squares(fun, z0, method="lm", ftol=1e-12, xtol=1e-12, gtol=1e-12)
+        dt = time.perf_counter() - t0
+        return {
+            "seconds": dt,
+            "params": dict(zip(FREE, np.exp(sol.x[:4]), strict=True)),
+            "converged": bool(sol.success),
+            "nfev": int(sol.nfev),
+            "status": int(sol.status),
+            "cost": float(sol.cost),
+        }
+
+
+def c_fit_limit(kernels, cart, exps, barr, lm_opt, fb_est, nt: int, quick: bool) -> dict[str, Any]:
+    """The C limit of the fit (``benchmarks/c_limit.c``): one residual + Jacobian evaluation (cost, Jᵀr, JᵀJ by
+    forward sensitivities) checked against ``jax.jacfwd`` of the closed-form JAX residual; the C
+    Levenberg–Marquardt fit of one experiment (1 thread) and of the largest batch (1 thread and every core)."""
+    out: dict[str, Any] = {"threads_all_cores": nt, "single": {}, "batch": {}, "evaluation": {}}
+    t, y, F, z0 = arrays(cart, exps[0])
+    hs = np.diff(t)
+    # the reference Jacobian: jax.jacfwd of the closed-form RK4 residual (benchmarks/closed_form.py), not the C code
+    ts = jnp.asarray(t)
+
+    def residual(z):
+        p = {"m1": jnp.exp(z[0]), "m2": jnp.exp(z[1]), "k": jnp.exp(z[2]), "b": jnp.exp(z[3]), **FIXED}
+        return (jnp.asarray(y) - cf.jax_positions(p, z[4:6], z[6:8], jnp.asarray(F), ts, state="vector")).ravel()
+
+    r_ref = np.asarray(jax.jit(residual)(jnp.asarray(z0)))
+    J_ref = np.asarray(jax.jit(jax.jacfwd(residual))(jnp.asarray(z0)))
+    g_ref, H_ref = J_ref.T @ r_ref, J_ref.T @ J_ref
+    Y1 = np.ascontiguousarray(y[:, :, None])
+    Z1 = np.ascontiguousarray(z0[:, None])
+    for fl, k in kernels.items():
+        if k is None:
+            continue
+        ev = k.normal(F, hs, Y1, FIXED["l"], FIXED["g"], 1)
+        c, g, H = ev(Z1)
+        rec = {
+            "cost_rel_diff": abs(float(c[0]) - 0.5 * float(r_ref @ r_ref)) / (0.5 * float(r_ref @ r_ref)),
+            "grad_rel_diff": float(np.max(np.abs(g[0] - g_ref)) / np.max(np.abs(g_ref))),
+            "hess_rel_diff": float(np.max(np.abs(H[0] - H_ref)) / np.max(np.abs(H_ref))),
+        }
+        tm = time_interleaved(
+            {"jac": lambda ev=ev: ev(Z1), "cost": lambda ev=ev: ev(Z1, False)},
+            repeats=5 if not quick else 3,
+            min_time=0.05 if not quick else 0.02,
+            budget=2.0,
+        )
+        rec.update(residual_jacobian_s=tm["jac"].median, residual_s=tm["cost"].median)
+        out["evaluation"][fl] = rec
+        # one fit after another (1 thread): the same experiments, starting point and unknowns as scipy's peers
+        fit1 = None
+        recs = []
+        for si, e in enumerate(exps):
+            ti, yi, Fi, zi = arrays(cart, e)
+            fit1 = k.lm(Fi, np.diff(ti), np.ascontiguousarray(yi[:, :, None]), FIXED["l"], FIXED["g"], 1)
+            fit1(zi[:, None])  # warm the caches
+            t0 = time.perf_counter()
+            r = fit1(zi[:, None])
+            dt = time.perf_counter() - t0
+            recs.append(
+                {
+                    "seed": si,
+                    "seconds": dt,
+                    "params": _params_from_z(r["z"][:, 0]),
+                    "converged": bool(r["converged"][0]),
+                    "iterations": int(r["iterations"][0]),
+                    "status": int(r["status"][0]),
+                }
+            )
+        out["single"][fl] = _peer_summary(recs, lm_opt, {k_: cart.defaults[k_] for k_ in FREE})
+    # the batch: every experiment of the largest batch at once
+    B = len(barr)
+    Yb = np.ascontiguousarray(np.stack([a[1] for a in barr], axis=2))  # (N+1, 2, B)
+    Zb = np.ascontiguousarray(np.stack([a[3] for a in barr], axis=1))  # (8, B)
+    tb, Fb = barr[0][0], barr[0][2]
+    for fl, k in kernels.items():
+        if k is None:
+            continue
+        for n_thr in sorted({1, nt}) if fl == "fast" else [nt]:
+            fitb = k.lm(Fb, np.diff(tb), Yb, FIXED["l"], FIXED["g"], n_thr)
+            t0 = time.perf_counter()
+            r = fitb(Zb)
+            dt = time.perf_counter() - t0
+            pb = _params_from_z(r["z"].T)
+            agree = (
+                float(np.max(np.stack([np.abs(pb[q] - fb_est[q][:B]) / np.abs(fb_est[q][:B]) for q in FREE])))
+                if fb_est is not None
+                else None
+            )
+            out["batch"][f"{fl}, {n_thr} thread{'s' if n_thr > 1 else ''}"] = {
+                "flavour": fl,
+                "threads": n_thr,
+                "B": B,
+                "seconds": dt,
+                "fits_per_s": B / dt,
+                "converged": float(np.mean(r["converged"])),
+                "iterations_median": float(np.median(r["iterations"])),
+                "iterations_max": int(np.max(r["iterations"])),
+                "rel_diff_vs_fit_batch_max": agree,
+            }
+    return out
 
 
 # ---------------------------------------------------------------------- peer 2: naive plain-JAX LM
@@ -497,14 +640,23 @@ def run(
     per_seed: dict[str, list[dict[str, Any]]] = {m: [] for m in seeds_by_method}
     for m in seeds_by_method:  # first calls (compile) of every method
         log(f"fit method={m}: first call (compile) ...")
-        res = idf.fit(cart, exps[0], guess=GUESS, fixed=FIXED, method=m)
+        res, wall = timed_fit(cart, exps[0], guess=GUESS, fixed=FIXED, method=m)
         single[m] = {"compile_s": res.timings["compile_s"], "first_run_s": res.timings["run_s"]}
-        per_seed[m].append(_fit_record(res, 0))
+        per_seed[m].append(_fit_record(res, 0, wall))
     for s in range(1, n_seeds):  # then the timed fits, interleaved by seed
         for m, k in seeds_by_method.items():
             if s < k:
-                res = idf.fit(cart, exps[s], guess=GUESS, fixed=FIXED, method=m)
-                per_seed[m].append(_fit_record(res, s))
+                res, wall = timed_fit(cart, exps[s], guess=GUESS, fixed=FIXED, method=m)
+                per_seed[m].append(_fit_record(res, s, wall))
+    # the same LM fits with the initial state known (stored in the data): the contrast to the default (estimated)
+    kexps = [experiment(cart, s, known=True) for s in range(seeds_by_method["lm"])]
+    log("fit method=lm, initial state known: first call (compile) ...")
+    per_seed[KNOWN] = []
+    for s in range(len(kexps)):
+        res, wall = timed_fit(cart, kexps[s], guess=GUESS, fixed=FIXED, method="lm")
+        if s == 0:
+            single[KNOWN] = {"compile_s": res.timings["compile_s"], "first_run_s": res.timings["run_s"]}
+        per_seed[KNOWN].append(_fit_record(res, s, wall))
     lm_opt = {r["seed"]: r["params"] for r in per_seed["lm"]}
     for m, recs in per_seed.items():
         for r in recs:
@@ -513,9 +665,13 @@ def run(
         timed = [r["run_s"] for r in recs[1:]] or [recs[0]["run_s"]]
         if len(recs) == 1:
             notes.append(f"{m}: only one fit, its run_s (right after compile) is reported")
+        walls = [r["wall_s"] for r in recs[1:]] or [recs[0]["wall_s"]]
         single[m].update(
             run_s=statistics.median(timed),
             run_s_samples=timed,
+            wall_s=statistics.median(walls),
+            wall_s_samples=walls,
+            wall_over_run=statistics.median(w / r for w, r in zip(walls, timed, strict=True)),
             recompile_s_max=max((r["compile_s"] for r in recs[1:]), default=None),
             iterations=statistics.median(r["iterations"] for r in recs),
             converged=sum(r["converged"] for r in recs) / len(recs),
@@ -540,7 +696,23 @@ def run(
             out["seed"] = s % cfg["peer_seeds"]
             recs.append(out)
         recs = recs[1:]
-        peers["scipy least_squares lm + numba RK4"] = _peer_summary(recs, lm_opt, truth, build_s=sn.build_s)
+        peers[SCIPY_NUMBA] = _peer_summary(recs, lm_opt, truth, build_s=sn.build_s)
+
+    kernels = {fl: c_limit.build(fl) for fl in c_limit.FLAVOURS}
+    doc["c_limit_builds"] = {
+        fl: (k.info() if k is not None else {"error": c_limit.UNAVAILABLE[fl]}) for fl, k in kernels.items()
+    }
+    if kernels["ieee"] is None:
+        notes.append(f"C limit not built ({c_limit.UNAVAILABLE['ieee']}): the scipy + C residual peer is skipped")
+    else:
+        log("scipy least_squares over the C residual ...")
+        sc = ScipyC(kernels["ieee"])
+        recs = []
+        for s in range(cfg["peer_seeds"] + 1):  # seed 0 twice: the first call is the warm-up
+            out = sc.fit(*arrays(cart, exps[s % cfg["peer_seeds"]]))
+            out["seed"] = s % cfg["peer_seeds"]
+            recs.append(out)
+        peers[SCIPY_C] = _peer_summary(recs[1:], lm_opt, truth, build_s=kernels["ieee"].build_s)
 
     t, y0_, F0_, z00 = arrays(cart, exps[0])
     prog = naive_lm_program(t)
@@ -603,9 +775,12 @@ def run(
         log(f"fit_batch B={B} ...")
         calls = []
         for _ in range(cfg["batch_calls"].get(B, 1)):
+            t0 = time.perf_counter()
             res = idf.fit_batch(cart, bexps[:B], guess=GUESS, fixed=FIXED, method="lm")
+            wall = time.perf_counter() - t0
             calls.append(
                 {
+                    "wall_s": wall,
                     "compile_s": res.timings["compile_s"],
                     "run_s": res.timings["run_s"],
                     "converged": float(np.mean(res.converged)),
@@ -624,6 +799,11 @@ def run(
             "fit_batch": {
                 "B": B,
                 "run_s": run_s,
+                # the wall time of the public call, its compile excluded (the first call's, when it is the only one)
+                "wall_s": statistics.median(c["wall_s"] - (c["compile_s"] if c is calls[0] else 0.0) for c in timed),
+                "wall_over_run": statistics.median(
+                    (c["wall_s"] - (c["compile_s"] if c is calls[0] else 0.0)) / c["run_s"] for c in timed
+                ),
                 "fits_per_s": B / run_s,
                 "compile_s": calls[0]["compile_s"],
                 "recompile_s_max": max((c["compile_s"] for c in calls[1:]), default=None),
@@ -636,6 +816,38 @@ def run(
         if B in cfg["naive_batch_sizes"]:
             entry["naive_jax_lm"] = _naive_batch(prog, barr[:B], est, budget=10.0)
         batch[B] = entry
+    # fit_batch with the initial state known, at the smallest B (the default above estimates it)
+    Bk = min(sizes)
+    log(f"fit_batch B={Bk}, initial state known ...")
+    kb = [experiment(cart, 1000 + i, known=True) for i in range(Bk)]
+    kcalls = []
+    for _ in range(max(cfg["batch_calls"].get(Bk, 1), 1 if doc["quick"] else 2)):
+        t0 = time.perf_counter()
+        res = idf.fit_batch(cart, kb, guess=GUESS, fixed=FIXED, method="lm")
+        wall = time.perf_counter() - t0
+        kcalls.append(
+            {
+                "wall_s": wall,
+                "compile_s": res.timings["compile_s"],
+                "run_s": res.timings["run_s"],
+                "converged": float(np.mean(res.converged)),
+                "iterations_median": float(np.median(res.iterations)),
+                "iterations_max": int(np.max(res.iterations)),
+            }
+        )
+    kt = kcalls[1:] or kcalls
+    krun = statistics.median(c["run_s"] for c in kt)
+    batch[Bk]["fit_batch_known"] = {
+        "B": Bk,
+        "run_s": krun,
+        "fits_per_s": Bk / krun,
+        "compile_s": kcalls[0]["compile_s"],
+        "wall_s": statistics.median(c["wall_s"] for c in kt),
+        "converged": kcalls[-1]["converged"],
+        "iterations_median": kcalls[-1]["iterations_median"],
+        "iterations_max": kcalls[-1]["iterations_max"],
+        "calls": kcalls,
+    }
     dsizes = tuple(B for B in cfg["devices_sizes"] if B in batch)
     if dsizes and doc["main_devices"] > 1:
         notes.append(f"this process already has {doc['main_devices']} JAX devices: the all-cores process is skipped")
@@ -675,6 +887,14 @@ def run(
             log(f"{name}: a Python loop of {n} fits ...")
             loops[name] = ipopt_loop(cart, bexps, n, jit, est_by_B[Bmax])
     doc["ipopt_loop"] = loops
+    if any(k is not None for k in kernels.values()):
+        log(f"the C limit of the fit: one evaluation, one fit, a batch of {Bmax} ...")
+        doc["c_limit"] = c_fit_limit(kernels, cart, exps[: cfg["peer_seeds"]], barr, lm_opt, est_by_B[Bmax],
+                                     c_limit.threads(), bool(doc["quick"]))  # fmt: skip
+    else:
+        notes.append(f"C limit not built ({c_limit.UNAVAILABLE.get('ieee')}): its fit rows and targets skip")
+    log("user paths: the DFKI two-run output-error fit and a three-arm chain ...")
+    doc["user_fits"] = user_fits.run(quick=bool(doc["quick"]))
     if casadi is not None:
         log("CasADi translation of every model in jaxlag.models.REGISTRY ...")
         doc["translation"] = translation_times(cfg["translation_repeats"])
@@ -722,9 +942,10 @@ def _naive_batch(prog, arrs, est, budget: float) -> dict[str, Any]:
     }
 
 
-def _fit_record(res, seed: int) -> dict[str, Any]:
+def _fit_record(res, seed: int, wall: float | None = None) -> dict[str, Any]:
     return {
         "seed": seed,
+        "wall_s": wall,
         "compile_s": res.timings["compile_s"],
         "run_s": res.timings["run_s"],
         "iterations": int(res.iterations),
@@ -939,6 +1160,146 @@ def targets(doc) -> list[Target]:
                 f"{s['iterations']:.0f} iterations, {100 * s['converged']:.0f} % report converged",
             )
         )
+    return t + issue20_targets(doc)
+
+
+def _ratio_target(name, goal, x, need, measured, note, ok_extra=True) -> Target:
+    return Target(
+        name, goal, measured if x is not None else "not run", x, None if x is None else (x >= need and ok_extra), note
+    )
+
+
+def issue20_targets(doc) -> list[Target]:
+    """The targets of issue 20 for the fit (C-limit peer, overhead, compile, batch ratios)."""
+    t: list[Target] = []
+    lm = doc["single"]["lm"]
+    q = doc.get("quick")
+    sc = doc["peers"].get(SCIPY_C)
+    x = sc["seconds"] / lm["wall_s"] if sc else None
+    t.append(
+        _ratio_target(
+            "one LM fit vs scipy least_squares + C residual",
+            "≥ 2× faster",
+            x,
+            2.0,
+            f"{x:.2f}×" if x else "",
+            f"scipy (FD Jacobian) {sc['seconds'] * 1e3:.1f} ms vs the public fit call {lm['wall_s'] * 1e3:.1f} ms "
+            f"(run_s {lm['run_s'] * 1e3:.1f} ms: {sc['seconds'] / lm['run_s']:.2f}×)"
+            if sc
+            else "the C residual was not built: " + str(doc.get("c_limit_builds", {}).get("ieee", {}).get("error")),
+        )
+    )
+    w = lm.get("wall_over_run")
+    t.append(
+        Target(
+            "public fit overhead",
+            "wall ≤ 1.1× run_s",
+            f"{w:.2f}× ({lm['wall_s'] * 1e3:.1f} vs {lm['run_s'] * 1e3:.1f} ms)",
+            w,
+            w <= 1.1,
+            "median over the timed LM fits of wall / run_s of the same call (initial state estimated)",
+        )
+    )
+    Bs = sorted(doc["batch"])
+    B = 1024 if 1024 in doc["batch"] else Bs[-1]
+    qnote = "" if B == 1024 else f"{'quick run: ' if q else ''}measured at B={B}"
+    fb1 = doc["batch"][B]["fit_batch"]
+    wb = fb1.get("wall_over_run")
+    t.append(
+        Target(
+            "fit_batch host preparation inside its reported time",
+            "wall ≤ 1.1× run_s",
+            f"{wb:.2f}×",
+            wb,
+            wb <= 1.1,
+            "; ".join(x for x in (f"B={B}, 1 device, the calls after the compiling one", qnote) if x),
+        )
+    )
+    c = lm["compile_s"]
+    t.append(
+        Target(
+            "fit compile, no regression",
+            f"≤ {BASE_FIT_COMPILE_S:.2f} s (today's)",
+            f"{c:.2f} s",
+            c / BASE_FIT_COMPILE_S,
+            c <= BASE_FIT_COMPILE_S,
+            "LM, first call; today's = benchmarks/results/all.json at the start of session 8 (2026-12-16 run)",
+        )
+    )
+    cb = fb1["compile_s"] / c
+    t.append(
+        Target(
+            "fit_batch compile vs fit compile",
+            "≤ 2×",
+            f"{cb:.2f}× ({fb1['compile_s']:.2f} vs {c:.2f} s)",
+            cb,
+            cb <= 2.0,
+            "; ".join(x for x in ("same run, first calls", qnote) if x),
+        )
+    )
+    lbl, fb = best_config(doc, B)
+    conv = fb["converged"] == 1.0
+    cn = f"{100 * fb['converged']:.1f} % converged ({lbl})"
+    x = fb["fits_per_s"] * lm["run_s"]
+    t.append(
+        _ratio_target(
+            "fit_batch vs a loop of identification.fit, B=1024",
+            "≥ 8× throughput, all converged",
+            x,
+            8.0,
+            f"{x:.2f}×, {cn}",
+            "; ".join(
+                x_
+                for x_ in (
+                    f"loop = 1 / run_s of one fit; against the public calls' wall time: "
+                    f"{fb['fits_per_s'] * lm['wall_s']:.2f}×",
+                    qnote,
+                )
+                if x_
+            ),
+            conv,
+        )
+    )
+    lp = doc.get("scipy_numba_loop")
+    x = fb["fits_per_s"] / lp["fits_per_s"] if lp else None
+    t.append(
+        _ratio_target(
+            "fit_batch vs the scipy+numba loop, B=1024",
+            "≥ 15× throughput, all converged",
+            x,
+            15.0,
+            f"{x:.2f}×, {cn}" if x else "",
+            "; ".join(x_ for x_ in ("issue 20's goal (the ≥ 3× target above is the older one)", qnote) if x_),
+            conv,
+        )
+    )
+    lj = doc.get("ipopt_loop", {}).get(IPOPT_JIT)
+    x = fb["fits_per_s"] / lj["fits_per_s"] if lj else None
+    t.append(
+        _ratio_target(
+            "fit_batch vs the CasADi C code + IPOPT loop, B=1024",
+            "≥ 100× throughput, all converged",
+            x,
+            100.0,
+            f"{x:.1f}×, {cn}" if x else "",
+            "skipped in the quick run" if q and x is None else "; ".join(x_ for x_ in (qnote,) if x_),
+            conv,
+        )
+    )
+    cl = doc.get("c_limit")
+    if cl and cl["single"]:
+        worst = max(v["rel_err_vs_lm_max"] for v in cl["single"].values())
+        ev = max(max(e["grad_rel_diff"], e["hess_rel_diff"]) for e in cl["evaluation"].values())
+        t.append(
+            Target(
+                "C limit LM reaches identification's LM optimum",
+                "rel. error ≤ 1e-6; Jᵀr, JᵀJ within 1e-9 of jax.jacfwd",
+                f"{worst:.2e}; {ev:.1e}",
+                worst / 1e-6,
+                worst <= 1e-6 and ev <= 1e-9,
+                "every seed, both flavours; the C sensitivities against jax.jacfwd of the closed-form JAX residual",
+            )
+        )
     return t
 
 
@@ -947,9 +1308,10 @@ def tables(doc) -> dict[str, str]:
     for m, s in doc["single"].items():
         rows.append(
             [
-                f"identification.fit {m}",
+                f"identification.fit {m}" + (" (initial state estimated)" if m == "lm" else ""),
                 fmt_time(s["compile_s"]),
                 fmt_time(s["run_s"]),
+                fmt_time(s.get("wall_s")),
                 s["iterations"],
                 f"{100 * s['converged']:.0f} %",
                 s["rel_err_vs_lm_max"],
@@ -965,6 +1327,7 @@ def tables(doc) -> dict[str, str]:
                 name,
                 fmt_time(comp),
                 fmt_time(p["seconds"]),
+                fmt_time(p["seconds"]),
                 its,
                 f"{100 * p['converged']:.0f} %",
                 p["rel_err_vs_lm_max"],
@@ -976,7 +1339,8 @@ def tables(doc) -> dict[str, str]:
         [
             "fit",
             "compile / build",
-            "fit time (median)",
+            "fit time (median; run_s)",
+            "public call wall (median)",
             "iterations (scipy: nfev)",
             "converged",
             "max rel. err vs LM optimum",
@@ -990,6 +1354,7 @@ def tables(doc) -> dict[str, str]:
         for name, key in (
             ("identification.fit_batch lm", "fit_batch"),
             ("identification.fit_batch lm, every core a device (new process)", "fit_batch_devices"),
+            ("identification.fit_batch lm, initial state known, 1 device", "fit_batch_known"),
             ("naive JAX LM (vmap)", "naive_jax_lm"),
         ):
             if key in e:
@@ -1075,6 +1440,80 @@ def tables(doc) -> dict[str, str]:
         "calls, one after the other, not interleaved)\n\n" + ratios,
     }
     out.update(_ipopt_tables(doc))
+    out.update(_issue20_tables(doc))
+    return out
+
+
+def _issue20_tables(doc) -> dict[str, str]:
+    out = {}
+    rows = []
+    for m, s in doc["single"].items():
+        if s.get("wall_s") is not None:
+            rows.append([f"identification.fit {m}", fmt_time(s["run_s"]), fmt_time(s["wall_s"]), s["wall_over_run"]])
+    for B, e in sorted(doc["batch"].items()):
+        fb = e["fit_batch"]
+        if fb.get("wall_s") is not None:
+            rows.append([f"identification.fit_batch lm, B={B}", fmt_time(fb["run_s"]), fmt_time(fb["wall_s"]),
+                         fb["wall_over_run"]])  # fmt: skip
+    if rows:
+        out["overhead"] = (
+            "The public calls' wall time against their reported run_s (medians over the non-compiling calls; "
+            "fit_batch: the calls after the first, or the first minus its compile_s when it is the only one)\n\n"
+            + md_table(["call", "run_s", "wall time", "wall / run_s"], rows)
+        )
+    cl = doc.get("c_limit")
+    if cl:
+        lm = doc["single"]["lm"]
+        rows = []
+        for fl, e in cl["evaluation"].items():
+            rows.append(
+                [
+                    f"C {c_limit.LABELS[fl]}: one residual + Jacobian (cost, Jᵀr, JᵀJ), 1 thread",
+                    "1",
+                    fmt_time(e["residual_jacobian_s"]),
+                    "—",
+                    f"residual alone {fmt_time(e['residual_s'])}; Jᵀr {e['grad_rel_diff']:.1e}, JᵀJ "
+                    f"{e['hess_rel_diff']:.1e} from jax.jacfwd",
+                ]
+            )
+        for fl, p in cl["single"].items():
+            its = statistics.median(r["iterations"] for r in p["fits"])
+            rows.append(
+                [
+                    f"C {c_limit.LABELS[fl]}: LM, one fit, 1 thread",
+                    "1",
+                    fmt_time(p["seconds"]),
+                    f"{100 * p['seconds'] / lm['run_s']:.0f} %",
+                    f"{its:.0f} iterations, {100 * p['converged']:.0f} % converged, max rel. err vs LM "
+                    f"{p['rel_err_vs_lm_max']:.1e}",
+                ]
+            )
+        Bs = sorted(doc["batch"])
+        Bmax = Bs[-1]
+        _, fb = best_config(doc, Bmax)
+        for r in cl["batch"].values():
+            thr = f"{r['threads']} thread{'s' if r['threads'] > 1 else ''}"
+            rows.append(
+                [
+                    f"C {c_limit.LABELS[r['flavour']]}: LM, batch, {thr}",
+                    f"{r['B']:,}",
+                    f"{r['fits_per_s']:.0f} fits/s",
+                    f"{100 * fb['fits_per_s'] / r['fits_per_s']:.0f} %",
+                    f"{100 * r['converged']:.1f} % converged, iterations {r['iterations_median']:.0f} / "
+                    f"{r['iterations_max']}; max rel. diff vs fit_batch "
+                    + (f"{r['rel_diff_vs_fit_batch_max']:.1e}" if r["rel_diff_vs_fit_batch_max"] is not None else "—"),
+                ]
+            )
+        out["c_fit"] = (
+            "The C limit of the fit (`benchmarks/c_limit.c`: forward sensitivities of the RK4 scheme, normal "
+            "equations accumulated per step, LM per element, lock-step per block of lanes with converged lanes "
+            "masked; the same 8 unknowns, data and starting point as the scipy peers). 'jaxlag as % of it': one "
+            "fit: C time / identification.fit run_s; batch: the best fit_batch configuration's fits/s / C fits/s\n\n"
+            + md_table(["C limit", "B", "time or throughput", "jaxlag as % of it", "note"], rows, align="lrrrl")
+        )
+    uf = doc.get("user_fits")
+    if uf:
+        out["user_fits"] = user_fits.table(uf)
     return out
 
 
