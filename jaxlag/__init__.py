@@ -99,7 +99,7 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import models  # noqa: E402
+from . import bodies, models  # noqa: E402
 from .energy import EnergyBalance, energy_balance  # noqa: E402
 from .linalg import spd_solve  # noqa: E402
 from .signals import Signal, multisine  # noqa: E402
