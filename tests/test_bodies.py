@@ -35,7 +35,10 @@ ROBOTS = ROOT / "tests" / "robots"
 ARM6 = (ROBOTS / "arm6.urdf").read_text()
 PLANAR3 = (ROBOTS / "planar3.urdf").read_text()
 DFKI = (ROOT / "data" / "dfki_double_pendulum" / "urdf" / "design_C.1_model_1.0__acrobot.urdf").read_text()
-MJ_COMPILER = '<mujoco><compiler discardvisual="true" fusestatic="false" balanceinertia="false" inertiafromgeom="false"/></mujoco>'
+MJ_COMPILER = (
+    '<mujoco><compiler discardvisual="true" fusestatic="false" balanceinertia="false" '
+    'inertiafromgeom="false"/></mujoco>'
+)
 N_STATES = 100
 RTOL = 1e-9
 

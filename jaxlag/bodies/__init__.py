@@ -10,7 +10,8 @@ point_forces=None, coulomb_shape="tanh", coulomb_smoothing=0.01, rotor_model="ar
     the tree of a URDF, no options applied.
 ``to_urdf(system_or_tree, params=None, template=None, *, path=None) -> str``
     values (e.g. identified) written into a copy of a URDF; read → write → read gives an equal system.
-``Body(name, mass, com, inertia)``, ``Joint(name, parent, child, type, xyz, rpy, axis, ...)``, ``Tree(bodies, joints, name)``
+``Body(name, mass, com, inertia)``, ``Joint(name, parent, child, type, xyz, rpy, axis, ...)``,
+``Tree(bodies, joints, name)``
     build a tree in code; ``Tree.system(...)`` takes the options of ``from_urdf`` after ``planar``
     (``parametrization, gravity, actuated, point_forces, coulomb_shape, coulomb_smoothing, rotor_model,
     name``); ``Tree.frames(q)`` gives world poses; ``Tree.with_params(params, parametrization)``.

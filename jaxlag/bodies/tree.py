@@ -249,7 +249,8 @@ class Joint:
             axis = _floats(self.axis, None, f"joint {n!r}: axis")
         if planar and self.type != "prismatic" and not (len(axis) == 3 and axis[:2] == (0.0, 0.0) and axis[2] != 0):
             raise ValueError(
-                f"joint {n!r}: a planar revolute/fixed joint turns about z; its axis must be (0, 0, ±1), got {self.axis!r}"
+                f"joint {n!r}: a planar revolute/fixed joint turns about z; its axis must be (0, 0, ±1), "
+                f"got {self.axis!r}"
             )
         if planar and self.type == "prismatic" and len(axis) != 2:
             raise ValueError(f"joint {n!r}: a planar prismatic axis is (ax, ay), got {self.axis!r}")
