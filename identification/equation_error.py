@@ -230,6 +230,13 @@ def equation_error_data(
 
 # ---------------------------------------------------------------------- the autodiff inverse dynamics
 def _per_sample(system):
+    if getattr(system, "constraints", None) is not None:
+        raise ValueError(
+            f"{system.name} has holonomic constraints: its inverse dynamics M q̈ − f would need the unknown "
+            "constraint forces Φ_qᵀλ, which equation error does not model; fit it by output error "
+            "(identification.fit) instead"
+        )
+
     def required(t, q, qd, qdd, params):
         M, f0 = system.mass_matrix_and_forcing(t, q, qd, params, jnp.zeros((system.n_inputs,), q.dtype))
         return M @ qdd - f0

@@ -2,7 +2,8 @@
 
 float64: importing jaxlag switches on ``jax_enable_x64`` (``jax.config.update("jax_enable_x64",
 True)``), because identification needs double precision; set it yourself before creating arrays
-if you import jax first. Public names: :class:`LagrangianSystem`, :class:`PointForce`,
+if you import jax first. Public names: :class:`LagrangianSystem`, :class:`PointForce`, :class:`Constraints`
+(holonomic constraints, :mod:`jaxlag.constraints`),
 :class:`Signal`, :func:`simulate`, :class:`Trajectory`, the solver objects :class:`RK4`, :class:`Dopri5`,
 :class:`ImplicitMidpoint` (:func:`as_solver`), the status enum :class:`RESULTS`, :func:`energy_balance`,
 :class:`EnergyBalance`, :mod:`jaxlag.models`.
@@ -99,7 +100,8 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import bodies, models  # noqa: E402
+from . import bodies, constraints, models  # noqa: E402, F401  (jaxlag.constraints: the submodule, imported for access)
+from .constraints import Constraints  # noqa: E402
 from .energy import EnergyBalance, energy_balance  # noqa: E402
 from .linalg import spd_solve  # noqa: E402
 from .signals import Signal, multisine  # noqa: E402
@@ -226,6 +228,7 @@ __all__ = [
     "LagrangianSystem",
     "ParameterError",
     "PointForce",
+    "Constraints",
     "Signal",
     "multisine",
     "simulate",

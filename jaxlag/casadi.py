@@ -40,6 +40,9 @@ Model
 * ``L(q, qd, p)``, ``mass_matrix(q, qd, p) = casadi.hessian(L, qd)``, ``energy(q, qd, p)``;
 * ``generalized_forces(t, q, qd, p, u) = Σ_j jacobian(r_j, q)ᵀ F_j + Q_direct - gradient(D, qd)``;
 * ``forcing = ∂L/∂q - jacobian(∂L/∂q̇, q) q̇ + Q`` and ``accelerations = solve(M, forcing)``;
+* with ``system.constraints``: ``phi`` translated too, and ``accelerations`` from the KKT system
+  ``[M, Φ_qᵀ; Φ_q, 0] [q̈; −λ] = [forcing; γ]`` of :mod:`jaxlag.constraints` (``Φ_q`` and ``γ`` by CasADi's AD,
+  solved by ``casadi.solve``);
 * ``rhs(t, x, p, u) = (q̇, q̈)`` for ``x = (q, q̇)``.
 
 Each is a ``casadi.Function``; the parameter argument ``p`` is a vector in ``params_names`` order
@@ -355,6 +358,16 @@ class CasadiModel:
         coriolis = ca.mtimes(ca.jacobian(dL_dqd, q), qd)
         f = dL_dq - coriolis + Q
         qdd = ca.solve(M, f)
+        Phi = None
+        if s.constraints is not None:  # the KKT system of jaxlag.constraints, by CasADi's AD and its solver
+            c = s.constraints
+            Phi = tr(c.phi, "constraints phi(q, params)", q_, P)
+            G = ca.jacobian(Phi, q)
+            Phid = ca.mtimes(G, qd)
+            gamma = -ca.mtimes(ca.jacobian(Phid, q), qd) - 2.0 * c.alpha * Phid - c.beta**2 * Phi
+            mc = Phi.shape[0]
+            K = ca.vertcat(ca.horzcat(M, G.T), ca.horzcat(G, ca.SX.zeros(mc, mc)))
+            qdd = ca.solve(K, ca.vertcat(f, gamma))[:n]  # [q̈; −λ]
         E = ca.dot(qd, dL_dqd) - L
         self.expressions = {
             "L": L,
@@ -367,6 +380,7 @@ class CasadiModel:
             "dissipation": D,
             "points": points,
             "direct_forces": Qd,
+            "constraints": Phi,
         }
         sym = {"t": self.t, "q": q, "qd": qd, "p": self.p, "u": self.u}
         fns = {}

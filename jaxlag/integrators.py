@@ -220,6 +220,11 @@ def midpoint_advance(system, params, rhs_q, t0, t1, z, substeps: int, iterations
 
 def canonical_field(system):
     """``f(t, z, params, u)`` for ``z = (q, p)``: ``q̇ = v(q, p)``, ``ṗ = ∂L/∂q + Q``."""
+    if getattr(system, "constraints", None) is not None:
+        raise ValueError(
+            f"{system.name} has holonomic constraints, which the implicit midpoint solver's canonical form does "
+            "not include; use solver=jaxlag.RK4(...) or jaxlag.Dopri5(...) (see jaxlag.constraints)"
+        )
     n = system.n
 
     def f(t, z_, params, u):

@@ -16,7 +16,15 @@ and inputs ``u`` of shape ``(n_inputs,)``:
   ``M q̈ = f``);
 * accelerations ``q̈ = M⁻¹ f``, by :func:`jaxlag.linalg.spd_solve` (closed form or unrolled
   Cholesky; never a pseudo-inverse);
-* energy ``E = q̇·∂L/∂q̇ - L``.
+* energy ``E = q̇·∂L/∂q̇ - L``;
+* with ``constraints=phi`` (holonomic, ``phi(q, params) -> (m,)``, ``1 <= m < n``; or a
+  :class:`jaxlag.Constraints` with Baumgarte rates ``(α, β)``): accelerations and multipliers of the KKT
+  system ``M q̈ = f + Φ_qᵀ λ``, ``Φ_q q̈ = −(Φ̇_q) q̇ − 2αΦ̇ − β²Φ``, solved through the SPD Schur complement
+  ``Φ_q M⁻¹ Φ_qᵀ`` (two ``spd_solve`` calls, no LU); ``Q_c = Φ_qᵀ λ`` is the generalized constraint force
+  (:meth:`LagrangianSystem.constraint_forces`), ``f`` and ``M`` stay those of the unconstrained tree, and
+  :meth:`LagrangianSystem.check_state` rejects an initial state off the constraint manifold or at a singular
+  configuration. The equations, the drift remedies (Baumgarte, projection) and measured drift are in
+  :mod:`jaxlag.constraints`.
 
 Every method is a pure function of its array arguments and works under ``jit``, ``vmap``, ``grad``
 and ``jacfwd`` with respect to params, states and inputs. Definitions are checked once, abstractly
@@ -34,7 +42,8 @@ equal when they were built from the same definitions, *compared by content*, so 
 * ``name``, ``coordinates``, ``inputs``, the declared ``parameters`` (names, order and default values),
   ``units`` and ``metadata`` are compared by value;
 * each user function (``kinetic``, ``potential``, ``lagrangian``, ``dissipation``,
-  ``generalized_forces``, each :class:`PointForce`'s ``point`` and ``force`` and its ``name``) is compared
+  ``generalized_forces``, each :class:`PointForce`'s ``point`` and ``force`` and its ``name``, the
+  ``phi`` of the ``constraints``, whose options are compared by value) is compared
   by what decides its numbers: its code object (bytecode, constants, names, line numbers), its default
   arguments, the values in its closure cells and the value of every global name its code reads. A
   function defined anew from the same source (a fresh ``def`` or ``lambda``) is therefore equal to the
@@ -92,6 +101,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .constraints import ConstraintForces, Constraints, _kinematics, constrained_accelerations
 from .linalg import spd_solve
 
 __all__ = ["LagrangianSystem", "PointForce", "ParameterError", "check_param_names"]
@@ -506,14 +516,22 @@ class LagrangianSystem:
     metadata:
         Free-form extras; the model library stores a default initial state (``"q0"``, ``"qd0"``) and a
         default excitation ``"excitation"(ts) -> (len(ts), n_inputs)`` here.
+    constraints:
+        Optional holonomic constraints ``phi(q, params) -> (m,)`` that must stay zero (``1 <= m < n``): a
+        function, or a :class:`jaxlag.Constraints` that also holds the Baumgarte rates and the tolerance of
+        :meth:`check_state`. The accelerations then solve the KKT system ``M q̈ = f + Φ_qᵀ λ``,
+        ``Φ_q q̈ = −(Φ̇_q) q̇ − 2αΦ̇ − β²Φ`` (see :mod:`jaxlag.constraints`); :meth:`constraint_forces` gives
+        ``λ`` and ``Φ_qᵀ λ``.
 
     Raises
     ------
     ValueError
         Neither ``lagrangian`` nor ``kinetic``, both, no ``coordinates``, or a function that returns the
-        wrong shape (the message names the function and the shapes found).
+        wrong shape (the message names the function and the shapes found; for ``constraints``, anything but
+        a vector of ``1 <= m < n`` entries).
     TypeError
-        An entry of ``forces`` that is not a :class:`PointForce`.
+        An entry of ``forces`` that is not a :class:`PointForce`; ``constraints`` that is neither a function
+        nor a :class:`jaxlag.Constraints`.
     KeyError
         A user function reads a parameter that is not among the declared ``parameters``.
 
@@ -538,8 +556,10 @@ class LagrangianSystem:
     name: str = "LagrangianSystem"
     units: Mapping[str, str] = field(default_factory=dict)
     metadata: Mapping[str, object] = field(default_factory=dict)
+    constraints: Constraints | Callable | None = None
     _parameter_names: tuple[str, ...] = field(init=False, repr=False)
     _parameter_set: frozenset[str] = field(init=False, repr=False)
+    _n_constraints: int = field(init=False, repr=False)
     _key_state: tuple = field(init=False, repr=False)  # (interned content key, watch list)
 
     def __post_init__(self):
@@ -562,6 +582,13 @@ class LagrangianSystem:
             object.__setattr__(self, "parameters", tuple(self.parameters))
         object.__setattr__(self, "units", _ReadOnlyDict(self.units))
         object.__setattr__(self, "metadata", _ReadOnlyDict(self.metadata))
+        if self.constraints is not None and not isinstance(self.constraints, Constraints):
+            if not callable(self.constraints):
+                raise TypeError(
+                    f"{self.name}: constraints= takes a function phi(q, params) -> (m,) or a jaxlag.Constraints, "
+                    f"got {type(self.constraints).__name__}"
+                )
+            object.__setattr__(self, "constraints", Constraints(self.constraints))
         object.__setattr__(self, "_parameter_names", self._check_definitions())
         object.__setattr__(self, "_parameter_set", frozenset(self._parameter_names))
         key, watches = self._content_key()
@@ -586,6 +613,7 @@ class LagrangianSystem:
             self._parameter_names,
             data.value(self.units),
             data.value(self.metadata),
+            None if self.constraints is None else fns.value(self.constraints._key_parts()),
         )
         return key, fns.watches()
 
@@ -734,9 +762,104 @@ class LagrangianSystem:
         return self.mass_matrix_and_forcing(t, q, qd, params, u)[1]
 
     def accelerations(self, t, q, qd, params, u=None):
-        """``q̈`` from ``M q̈ = ∂L/∂q - (∂²L/∂q̇∂q) q̇ + Q``, by a small SPD solve."""
+        """``q̈`` from ``M q̈ = ∂L/∂q - (∂²L/∂q̇∂q) q̇ + Q``, by a small SPD solve.
+
+        With ``constraints``, ``q̈`` of the KKT system ``M q̈ = f + Φ_qᵀ λ``, ``Φ_q q̈ = γ`` (Baumgarte's ``γ``;
+        see :mod:`jaxlag.constraints`), by two SPD solves through the Schur complement ``Φ_q M⁻¹ Φ_qᵀ``.
+        """
+        if self.constraints is not None:
+            return constrained_accelerations(self, t, q, qd, params, u)[0]
         M, f = self.mass_matrix_and_forcing(t, q, qd, params, u)
         return spd_solve(M, f)
+
+    # ------------------------------------------------------------------ constraints
+    @property
+    def n_constraints(self) -> int:
+        """Number of holonomic constraints ``m`` (0 without ``constraints``); ``n - m`` degrees of freedom."""
+        return self._n_constraints
+
+    def constraint_residuals(self, q, qd, params):
+        """``(Φ(q), Φ̇ = Φ_q q̇)``, each of shape ``(m,)``: zero on the constraint manifold.
+
+        Args:
+            q, qd: coordinates and velocities, shape ``(n,)``.
+            params: the parameter dict.
+
+        Returns:
+            The pair ``(Φ, Φ̇)``.
+
+        Raises:
+            ValueError: the system has no constraints.
+
+        Example:
+            >>> import jax.numpy as jnp, jaxlag
+            >>> sc = jaxlag.models.slider_crank()
+            >>> phi, phid = sc.constraint_residuals(jnp.asarray(sc.metadata["q0"]), jnp.zeros(3), sc.defaults)
+            >>> bool(jnp.max(jnp.abs(phi)) < 1e-12), phid.tolist()
+            (True, [0.0, 0.0])
+        """
+        self._need_constraints("constraint_residuals")
+        Phi, Phid, _, _ = _kinematics(self.constraints.phi, q, qd, params)
+        return Phi, Phid
+
+    def constraint_jacobian(self, q, params):
+        """``Φ_q = ∂Φ/∂q``, shape ``(m, n)``, by forward-mode autodiff.
+
+        Args:
+            q: coordinates, shape ``(n,)``.
+            params: the parameter dict.
+
+        Returns:
+            The ``(m, n)`` Jacobian (full row rank away from singular configurations).
+
+        Raises:
+            ValueError: the system has no constraints.
+
+        Example:
+            >>> import jax.numpy as jnp, jaxlag
+            >>> fb = jaxlag.models.four_bar()
+            >>> fb.constraint_jacobian(jnp.asarray(fb.metadata["q0"]), fb.defaults).shape
+            (2, 3)
+        """
+        self._need_constraints("constraint_jacobian")
+        return jax.jacfwd(lambda q_: self.constraints.phi(q_, params))(q)
+
+    def constraint_forces(self, t, q, qd, params, u=None) -> ConstraintForces:
+        """The multipliers ``λ`` and the generalized constraint force ``Q_c = Φ_qᵀ λ`` at a state.
+
+        Sign: ``M q̈ = f + Φ_qᵀ λ`` (``f`` = :meth:`forcing`); the λ of sympy's ``LagrangesMethod``. For a loop
+        closed by ``Φ = r_a − r_b`` (two points of a cut joint), ``λ`` is the joint force on the body of ``r_a``.
+        Computed by the same KKT solve as :meth:`accelerations` (Baumgarte terms included).
+
+        Args:
+            t: time.
+            q, qd: coordinates and velocities, shape ``(n,)``.
+            params: the parameter dict.
+            u: inputs, shape ``(n_inputs,)`` (default zeros).
+
+        Returns:
+            A :class:`jaxlag.constraints.ConstraintForces` ``(multipliers (m,), generalized (n,))``.
+
+        Raises:
+            ValueError: the system has no constraints.
+
+        Example:
+            >>> import jax.numpy as jnp, jaxlag
+            >>> sc = jaxlag.models.slider_crank()
+            >>> cf = sc.constraint_forces(0.0, jnp.asarray(sc.metadata["q0"]), jnp.zeros(3), sc.defaults)
+            >>> cf.multipliers.shape, cf.generalized.shape
+            ((2,), (3,))
+        """
+        self._need_constraints("constraint_forces")
+        _, lam, J = constrained_accelerations(self, t, q, qd, params, u)
+        return ConstraintForces(multipliers=lam, generalized=J.T @ lam)
+
+    def _need_constraints(self, caller):
+        if self.constraints is None:
+            raise ValueError(
+                f"{self.name}.{caller}: the system has no constraints; build it with "
+                "LagrangianSystem(..., constraints=phi) or constraints=jaxlag.Constraints(phi)"
+            )
 
     def rhs(self, t, state, params, u=None):
         """First-order form: ``state = (q, qd)`` concatenated, returns ``(qd, q̈)`` concatenated."""
@@ -833,6 +956,25 @@ class LagrangianSystem:
                     f"{self.name}: generalized_forces(t, q, qd, params, u) must return shape ({n},) "
                     f"(one entry per coordinate {self.coordinates}); it returned {getattr(Q, 'shape', Q)}"
                 )
+        n_c = 0
+        if self.constraints is not None:
+            c = self.constraints
+            P = shape_of(c.phi, "constraints phi(q, params)", q)
+            shape = getattr(P, "shape", None)
+            if shape is None or len(shape) != 1 or not 1 <= shape[0] < n:
+                found = f"shape {shape}" if shape is not None else type(P).__name__
+                raise ValueError(
+                    f"{self.name}: constraints phi(q, params) must return a vector of shape (m,) with 1 <= m < n = {n} "
+                    f"(one residual per constraint, zero on the manifold; at least one degree of freedom left), but "
+                    f"for q of shape ({n},) it returned {found}"
+                    "; stack the residuals, e.g. jnp.stack([phi_x, phi_y])"
+                )
+            n_c = shape[0]
+            if c.names is not None and len(c.names) != n_c:
+                raise ValueError(
+                    f"{self.name}: Constraints(names=...) has {len(c.names)} names for {n_c} constraints {c.names}"
+                )
+        object.__setattr__(self, "_n_constraints", n_c)
         if isinstance(declared, Mapping):
             return tuple(declared)
         if declared is not None:
@@ -840,7 +982,38 @@ class LagrangianSystem:
         return tuple(rec.seen)
 
     def check_state(self, q0, qd0, params) -> None:
-        """Eager check that the mass matrix is symmetric positive definite at ``(q0, qd0)``."""
+        """Eager check of an initial state: a positive-definite mass matrix, and a consistent state when constrained.
+
+        :func:`jaxlag.simulate` calls it before it integrates. Without constraints it checks that ``M(q0)`` is
+        symmetric positive definite. With constraints it also *rejects* (decided so: a start off the manifold is
+        not a motion of the mechanism, and the Baumgarte terms would pull it onto the manifold by an artificial
+        transient) a state at a singular configuration, where ``Φ_q`` loses rank (smallest singular value
+        ``<= 1e-8`` times the largest), and a state with ``max|Φ(q0)| > tol`` or ``max|Φ_q q̇0| > tol``
+        (``jaxlag.Constraints(tol=...)``, default 1e-8). :func:`jaxlag.constraints.consistent_state` repairs an
+        inconsistent state.
+
+        Args:
+            q0, qd0: the initial coordinates and velocities, shape ``(n,)``.
+            params: the parameter dict.
+
+        Returns:
+            ``None``.
+
+        Raises:
+            ValueError: a mass matrix that is not positive definite (its eigenvalues in the message); for a
+                constrained system, a rank-deficient ``Φ_q`` (its singular values in the message) or an
+                inconsistent state (the residuals, the tolerance and the call that repairs it).
+
+        Example:
+            >>> import jax.numpy as jnp, jaxlag
+            >>> fb = jaxlag.models.four_bar()
+            >>> fb.check_state(jnp.asarray(fb.metadata["q0"]), jnp.zeros(3), fb.defaults)  # consistent: no error
+            >>> try:
+            ...     fb.check_state(jnp.array([1.0, 0.5, 1.5]), jnp.zeros(3), fb.defaults)
+            ... except ValueError as e:
+            ...     print(str(e).split(";")[0])
+            four_bar: the initial state violates the constraints
+        """
         import numpy as np
 
         from .linalg import is_positive_definite
@@ -856,6 +1029,35 @@ class LagrangianSystem:
                 f"(eigenvalues {np.linalg.eigvalsh(0.5 * (M + M.T)).tolist()}); check that masses and "
                 "inertias are positive and that every coordinate carries kinetic energy"
             )
+        if self.constraints is None:
+            return
+        Phi, Phid, J = (
+            np.asarray(a)
+            for a in _constraint_state_jit(
+                self, np.asarray(q0, dtype=np.float64), np.asarray(qd0, dtype=np.float64), params
+            )
+        )
+        where = f"q0={np.asarray(q0, dtype=float).tolist()}"
+        if not (np.all(np.isfinite(Phi)) and np.all(np.isfinite(J))):
+            raise ValueError(f"{self.name}: the constraints phi(q, params) are not finite at {where}: {Phi.tolist()}")
+        sv = np.linalg.svd(J, compute_uv=False)
+        if not sv[-1] > 1e-8 * max(sv[0], np.finfo(float).tiny):
+            raise ValueError(
+                f"{self.name}: the constraint Jacobian Φ_q is rank-deficient at {where} (singular values "
+                f"{sv.tolist()}): a singular configuration (e.g. every link of a loop on one line), where the "
+                "constraint forces are undetermined and the KKT solve fails; start the motion away from it"
+            )
+        tol = self.constraints.tol
+        r_pos, r_vel = float(np.max(np.abs(Phi))), float(np.max(np.abs(Phid)))
+        if r_pos > tol or r_vel > tol:
+            labels = self.constraints.names or tuple(f"phi[{i}]" for i in range(Phi.shape[0]))
+            raise ValueError(
+                f"{self.name}: the initial state violates the constraints; max|phi(q0)| = {r_pos:.3g} and "
+                f"max|Phi_q qd0| = {r_vel:.3g} exceed tol = {tol:g} ({dict(zip(labels, Phi.tolist(), strict=True))}); "
+                "complete the state with q0, qd0 = jaxlag.constraints.consistent_state(system, params, q0, qd0) "
+                "(keeps the first n - m coordinates and their velocities, solves the others), or project it with "
+                "jaxlag.constraints.project(system, q0, qd0, params)"
+            )
 
     def __repr__(self):
         return (
@@ -867,3 +1069,9 @@ class LagrangianSystem:
 @partial(jax.jit, static_argnums=0)
 def _mass_matrix_jit(system, q, qd, params):
     return system.mass_matrix(q, qd, params)
+
+
+@partial(jax.jit, static_argnums=0)
+def _constraint_state_jit(system, q, qd, params):
+    Phi, Phid, J, _ = _kinematics(system.constraints.phi, q, qd, params)
+    return Phi, Phid, J

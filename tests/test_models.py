@@ -93,7 +93,11 @@ def test_every_parameter_changes_the_trajectory(name):
     run = _short_run(system)
 
     def q(params):
-        return np.asarray(jaxlag.simulate(system=system, params=params, throw=True, **run).q)
+        r = run
+        if system.constraints is not None:  # a closed loop: its start assembled for these parameters (crank kept)
+            q0, qd0 = jaxlag.constraints.consistent_state(system, params, run["q0"])
+            r = {**run, "q0": q0, "qd0": qd0}
+        return np.asarray(jaxlag.simulate(system=system, params=params, throw=True, **r).q)
 
     Q0 = q(p0)
     scale = np.max(np.abs(Q0 - Q0[0]))

@@ -134,9 +134,9 @@ def test_unbatched_call_equals_closed_form(closed_form, single):
 # ---------------------------------------------------------------------------------------------- params matter
 def _generic_point(system):
     n, m = system.n, system.n_inputs
-    q = jnp.asarray([0.37, -0.61][:n])
-    qd = jnp.asarray([0.83, 1.27][:n])
-    u = jnp.asarray([0.9, -1.4][:m])
+    q = jnp.asarray([0.37, -0.61, 0.52, -0.23, 0.71, -0.45, 0.15][:n])
+    qd = jnp.asarray([0.83, 1.27, -0.45, 0.62, -1.1, 0.34, 0.9][:n])
+    u = jnp.asarray([0.9, -1.4, 0.6, -0.8, 1.1, -0.5, 0.7][:m])
     return q, qd, u
 
 

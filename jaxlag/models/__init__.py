@@ -10,7 +10,12 @@ factory                   coordinates            inputs                parameter
 ``double_pendulum()``     theta1, theta2 [rad]   tau1, tau2 [N m]      m1=m2=1, l1=l2=1, g=9.81
 ``duffing()``             x [m]                  u [N]                 m=1, d=0.2, k1=1, k3=0.5
 ``cart_pole()``           x [m], theta [rad]     F [N]                 mc=1, mp=0.1, l=0.5, g=9.81
+``four_bar()``            theta1..3 [rad]        tau [N m]             m1..3=0.5,1,0.8 l0..3=1,0.3,1,0.8 b=0.05 g=9.81
+``slider_crank()``        theta, phi [rad], x    tau [N m], F [N]      m1=0.4, m2=0.6, m3=1, r=0.2, l=0.6, c=0.5, g=9.81
 ========================  =====================  ====================  ==============================
+
+``four_bar`` and ``slider_crank`` are closed loops: three angle-or-position coordinates and two holonomic
+constraints (:mod:`jaxlag.constraints`; one degree of freedom), with a consistent ``metadata["q0"]``.
 
 Real rigs (measured records in ``data/``; see ``examples/`` and notebook 04), called the same way:
 
@@ -40,6 +45,7 @@ from .cart_pendulum import cart_pendulum
 from .cart_pole import cart_pole
 from .double_pendulum import double_pendulum
 from .duffing import duffing
+from .four_bar import four_bar
 from .pendulum import damped_pendulum
 from .rigs.dfki import dfki_double_pendulum
 from .rigs.dfki import load_parameters as load_dfki_parameters
@@ -48,6 +54,7 @@ from .rigs.multiarm import load_segments as load_multiarm_segments
 from .rigs.multiarm import multiarm
 from .rigs.silverbox import load as load_silverbox
 from .rigs.silverbox import silverbox
+from .slider_crank import slider_crank
 
 REGISTRY = {
     "cart_pendulum": cart_pendulum,
@@ -55,6 +62,8 @@ REGISTRY = {
     "double_pendulum": double_pendulum,
     "duffing": duffing,
     "cart_pole": cart_pole,
+    "four_bar": four_bar,
+    "slider_crank": slider_crank,
     "dfki_double_pendulum": dfki_double_pendulum,
     "multiarm": multiarm,
     "silverbox": silverbox,
@@ -66,6 +75,8 @@ __all__ = [
     "double_pendulum",
     "duffing",
     "cart_pole",
+    "four_bar",
+    "slider_crank",
     "dfki_double_pendulum",
     "multiarm",
     "silverbox",
