@@ -118,37 +118,52 @@ def _check_convention(convention):
 
 
 def _from_theta(theta, kind: str, convention: str):
-    """θ -> the parameter vector (traceable jnp)."""
+    """θ -> the parameter vector (traceable jnp; leading batch axes allowed)."""
     theta = jnp.asarray(theta, dtype=jnp.float64)
-    m = jnp.exp(2.0 * theta[0])
+    th = [theta[..., i] for i in range(theta.shape[-1])]
+    m = jnp.exp(2.0 * th[0])
     if kind == "planar":
-        t = theta[2:4]
-        Ibar = m * jnp.exp(2.0 * theta[1])
+        t1, t2 = th[2], th[3]
+        Ibar = m * jnp.exp(2.0 * th[1])
         if convention == "physical":
-            return jnp.stack([m, t[0], t[1], Ibar])
-        return jnp.stack([m, m * t[0], m * t[1], Ibar + m * (t[0] ** 2 + t[1] ** 2)])
-    d1, d2, d3, s12, s23, s13 = (theta[i] for i in range(1, 7))
-    t = theta[7:10]
-    z = jnp.zeros((), theta.dtype)
-    U = jnp.array([[jnp.exp(d1), s12, s13], [z, jnp.exp(d2), s23], [z, z, jnp.exp(d3)]])
-    Sc = m * (U @ U.T)
-    Ibar = jnp.trace(Sc) * jnp.eye(3) - Sc
+            return jnp.stack([m, t1, t2, Ibar], axis=-1)
+        return jnp.stack([m, m * t1, m * t2, Ibar + m * (t1**2 + t2**2)], axis=-1)
+    d1, d2, d3, s12, s23, s13 = th[1:7]
+    t = theta[..., 7:10]
+    z = jnp.zeros_like(d1)
+    U = jnp.stack(
+        [
+            jnp.stack([jnp.exp(d1), s12, s13], -1),
+            jnp.stack([z, jnp.exp(d2), s23], -1),
+            jnp.stack([z, z, jnp.exp(d3)], -1),
+        ],
+        -2,
+    )
+    Sc = m[..., None, None] * (U @ jnp.swapaxes(U, -1, -2))
+    eye = jnp.broadcast_to(jnp.eye(3), Sc.shape)
+    Ibar = jnp.trace(Sc, axis1=-2, axis2=-1)[..., None, None] * eye - Sc
     if convention == "standard":
-        Ibar = Ibar + m * ((t @ t) * jnp.eye(3) - jnp.outer(t, t))
-        t = m * t
-    return jnp.stack([m, t[0], t[1], t[2], Ibar[0, 0], Ibar[1, 1], Ibar[2, 2], Ibar[0, 1], Ibar[0, 2], Ibar[1, 2]])
+        tt = jnp.sum(t * t, axis=-1)
+        Ibar = Ibar + m[..., None, None] * (tt[..., None, None] * eye - t[..., :, None] * t[..., None, :])
+        t = m[..., None] * t
+    return jnp.stack(
+        [m, t[..., 0], t[..., 1], t[..., 2]]
+        + [Ibar[..., 0, 0], Ibar[..., 1, 1], Ibar[..., 2, 2], Ibar[..., 0, 1], Ibar[..., 0, 2], Ibar[..., 1, 2]],
+        axis=-1,
+    )
 
 
 def from_theta(theta, convention: str = "physical"):
     """The inertial parameters of a log-Cholesky vector θ (traceable: works under ``jit``, ``grad``, ``vmap``).
 
     Args:
-        theta: ``(10,)`` (spatial body) or ``(4,)`` (planar body) log-Cholesky coordinates (module docstring).
+        theta: ``(10,)`` (spatial body) or ``(4,)`` (planar body) log-Cholesky coordinates (module docstring),
+            or a batch ``(..., 10)`` / ``(..., 4)``.
         convention: ``"physical"`` (mass, COM, inertia about the COM) or ``"standard"`` (mass, first moments,
             inertia about the frame origin); the vector orders are :data:`ROLES`.
 
     Returns:
-        The ``(10,)`` or ``(4,)`` parameter vector, a JAX array.
+        The ``(10,)`` or ``(4,)`` parameter vector (``(..., 10)`` / ``(..., 4)`` for a batch), a JAX array.
 
     Raises:
         ValueError: ``theta`` of another length, or an unknown ``convention``.
@@ -535,8 +550,8 @@ class PhysicalEstimates:
     bodies: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-def _ee_covariance(system, values, free, data, weights):
-    """Gauss–Newton covariance ``σ² (JᵀJ)⁻¹`` of the equation-error residual over ``free`` at ``values``."""
+def _ee_jacobian(system, values, free, data, weights):
+    """``(J, r)``: the weighted equation-error residual over ``data`` at ``values`` and its Jacobian over ``free``."""
     ds = [data] if isinstance(data, EquationErrorData) else list(data)
     if not ds or not all(isinstance(d, EquationErrorData) for d in ds):
         raise TypeError("to_physical: data must be an EquationErrorData or a list of them")
@@ -556,23 +571,39 @@ def _ee_covariance(system, values, free, data, weights):
         return (jax.vmap(one)(t, q, qd, qdd, u) * w[None, :]).ravel()
 
     p0 = jnp.asarray([values[k] for k in free])
-    J = np.asarray(jax.jit(jax.jacfwd(r))(p0))
-    res = np.asarray(jax.jit(r)(p0))
-    dof = res.size - len(free)
+    J, res = jax.jit(lambda p: (jax.jacfwd(r)(p), r(p)))(p0)
+    return np.asarray(J), np.asarray(res)
+
+
+def _gn_covariance(J, res, rtol=1e-10):
+    """``σ² (JᵀJ)⁻¹`` by the SVD, ``σ² = ‖r‖² / (m − p)``; a parameter in a direction with ``σ_i ≤ rtol σ_max``
+    gets an infinite variance (NaN covariances with the others)."""
+    dof = res.size - J.shape[1]
     if dof <= 0:
-        raise ValueError("to_physical: fewer residuals than free parameters in data")
+        raise ValueError(f"to_physical: {res.size} residuals in data for {J.shape[1]} free parameters")
     s2 = float(res @ res) / dof
     _, S, Vt = np.linalg.svd(J, full_matrices=False)
-    if S[-1] <= 1e-12 * S[0]:
-        raise ValueError("to_physical: the Jacobian of the equation-error residual is rank deficient at the estimate")
-    return s2 * (Vt.T / S**2) @ Vt
+    good = S > rtol * max(S[0], 1e-300)
+    V = Vt.T
+    cov = s2 * (V[:, good] / S[good] ** 2) @ V[:, good].T
+    bad = np.any(np.abs(V[:, ~good]) > 1e-6, axis=1)
+    cov[bad, :] = np.nan
+    cov[:, bad] = np.nan
+    cov[bad, bad] = np.inf
+    return cov
 
 
 def to_physical(result, system, *, covariance=None, data=None, weights=None) -> PhysicalEstimates:
     """Estimates, covariance and standard errors of a fit of a :func:`consistent` system in the original parameters.
 
-    The covariance is propagated by the delta method, ``Σ_phys = G Σ Gᵀ`` with ``G`` the Jacobian of the
-    map from the free parameters (θ and the others) to the original ones (:func:`jacobian` per body).
+    With a covariance ``Σ`` over the fit's free parameters (the result's, or ``covariance=``) it is propagated
+    by the delta method, ``Σ_phys = G Σ Gᵀ`` with ``G`` the Jacobian of the map from the free parameters (θ and
+    the others) to the original ones (:func:`jacobian` per body). With ``data`` (an equation-error fit) the
+    Gauss–Newton covariance is formed in the original parameters directly, ``σ² (J_physᵀ J_phys)⁻¹`` with
+    ``J_phys = J_θ G⁻¹`` (columns of ``G`` scaled to unit norm first): the same where ``G`` is well conditioned,
+    and still finite for an estimate at the edge of the physical set (``Ī → 0``, ``d → −∞``), where the θ
+    covariance is degenerate. (When only some θ of a body are free, ``G`` is not square and the θ covariance
+    is propagated.) A parameter the data do not determine gets an infinite standard error.
 
     Args:
         result: a :class:`~identification.FitResult` (its ``covariance`` is used), an
@@ -581,7 +612,7 @@ def to_physical(result, system, *, covariance=None, data=None, weights=None) -> 
         system: the system made by :func:`consistent` that was fitted.
         covariance: ``(p, p)`` covariance over the result's free parameters, instead of the result's own.
         data: the :class:`~identification.equation_error.EquationErrorData` (or list) of an equation-error
-            fit: the Gauss–Newton covariance ``σ² (JᵀJ)⁻¹`` of its residual is computed at the estimate.
+            fit: the Gauss–Newton covariance of its residual at the estimate is used (as above).
         weights: the per-coordinate weights of that equation-error fit (default 1).
 
     Returns:
@@ -589,7 +620,8 @@ def to_physical(result, system, *, covariance=None, data=None, weights=None) -> 
 
     Raises:
         ValueError: ``system`` was not made by :func:`consistent`; no covariance available (the message says
-            what to pass); a covariance of the wrong shape; or parameter values missing.
+            what to pass); a covariance of the wrong shape; parameter values missing; fewer residuals than
+            free parameters in ``data``.
         TypeError: ``data`` is not equation-error data.
 
     Example:
@@ -618,24 +650,10 @@ def to_physical(result, system, *, covariance=None, data=None, weights=None) -> 
     missing = [k for k in system.parameter_names if k not in values]
     if missing:
         raise ValueError(f"to_physical: no values for {missing}")
-    if covariance is not None:
-        cov = np.asarray(covariance, dtype=float)
-    elif data is not None:
-        cov = _ee_covariance(system, values, free, data, weights)
-    if cov is None:
-        raise ValueError(
-            f"to_physical: {type(result).__name__} carries no covariance; pass data= (the equation-error data of "
-            "the fit) or covariance= (over the result's free parameters)"
-        )
-    cov = np.asarray(cov, dtype=float)
-    if cov.shape != (len(free), len(free)):
-        raise ValueError(
-            f"to_physical: covariance must be ({len(free)}, {len(free)}) over {list(free)}, got {cov.shape}"
-        )
     theta_of = {n: s for s in spec for n in s[3]}
+    col = {k: i for i, k in enumerate(free)}
     out_free: list[str] = []
     rows: list[np.ndarray] = []
-    col = {k: i for i, k in enumerate(free)}
     for k in free:
         if k not in theta_of:
             out_free.append(k)
@@ -666,7 +684,30 @@ def to_physical(result, system, *, covariance=None, data=None, weights=None) -> 
             out_free.append(pn)
             rows.append(r)
     Gfull = np.array(rows).reshape(len(rows), len(free))
-    cov_p = Gfull @ cov @ Gfull.T
+    if covariance is not None:
+        cov = np.asarray(covariance, dtype=float)
+    elif data is not None:
+        J, res = _ee_jacobian(system, values, free, data, weights)
+        if Gfull.shape[0] == Gfull.shape[1]:
+            sc = np.maximum(np.linalg.norm(Gfull, axis=0), 1e-300)
+            J_phys = np.linalg.solve((Gfull / sc).T, (J / sc).T).T  # J_θ = J_phys G
+            cov_p = _gn_covariance(J_phys, res)
+            return _estimates(phys, out_free, cov_p, bodies)
+        cov = _gn_covariance(J, res)
+    if cov is None:
+        raise ValueError(
+            f"to_physical: {type(result).__name__} carries no covariance; pass data= (the equation-error data of "
+            "the fit) or covariance= (over the result's free parameters)"
+        )
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (len(free), len(free)):
+        raise ValueError(
+            f"to_physical: covariance must be ({len(free)}, {len(free)}) over {list(free)}, got {cov.shape}"
+        )
+    return _estimates(phys, out_free, Gfull @ cov @ Gfull.T, bodies)
+
+
+def _estimates(phys, out_free, cov_p, bodies):
     se = np.sqrt(np.clip(np.diag(cov_p), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_p / np.outer(se, se)
