@@ -246,6 +246,29 @@ def test_light_link_estimate_is_physical_where_the_unconstrained_one_is_not():
     assert abs(est.params["m2"] - un.params["m2"]) < 3 * un.stderr["m2"]
 
 
+def test_output_error_fit_of_a_consistent_system_reports_physical_parameters():
+    import identification as idf
+
+    bob = jaxlag.LagrangianSystem(  # a planar body on a pin, standard parameters, viscous damping
+        kinetic=lambda q, qd, p: 0.5 * p["I"] * qd[0] ** 2,
+        potential=lambda q, p: -9.81 * (p["mx"] * jnp.cos(q[0]) - p["my"] * jnp.sin(q[0])),
+        dissipation=lambda q, qd, p: 0.5 * p["b"] * qd[0] ** 2,
+        coordinates=("theta",),
+        parameters={"m": 0.8, "mx": 0.24, "my": 0.016, "I": 0.09, "b": 0.02},
+    )
+    lc = inertia.consistent(bob, {"bob": {"m": "m", "mx": "mx", "my": "my", "Izz": "I"}})
+    true = lc.defaults
+    data = idf.synthetic_experiment(lc, true, duration=6.0, rate=50.0, noise=1e-3, seed=1, q0=[1.2], qd0=[0.0])
+    guess = {"bob.lc_d": true["bob.lc_d"] + 0.2, "bob.lc_t1": 0.25, "bob.lc_t2": 0.0}
+    res = idf.fit(lc, data, guess=guess, fixed={"bob.lc_alpha": true["bob.lc_alpha"], "b": 0.02}, positive=())
+    assert res.converged
+    est = inertia.to_physical(res, lc)  # the FitResult's covariance, by the delta method
+    assert est.bodies["bob"]["physical"] and est.free == ("m", "mx", "my", "I")
+    assert est.stderr["m"] == 0.0  # α fixed: the mass is known
+    for k in ("mx", "my", "I"):
+        assert abs(est.params[k] - bob.defaults[k]) < 5 * est.stderr[k] + 1e-12, k
+
+
 # ---------------------------------------------------------------------- bad input
 def test_bad_input_is_an_error_that_names_it():
     with pytest.raises(ValueError, match="not a physically consistent body: the mass is not positive"):
