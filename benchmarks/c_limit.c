@@ -13,6 +13,7 @@
      sim_batch      positions of B trajectories                      out (N+1, 2, B)
      residual_one   r = y - q of one trajectory from z (8,)          r (N+1, 2)
      normal_batch   cost, J^T r and J^T J of B residuals, by forward sensitivities of the RK4 scheme
+                    (SIMD across the batch; for B = 1 across the 8 tangent directions)
      lm_batch       a Levenberg-Marquardt fit of every element (lock-step per block, converged lanes masked)
 
    z = (log m1, log m2, log k, log b, x0, theta0, xdot0, thetadot0): the unknowns of the fit benchmark;
@@ -212,6 +213,93 @@ int residual_one(int N, const double *F, const double *h, const double *y, doubl
 /* ------------------------------------------------------------------ residual + Jacobian (normal equations) */
 #define NBLK 32 /* lanes per block of the sensitivity kernel: its working set (~40 KB) stays in L1 */
 
+/* one trajectory (nb = 1): the same sums, with the 8 tangent directions as the SIMD axis instead of the batch */
+static void normal_one(int N, const double *F, const double *h, double l, double g, const double *y, int By,
+                       const double *z, int Bz, int sens, double *cost, double *grad, double *hess) {
+    const double m1 = exp(z[0]), m2 = exp(z[Bz]), kk = exp(z[2 * Bz]), bb = exp(z[3 * Bz]);
+    double st[4], S[4][NZ], kS[4][NZ], Sa[4][NZ], gr[NZ], H[NZ][NZ];
+    for (int q = 0; q < 4; q++) st[q] = z[(4 + q) * Bz];
+    for (int r = 0; r < 4; r++)
+        for (int q = 0; q < NZ; q++) S[r][q] = kS[r][q] = Sa[r][q] = 0.0;
+    for (int q = 0; q < 4; q++) S[q][4 + q] = 1.0;
+    double rx = y[0] - st[0], rth = y[By] - st[1];
+    double c = 0.5 * (rx * rx + rth * rth);
+    for (int p = 0; p < NZ; p++) {
+        gr[p] = 0.0;
+        for (int q = 0; q < NZ; q++) H[p][q] = 0.0;
+    }
+    gr[4] = -rx;
+    gr[5] = -rth;
+    H[4][4] = H[5][5] = 1.0;
+    for (int i = 0; i < N; i++) {
+        const double u0 = F[i], u1 = F[i + 1], um = 0.5 * (F[i] + F[i + 1]);
+        const double hh = h[i], h2 = 0.5 * h[i], h6 = h[i] / 6.0;
+        const double *yi = y + (size_t)(i + 1) * 2 * By;
+        double ky[4] = {0.0, 0.0, 0.0, 0.0}, ya[4] = {0.0, 0.0, 0.0, 0.0};
+        for (int s = 0; s < 4; s++) {
+            const double cs = s == 0 ? 0.0 : (s == 3 ? hh : h2);
+            const double ws = (s == 0 || s == 3) ? h6 : 2.0 * h6;
+            const double u = s == 0 ? u0 : (s == 3 ? u1 : um);
+            double X = st[0] + cs * ky[0], Th = st[1] + cs * ky[1], Xd = st[2] + cs * ky[2], Thd = st[3] + cs * ky[3];
+            double a, b, da[8], db[8], pa[NZ], pb[NZ];
+            if (!sens) {
+                accel(X, Th, Xd, Thd, u, m1, m2, kk, bb, l, g, &a, &b);
+            } else {
+                accel_d(X, Th, Xd, Thd, u, m1, m2, kk, bb, l, g, &a, &b, da, db, 1);
+            }
+            ky[0] = Xd;
+            ky[1] = Thd;
+            ky[2] = a;
+            ky[3] = b;
+            for (int q = 0; q < 4; q++) ya[q] += ws * ky[q];
+            if (!sens) continue;
+            for (int q = 0; q < NZ; q++) {
+                pa[q] = q < 4 ? da[4 + q] : 0.0;
+                pb[q] = q < 4 ? db[4 + q] : 0.0;
+            }
+#pragma omp simd
+            for (int q = 0; q < NZ; q++) {
+                double tx = S[0][q] + cs * kS[0][q], tth = S[1][q] + cs * kS[1][q];
+                double txd = S[2][q] + cs * kS[2][q], tthd = S[3][q] + cs * kS[3][q];
+                double ka = da[0] * tx + da[1] * tth + da[2] * txd + da[3] * tthd + pa[q];
+                double kb = db[0] * tx + db[1] * tth + db[2] * txd + db[3] * tthd + pb[q];
+                kS[0][q] = txd;
+                kS[1][q] = tthd;
+                kS[2][q] = ka;
+                kS[3][q] = kb;
+                Sa[0][q] += ws * txd;
+                Sa[1][q] += ws * tthd;
+                Sa[2][q] += ws * ka;
+                Sa[3][q] += ws * kb;
+            }
+        }
+        for (int q = 0; q < 4; q++) st[q] += ya[q];
+        rx = yi[0] - st[0];
+        rth = yi[By] - st[1];
+        c += 0.5 * (rx * rx + rth * rth);
+        if (!sens) continue;
+        for (int r = 0; r < 4; r++) {
+#pragma omp simd
+            for (int q = 0; q < NZ; q++) {
+                S[r][q] += Sa[r][q];
+                Sa[r][q] = 0.0;
+            }
+        }
+#pragma omp simd
+        for (int q = 0; q < NZ; q++) gr[q] -= S[0][q] * rx + S[1][q] * rth;
+        for (int p = 0; p < NZ; p++) {
+#pragma omp simd
+            for (int q = 0; q < NZ; q++) H[p][q] += S[0][p] * S[0][q] + S[1][p] * S[1][q];
+        }
+    }
+    cost[0] = c;
+    if (!sens) return;
+    for (int p = 0; p < NZ; p++) {
+        grad[p] = gr[p];
+        for (int q = 0; q < NZ; q++) hess[p * NZ + q] = H[p][q];
+    }
+}
+
 /* cost = 0.5 sum r^2, grad = J^T r (8), hess = J^T J (64, full) of nb <= NBLK lanes: z (8, Bz) and the data
    y (N+1, 2, By) point at the block's first lane (row strides Bz, By); the outputs are the block's own
    (cost[j], grad[j*8 + p], hess[j*64 + p*8 + q]); sens = 0: the cost only.
@@ -219,6 +307,10 @@ int residual_one(int N, const double *F, const double *h, const double *y, doubl
    accelerations and their partial derivatives, then one loop per unknown propagates its tangent. */
 static void normal_block(int N, const double *F, const double *h, double l, double g, const double *y, int By,
                          const double *z, int Bz, int nb, int sens, double *cost, double *grad, double *hess) {
+    if (nb == 1) {
+        normal_one(N, F, h, l, g, y, By, z, Bz, sens, cost, grad, hess);
+        return;
+    }
     double st[4][NBLK], ky[4][NBLK], ya[4][NBLK], S[4 * NZ][NBLK], kS[4 * NZ][NBLK], Sa[4 * NZ][NBLK];
     double da[8][NBLK], db[8][NBLK], m1[NBLK], m2[NBLK], kk[NBLK], bb[NBLK];
     double c[NBLK], gr[NZ][NBLK], H[NZ * (NZ + 1) / 2][NBLK];
