@@ -295,14 +295,24 @@ def _build(flavour: str) -> Kernel | None:
     notes: list[str] = []
     t0 = time.perf_counter()
     version = (_run([cc, "--version"]).stdout.splitlines() or ["?"])[0]
-    omp = ["-fopenmp"]
-    comp = [cc, *flags, "-fPIC", "-std=gnu11", *omp, "-fopt-info-vec-all", "-c", SOURCE, "-o", obj]
-    p = _run(comp)
-    if p.returncode != 0:  # no OpenMP runtime: SIMD pragmas only, one thread
-        omp = ["-fopenmp-simd"]
-        notes.append(f"-fopenmp failed ({(p.stderr.strip().splitlines() or ['?'])[-1][:120]}): one thread only")
-        comp = [cc, *flags, "-fPIC", "-std=gnu11", *omp, "-fopt-info-vec-all", "-c", SOURCE, "-o", obj]
+    # first choice: OpenMP threads and GCC's vectorization report; without an OpenMP runtime, the SIMD pragmas only
+    # (one thread); a compiler without -fopt-info (clang) builds without the report
+    p = None
+    for omp, report in (
+        (["-fopenmp"], True),
+        (["-fopenmp-simd"], True),
+        (["-fopenmp"], False),
+        (["-fopenmp-simd"], False),
+    ):
+        comp = [cc, *flags, "-fPIC", "-std=gnu11", *omp, *(["-fopt-info-vec-all"] if report else []), "-c", SOURCE]
+        comp += ["-o", obj]
         p = _run(comp)
+        if p.returncode == 0:
+            break
+    if p.returncode == 0 and omp == ["-fopenmp-simd"]:
+        notes.append("-fopenmp failed (no OpenMP runtime?): one thread only")
+    if p.returncode == 0 and not report:
+        notes.append("the compiler does not take -fopt-info-vec-all: no vectorization report")
     if p.returncode != 0:
         UNAVAILABLE[flavour] = f"{os.path.basename(cc)} failed: {(p.stderr.strip().splitlines() or ['?'])[-1][:160]}"
         return None

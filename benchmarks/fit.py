@@ -1300,6 +1300,18 @@ def issue20_targets(doc) -> list[Target]:
                 "every seed, both flavours; the C sensitivities against jax.jacfwd of the closed-form JAX residual",
             )
         )
+    else:
+        err = doc.get("c_limit_builds", {}).get("ieee", {}).get("error", "not measured")
+        t.append(
+            Target(
+                "C limit LM reaches identification's LM optimum",
+                "rel. error ≤ 1e-6; Jᵀr, JᵀJ within 1e-9 of jax.jacfwd",
+                "not run",
+                None,
+                None,
+                f"C limit not built: {err}",
+            )
+        )
     return t
 
 
