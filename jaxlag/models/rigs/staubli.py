@@ -24,6 +24,12 @@ From motor to joint side (:func:`motor_to_joint`)
     predict −23.65 N·m there, within the static friction (a-priori Coulomb level 8.3 N·m); without the
     ±π/2 shifts (upper arm straight up) they predict ≈ 0, with the shifts reversed ≈ +24 N·m.
 
+    The wrist coupling is FIGAROH's and is kept, but this record does not decide it: fitting the base
+    parameters (with FIGAROH's coupled-wrist terms) on the first 80 % of the protocol's samples, the
+    motor-side prediction error on the last 20 % is 0.025/0.022 N·m on motors 5/6 with the coupling and
+    0.024/0.019 without it (``Nmat[5, 4] = 0``), while the opposite sign (``−32``) is clearly worse
+    (0.044/0.056); the other joints are unaffected.
+
 Coordinates, inputs
     ``q1..q6`` [rad] the joint angles of the URDF (modified Denavit–Hartenberg frames written as URDF
     joint origins); inputs ``tau1..tau6`` [N·m] the joint torques.
@@ -48,6 +54,13 @@ Protocol (:func:`preprocess`, FIGAROH's, with one correction)
     50 Hz. FIGAROH's ``low_pass_filter_data`` passes ``ts · fc / 2 = 0.01`` to ``scipy.signal.butter``,
     which normalises by the Nyquist frequency: its "100 Hz" filter has its corner at 25 Hz. The
     decimation's own anti-alias filter (at 20 Hz) dominates either way.
+
+Identification (``examples/staubli_tx40.py``)
+    61 base parameters: FIGAROH's 60 combinations exactly (regrouped in FIGAROH's column order,
+    :func:`figaroh_order`) plus joint 6's rotor inertia, which FIGAROH's set lacks. OLS on the first 80 %
+    of the protocol's samples predicts the last 20 % with torque R² 0.995, 0.994, 0.987, 0.983, 0.83, 0.96
+    (joints 1–6; FIGAROH's published values: 0.995, 0.993, 0.989, 0.983, 0.83, 0.95), and every FIGAROH
+    base parameter agrees with ours within 2.6 combined standard deviations.
 
 Published values
     :func:`read_figaroh_parameters` parses ``TX40_bp_5.csv`` (base-parameter expressions, OLS and WLS
