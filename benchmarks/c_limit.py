@@ -14,7 +14,9 @@ It is built with the system compiler (``gcc``, else ``cc``) in two flavours:
 
 * ``ieee``: ``-O3 -march=native`` — IEEE arithmetic, scalar libm ``sin``/``cos`` (the loops that call
   them stay scalar);
-* ``fast``: ``-O3 -march=native -ffast-math`` — glibc's vector math library (libmvec) supplies
+* ``fast``: ``-O3 -march=native -ffast-math`` (plus ``-fno-builtin-sin -fno-builtin-cos``, so GCC does not
+  fuse the pair into a ``sincos`` call it cannot vectorize, and ``-mprefer-vector-width=512``, so an
+  AVX-512 machine uses its 8 lanes) — glibc's vector math library (libmvec) supplies
   ``sin``/``cos`` of a whole vector (``_ZGVdN4v_sin`` for AVX2, ``_ZGVeN8v_sin`` for AVX-512, or the
   ``sincos`` variants), so every loop vectorizes. The object is linked without ``-ffast-math``, so
   GCC's ``crtfastmath.o`` (which would set flush-to-zero for the whole process, JAX included) is not
@@ -50,7 +52,17 @@ FLAVOURS = {
     # -fno-builtin-sin/-cos: GCC would otherwise fuse sin(x) and cos(x) into one sincos (cexpi) call, which has
     # no vector variant it can use, and the loop would stay scalar; as plain calls, math.h's simd declarations
     # (glibc, under -ffast-math) map them to libmvec
-    "fast": ["-O3", "-march=native", "-ffast-math", "-fno-builtin-sin", "-fno-builtin-cos"],
+    # -mprefer-vector-width=512: on an AVX-512 machine GCC otherwise keeps to 256-bit vectors (its tuning default for
+    # Skylake-X); with 512 the loops take libmvec's 8-lane _ZGVeN8v_sin/cos, measured 1.6x faster here (no effect
+    # without AVX-512)
+    "fast": [
+        "-O3",
+        "-march=native",
+        "-ffast-math",
+        "-fno-builtin-sin",
+        "-fno-builtin-cos",
+        "-mprefer-vector-width=512",
+    ],
 }
 LABELS = {"ieee": "IEEE, scalar libm", "fast": "fast-math, libmvec"}
 NZ = 8  # unknowns of a fit: 4 log-parameters + the initial state
