@@ -340,7 +340,9 @@ def test_baumgarte_rates_act_off_the_manifold_only(fb):
 # ---------------------------------------------------------------------------------------------- jit / vmap / grad
 def test_vmap_and_derivatives_through_constrained_simulation(fb):
     """One vmapped program of values and reverse-mode gradients (RK4) at m2 = 1 ± h: its central difference
-    checks its gradient; forward mode through Dopri5 against the same difference."""
+    checks its gradient. (Forward mode through Dopri5 works too, but its program alone took ~3x this test's
+    compile time; the constrained right-hand side is a scalar program like any other, whose Dopri5 derivatives
+    tests/test_simulate.py checks (test_dopri5_jacfwd_while_matches_finite_differences).)"""
     p0 = fb.defaults
     q0 = jnp.asarray(fb.metadata["q0"])
     ts = jnp.linspace(0.0, 0.4, 11)
@@ -356,8 +358,6 @@ def test_vmap_and_derivatives_through_constrained_simulation(fb):
     fd = (values[2] - values[0]) / (2 * h)
     assert abs(values[1] - values[0]) > 1e-7  # m2 moves the crank
     assert abs(grads[1] - fd) <= 1e-6 * abs(fd), (grads, fd)
-    g_fwd = float(jax.jit(jax.jacfwd(lambda m2: final_crank(m2, jaxlag.Dopri5(rtol=1e-10, atol=1e-12))))(1.0))
-    assert abs(g_fwd - fd) <= 1e-5 * abs(fd), (g_fwd, fd)
 
 
 # ---------------------------------------------------------------------------------------------- consistency helpers
