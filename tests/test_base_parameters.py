@@ -221,7 +221,8 @@ ARM2 = """<?xml version="1.0"?>
 
 
 def test_base_count_is_the_rank_of_pinocchios_regressor():
-    pin = pytest.importorskip("pinocchio")  # in the test extra
+    import pinocchio as pin  # the test extra's `pin`
+
     import jaxlag.bodies
 
     arm = jaxlag.bodies.from_urdf(ARM2, parametrization="standard")
