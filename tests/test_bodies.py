@@ -145,3 +145,86 @@ def test_mass_matrix_and_inverse_dynamics_match_mujoco(case, request):
     assert_close(M, M_ref, f"{case}: mass matrix")
     assert_close(tau, tau_ref, f"{case}: inverse dynamics")
     assert np.max(np.abs(tau_ref)) > 0.1  # the states excite it
+
+
+# ---------------------------------------------------------------------------------------------- Pinocchio
+def pinocchio_model(text: str):
+    model = pin.buildModelFromXML(text)
+    model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    return model
+
+
+def pinocchio_q(model, q_ours, names):
+    """Our coordinates in Pinocchio's configuration vector (a continuous joint is (cos q, sin q) there)."""
+    q = np.zeros(model.nq)
+    for name, value in zip(names, q_ours, strict=True):
+        j = model.joints[model.getJointId(name)]
+        if j.nq == 2:
+            q[j.idx_q : j.idx_q + 2] = np.cos(value), np.sin(value)
+        else:
+            q[j.idx_q] = value
+    return q
+
+
+def pinocchio_v(model, v_ours, names):
+    v = np.zeros(model.nv)
+    for name, value in zip(names, v_ours, strict=True):
+        v[model.joints[model.getJointId(name)].idx_v] = value
+    return v
+
+
+def test_inverse_dynamics_matches_pinocchio_rnea(arm6_standard):
+    system, X, (_, tau) = arm6_standard
+    model = pinocchio_model(ARM6)
+    data = model.createData()
+    names = system.coordinates
+    order = [model.joints[model.getJointId(n)].idx_v for n in names]
+    damping = np.array([system.defaults[f"{n}.damping"] for n in names])  # RNEA has no joint damping
+    ref = []
+    for q, qd, qdd in X:
+        t = pin.rnea(
+            model, data, pinocchio_q(model, q, names), pinocchio_v(model, qd, names), pinocchio_v(model, qdd, names)
+        )
+        ref.append(t[order] + damping * qd)
+    assert_close(tau, np.array(ref), "RNEA")
+
+
+def test_regressor_matches_pinocchio_joint_torque_regressor(arm6_standard):
+    """∂τ/∂π over the standard parameters of link1..link6 (Pinocchio's order m, mx, my, mz, Ixx, Ixy, Iyy,
+    Ixz, Iyz, Izz, about the joint frame = the link frame) is Pinocchio's regressor, column by column (its
+    joint bodies also hold the fixed tool; τ is linear, so a link's columns do not depend on that); and
+    τ is linear in them."""
+    system, X, (_, tau) = arm6_standard
+    model = pinocchio_model(ARM6)
+    data = model.createData()
+    names = system.coordinates
+    order = [model.joints[model.getJointId(n)].idx_v for n in names]
+    links = [f"link{i}" for i in range(1, 7)]
+    cols = [f"{b}.{f}" for b in links for f in bodies.STANDARD]
+    p0 = system.defaults
+    K = 4  # states (each gives n x 60 entries to compare): the Jacobian is the costly part of this file
+
+    def tau_of(sub, q, qd, qdd):
+        M, f = system.mass_matrix_and_forcing(0.0, q, qd, {**p0, **sub})
+        return M @ qdd - f
+
+    sub = {k: jnp.asarray(p0[k]) for k in cols}
+    J = jax.vmap(jax.jacfwd(tau_of), in_axes=(None, 0, 0, 0))(sub, *(jnp.asarray(X[:K, i]) for i in range(3)))
+    ours = np.stack([np.asarray(J[k]) for k in cols], axis=-1)  # (K, n, 60)
+    ref = []
+    for q, qd, qdd in X[:K]:
+        Y = pin.computeJointTorqueRegressor(
+            model, data, pinocchio_q(model, q, names), pinocchio_v(model, qd, names), pinocchio_v(model, qdd, names)
+        )
+        blocks = [
+            Y[:, 10 * (model.getJointId(f"joint{i}") - 1) : 10 * model.getJointId(f"joint{i}")] for i in range(1, 7)
+        ]
+        ref.append(np.concatenate(blocks, axis=1)[order])
+    ref = np.array(ref)
+    assert np.max(np.abs(ours - ref)) <= RTOL * np.max(np.abs(ref)), np.max(np.abs(ours - ref))
+    # linear in the link parameters: τ(π) − τ(π with them zeroed) = Σ_k ∂τ/∂π_k π_k
+    zeroed = jax.vmap(tau_of, in_axes=(None, 0, 0, 0))(
+        {k: jnp.zeros(()) for k in cols}, *(jnp.asarray(X[:K, i]) for i in range(3))
+    )
+    recon = ours @ np.array([p0[k] for k in cols])
+    assert_close(recon, tau[:K] - np.asarray(zeroed), "tau linear in the standard parameters")

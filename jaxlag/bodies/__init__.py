@@ -43,7 +43,8 @@ Example
 >>> import jax.numpy as jnp, jaxlag
 >>> from jaxlag.bodies import Body, Joint, Tree
 >>> arm = Tree([Body("l1", 1.0, (0.5, 0.0), 0.02), Body("l2", 0.5, (0.4, 0.0), 0.01)],
-...            [Joint("q1", "world", "l1", (0.0, 0.0), 0.0), Joint("q2", "l1", "l2", (1.0, 0.0), 0.0, damping=0.1)],
+...            [Joint("q1", "world", "l1", xyz=(0.0, 0.0), rpy=0.0),
+...             Joint("q2", "l1", "l2", xyz=(1.0, 0.0), rpy=0.0, damping=0.1)],
 ...            name="two_link").system()
 >>> arm.coordinates, arm.inputs
 (('q1', 'q2'), ('tau_q1', 'tau_q2'))

@@ -79,7 +79,7 @@ def rpy_to_matrix(rpy) -> np.ndarray:
 
     Example:
         >>> from jaxlag.bodies import rpy_to_matrix
-        >>> rpy_to_matrix((0.0, 0.0, 1.5707963267948966)).round(12).tolist()
+        >>> (rpy_to_matrix((0.0, 0.0, 1.5707963267948966)).round(12) + 0.0).tolist()
         [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     """
     r, p, y = _floats(rpy, 3, "rpy")
@@ -547,7 +547,8 @@ class Tree:
 
         Example:
             >>> from jaxlag.bodies import Body, Joint, Tree
-            >>> tree = Tree([Body("rod", 1.0, (0.0, -0.5), 0.01)], [Joint("hinge", "world", "rod", (0.0, 0.0), 0.0)])
+            >>> tree = Tree([Body("rod", 1.0, (0.0, -0.5), 0.01)],
+            ...             [Joint("hinge", "world", "rod", xyz=(0.0, 0.0), rpy=0.0)])
             >>> tree.system(parametrization="standard").parameter_names
             ('rod.m', 'rod.mx', 'rod.my', 'rod.Izz')
         """

@@ -434,9 +434,7 @@ def _write_tree(tree: Tree) -> ET.Element:
     """A URDF of ``tree`` from scratch (planar trees as spatial ones in the x-y plane)."""
     planar = tree.planar
     root = ET.Element("robot", {"name": tree.name})
-    names = {b.name for b in tree.bodies}
-    if tree.root not in names:
-        ET.SubElement(root, "link", {"name": tree.root})
+    # a root that is no body (e.g. "world") stays undeclared, as the tree has it (MuJoCo wants it declared)
     for b in tree.bodies:
         link = ET.SubElement(root, "link", {"name": b.name})
         inertial = ET.SubElement(link, "inertial")
