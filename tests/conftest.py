@@ -7,9 +7,23 @@ arrays of different ranks anywhere in jaxlag makes the tests fail.
 The references in this file never call jaxlag: the cart-pendulum closed form is written out by hand
 from the equations in ``jaxlag/models/cart_pendulum.py``'s docstring, and time integration uses
 ``scipy.integrate.solve_ivp``.
+
+Speed (the suite runs on two xdist workers, ``-n 2 --dist loadgroup`` in pyproject.toml):
+
+* One persistent XLA compilation cache for the session: a new temporary directory (removed at the end)
+  shared by the workers, the notebook kernels and the README interpreter (fixture ``xla_cache_env``), so a
+  program compiled in one process is loaded, not compiled again, by the others. In-process counts of
+  compilations (``identification._program.compile_count()``, jit cache sizes) are unchanged by it: a
+  program loaded from the persistent cache is still a cache miss of the process's own caches.
+* Work units: a module runs whole on one worker (its module fixtures and the programs its tests share
+  are built once), except the modules of :data:`SPREAD`, whose independent long tests go to whichever
+  worker is free. The units start longest first (:data:`WEIGHTS_S`), so the two workers finish together.
 """
 
 import math
+import os
+import shutil
+import tempfile
 
 import jax
 import numpy as np
@@ -17,6 +31,39 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# ---------------------------------------------------------------------------------------------- XLA cache
+# Set before jaxlag is imported and anything compiles: JAX decides at its first compilation whether the
+# process uses a persistent cache. The first pytest process (the xdist controller, or the only process)
+# makes the directory; the workers it starts inherit the variable.
+# JAXLAG_TEST_XLA_CACHE=0 runs without it; set to a directory, the session uses (and keeps) that one.
+_CACHE_VAR = "JAXLAG_TEST_XLA_CACHE"
+_OWN_CACHE = None
+if not os.environ.get(_CACHE_VAR):
+    _OWN_CACHE = os.environ[_CACHE_VAR] = tempfile.mkdtemp(prefix="jaxlag-test-xla-")
+if os.environ[_CACHE_VAR] != "0":
+    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_VAR])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None and not hasattr(config, "workerinput"):
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def xla_cache_env() -> dict[str, str]:
+    """Environment variables that give a child Python process (a notebook kernel, the README's interpreter)
+    this session's persistent compilation cache; JAX reads them at import."""
+    if os.environ[_CACHE_VAR] == "0":
+        return {}
+    return {
+        "JAX_COMPILATION_CACHE_DIR": os.environ[_CACHE_VAR],
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+
 
 from scipy.integrate import solve_ivp  # noqa: E402
 
@@ -151,3 +198,118 @@ def ivp():
         smooth = staticmethod(smooth_ivp)
 
     return _IVP
+
+
+# ---------------------------------------------------------------------------------------------- scheduling
+#: Seconds the slow tests take, single process on a quiet machine (estimates from ``--durations=0``; only the
+#: relative figures matter): ``{node id prefix: seconds for all the tests under it}``. A test under a prefix
+#: weighs its share of the longest matching prefix; any other test DEFAULT_S. The weights only order the
+#: work units (longest first); a stale figure costs balance, never correctness.
+WEIGHTS_S: dict[str, float] = {
+    "tests/test_notebooks.py::test_notebook_builds_from_its_script_and_executes": 160.0,
+    "tests/test_simulate.py": 250.0,
+    "tests/test_gd.py::test_gd_reaches_the_lm_optimum": 130.0,
+    "tests/test_gd.py": 150.0,
+    "tests/test_docs.py::test_site": 30.0,
+    "tests/test_docs.py::test_api": 1.0,
+    "tests/test_docs.py::test_notebooks": 1.0,
+    "tests/test_docs.py::test_doctests": 60.0,
+    "tests/test_readme.py::test_python_blocks_run_as_pasted": 25.0,
+    "tests/test_casadi.py::test_jit_build": 32.0,
+    "tests/test_casadi.py": 90.0,
+    "tests/test_sensitivity.py": 60.0,
+    "tests/test_xla_options.py": 25.0,
+    "tests/test_fit.py": 80.0,
+    "tests/test_honest.py": 60.0,
+    "tests/test_real_rigs.py": 80.0,
+    "tests/test_cli.py": 60.0,
+    "tests/test_batch.py": 60.0,
+    "tests/test_compile_cache.py": 30.0,
+}
+DEFAULT_S = 0.5
+
+#: Modules whose tests are independent and long: their tests are spread over the workers one by one,
+#: except that tests sharing a module-scoped fixture (or an ``xdist_group`` mark) stay together.
+SPREAD: tuple[str, ...] = (
+    "tests/test_notebooks.py",
+    "tests/test_gd.py",
+    "tests/test_docs.py",
+    "tests/test_readme.py",
+    "tests/test_casadi.py",
+    "tests/test_xla_options.py",
+    "tests/test_cli.py",
+)
+
+
+def _shared_fixtures(item) -> list[str]:
+    """The module-, class- or package-scoped fixtures ``item`` uses (directly or through other fixtures)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return []
+    return [
+        name
+        for name in item.fixturenames
+        if (defs := info.name2fixturedefs.get(name)) and defs[-1].scope in ("module", "class", "package")
+    ]
+
+
+def _groups(item) -> list[str]:
+    return [str(m.args[0] if m.args else m.kwargs.get("name", "default")) for m in item.iter_markers("xdist_group")]
+
+
+def _work_units(items) -> list[list]:
+    """The items in work units, in collection order: a whole module, or in a SPREAD module each set of tests
+    connected by shared module fixtures; tests with the same ``xdist_group`` mark are joined in any case."""
+    parent: dict[str, str] = {}
+
+    def find(x):
+        while parent.setdefault(x, x) != x:
+            parent[x] = x = parent[parent[x]]
+        return x
+
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        links = [f"{module}::{f}" for f in _shared_fixtures(item)] if module in SPREAD else [module]
+        for link in links + [f"group {g}" for g in _groups(item)]:
+            parent[find(item.nodeid)] = find(link)
+    units: dict[str, list] = {}
+    for item in items:
+        units.setdefault(find(item.nodeid), []).append(item)
+    return list(units.values())
+
+
+def pytest_collection_modifyitems(config, items):
+    """On an xdist worker with ``--dist loadgroup``: make every work unit of several tests one xdist group and
+    order the units longest first (every worker collects the same items, so all of them agree)."""
+    if not hasattr(config, "workerinput") or config.getoption("dist", None) != "loadgroup":
+        return
+    counts = {p: sum(1 for it in items if it.nodeid.startswith(p)) for p in WEIGHTS_S}
+
+    def weight(item):
+        best = max((p for p in WEIGHTS_S if item.nodeid.startswith(p)), key=len, default=None)
+        return DEFAULT_S if best is None else WEIGHTS_S[best] / counts[best]
+
+    units = _work_units(items)
+    for k, unit in enumerate(units):
+        if len(unit) > 1:  # xdist names an item's group by all its marks: give every item of the unit the same
+            names = {f"unit-{k}"}.union(*(_groups(it) for it in unit))  # no "@" or "]" in a name (xdist)
+            for it in unit:
+                for name in names.difference(_groups(it)):
+                    it.add_marker(pytest.mark.xdist_group(name))
+    units.sort(key=lambda unit: -sum(map(weight, unit)))  # stable: equal weights keep collection order
+    items[:] = [it for unit in units for it in unit]
+
+
+def pytest_addoption(parser, pluginmanager):
+    """``-p no:xdist`` (one process, as the helpers' instructions run single tests): accept pyproject's
+    ``-n``/``--dist`` options and ignore them, instead of failing on unknown arguments."""
+    if not pluginmanager.hasplugin("xdist"):
+        group = parser.getgroup("xdist", "distributed testing (pytest-xdist is disabled: ignored)")
+        # pytest reserves lowercase short options for plugins that use the group's _addoption, as xdist does
+        group._addoption("-n", "--numprocesses", dest="ignored_numprocesses", help="ignored without xdist")
+        group._addoption("--dist", dest="ignored_dist", help="ignored without xdist")
+
+
+def pytest_configure(config):
+    if not config.pluginmanager.hasplugin("xdist"):  # the mark xdist registers, used by tests/test_gd.py
+        config.addinivalue_line("markers", "xdist_group(name): tests that one xdist worker runs (ignored here)")

@@ -134,7 +134,11 @@ def column_space_cosine(fun, z):
 
 
 # ---------------------------------------------------------------------- the acceptance test
-@pytest.mark.parametrize("name", list(CASES))
+#: the spring-chain tests share its LM fit (functools.cache): one xdist worker runs them (tests/conftest.py)
+SPRING_CHAIN = pytest.mark.xdist_group("gd_spring_chain")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=SPRING_CHAIN) if n == "spring_chain" else n for n in CASES])
 def test_gd_reaches_the_lm_optimum(name):
     sys_, data, guess, fixed = case(name)
     lm = lm_fit(name)
@@ -181,6 +185,7 @@ def test_a_line_search_that_fails_away_from_a_stationary_point_is_a_stall_not_co
     assert abs(float(out.z[1]) - 2.0) > 1.0  # far from the optimum z1 = 2
 
 
+@SPRING_CHAIN
 def test_max_iter_while_making_progress_says_raise_max_iter():
     sys_, data, guess, fixed = case("spring_chain")
     res = idf.fit(sys_, data, guess=guess, fixed=fixed, method=idf.GradientDescent(max_iter=3))
@@ -188,6 +193,7 @@ def test_max_iter_while_making_progress_says_raise_max_iter():
     assert "raise max_iter" in res.message
 
 
+@SPRING_CHAIN
 def test_gd_stopped_far_from_the_optimum_is_not_reported_converged():
     """The user's case: the spring chain from its 30–40 % guess with a diagonal preconditioner (the former
     design's kind) is still short of LM's optimum after 300 iterations; it must not say converged."""
@@ -199,6 +205,7 @@ def test_gd_stopped_far_from_the_optimum_is_not_reported_converged():
     assert res.status in (RESULTS.stalled, RESULTS.max_iter)
 
 
+@SPRING_CHAIN
 def test_lm_reference_agrees_with_scipy_least_squares():
     """The reference optimum itself: LM on the spring chain against scipy's trust-region reflective solver
     on the same residual (its own iterations; the Jacobian by jax for both)."""

@@ -9,6 +9,7 @@ its outputs. Rebuild with ``python notebooks/build.py [name ...]``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 from pathlib import Path
@@ -45,12 +46,19 @@ def cells(nb) -> list[tuple[str, str]]:
     return [(c.cell_type, c.source) for c in nb.cells]
 
 
-@pytest.fixture(scope="module")
-def build():
+@functools.cache
+def _build_module():
     spec = importlib.util.spec_from_file_location("notebooks_build", NB_DIR / "build.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture
+def build():
+    """notebooks/build.py, loaded once per process (a function-scoped fixture, so that the notebook builds
+    are independent work units that the xdist workers share out; see tests/conftest.py)."""
+    return _build_module()
 
 
 def test_every_notebook_has_its_script(build):
@@ -89,9 +97,11 @@ def test_build_rejects_an_ambiguous_or_unknown_name(build):
 
 
 @pytest.mark.parametrize("name", EXPECTED)
-def test_notebook_builds_from_its_script_and_executes(build, name, tmp_path):
+def test_notebook_builds_from_its_script_and_executes(build, name, tmp_path, monkeypatch, xla_cache_env):
     stored = NB_DIR / f"{name}.ipynb"
     digest = hashlib.sha256(stored.read_bytes()).hexdigest()
+    for k, v in xla_cache_env.items():  # the kernel loads what this session has compiled (tests/conftest.py)
+        monkeypatch.setenv(k, v)
     # raises on a failing cell; TIMEOUT_S is a budget against a hung kernel, not a speed test
     out = build.build(name, out=tmp_path / f"{name}.ipynb", timeout_s=TIMEOUT_S)
     nb = nbformat.read(out, as_version=4)
