@@ -1,7 +1,7 @@
 # %% [markdown]
 # # Identifying real machines
 #
-# Three public data sets recorded on **real hardware**, each with a different difficulty, fitted with the
+# Four public data sets recorded on **real hardware**, each with a different difficulty, fitted with the
 # same library that the other notebooks exercise on synthetic data:
 #
 # | rig | what is measured | model | figure of merit |
@@ -9,6 +9,7 @@
 # | DFKI double pendulum (acrobot/pendubot, design C.1) | joint angles at ≈ 500 Hz and the **motor torques** | rigid double pendulum + rotor inertia + viscous and smoothed Coulomb friction | measured-torque R² on runs not used for fitting |
 # | MultiArm pendulum (single and double arm, cart locked) | encoder angles at 1 kHz, free swings, no input | arm chain in absolute angles, θ = 0 upright | RMS angle error when each segment is simulated from its first sample |
 # | Silverbox (electronic Duffing oscillator) | input and output voltage at 610 Hz | ÿ + a ẏ + b y + c y³ = g u + f0 | free-run RMS error on the official test parts |
+# | Stäubli TX40 (six-axis industrial arm, FIGAROH's record) | motor angles and torques at 5 kHz | the URDF's rigid-body tree (`jaxlag.bodies`) + rotors, friction, offsets, coupled wrist | held-out torque R², base parameters against FIGAROH's |
 #
 # The data are the small copies shipped in `data/` (licences and source notes in `data/README.md`). Two
 # identification routes are used:
@@ -25,6 +26,7 @@
 # `examples/multiarm.py` and `examples/silverbox.py`.
 
 # %%
+import json
 import time
 from functools import partial
 from pathlib import Path
@@ -37,7 +39,7 @@ import numpy as np
 import identification as idf
 import jaxlag
 from identification.equation_error import equation_error_data, fit_equation_error, predict_inputs, r2_score
-from jaxlag.models.rigs import dfki
+from jaxlag.models.rigs import dfki, dfki_urdf, staubli
 from jaxlag.models.rigs import multiarm as ma
 from jaxlag.models.rigs import silverbox as sb
 
@@ -358,6 +360,137 @@ fig.tight_layout()
 # per cent of each other; the inertia and gravity ratios agree to better than 0.5 %, the damping ratios
 # do not (viscous damping is a rough model of the bearings, and $k_2$ is not excited enough to be
 # determined).
+
+
+# %% [markdown]
+# ## 4. The DFKI pendulum from its authors' URDF (`jaxlag.bodies`)
+#
+# The same rig, now read from the authors' URDF (design C.1, model 1.1) by `jaxlag.bodies.from_urdf` in the
+# *standard* inertial parametrisation (mass, first moments $m c$, inertia about the joint frame: the torque
+# is linear in them), with the rig's drive added as joint extras (rotors with gear ratio 6, rotor 2 on
+# link 1; viscous and $\arctan(100\,\dot q)$ Coulomb friction): `jaxlag.models.rigs.dfki_urdf`. Given the
+# same parameter values it is the hand-written model (mass matrix and inverse dynamics to rounding), and
+# `identification.base_parameters` finds its identifiable combinations by QR over random states — the
+# regrouping the hand-written example does by hand, plus the two off-axis first moments the hand-written
+# model assumes zero. Two quirks of the file: it writes the authors' $I_1, I_2$ (about the joint axes) into
+# URDF's about-the-COM slot, and `Joint2`'s roll −3.1416 is not −π (link 2 is turned by −7.3 µrad).
+
+# %%
+urdf = dfki_urdf.dfki_urdf()
+rng = np.random.default_rng(0)
+qs, qds, qdds = (jnp.asarray(rng.uniform(-a, a, (100, 2))) for a in (np.pi, 3.0, 10.0))
+
+
+def inverse_dynamics(sys_, p):
+    def f(q, qd, qdd):
+        M, f0 = sys_.mass_matrix_and_forcing(0.0, q, qd, p, jnp.zeros(2))
+        return M @ qdd - f0
+
+    return jax.jit(jax.vmap(f))(qs, qds, qdds)
+
+
+p10 = dfki.PUBLISHED["model_1.0"]
+diff = inverse_dynamics(urdf, dfki_urdf.from_hand_parameters(p10, urdf)) - inverse_dynamics(system, p10)
+print(
+    "URDF vs hand-written inverse dynamics (model_1.0, 100 random states): max |diff| "
+    f"{float(jnp.max(jnp.abs(diff))):.1e} N m"
+)
+d = urdf.defaults
+print(
+    f"the file's Ixx about the joints: {d['Link1.Ixx']:.4f} / {d['Link2.Ixx']:.4f} kg m² "
+    f"(model_1.0: {p10['I1']:.4f} / {p10['I2']:.4f})"
+)
+weight = {k: 0.0 for k in urdf.parameter_names if k.startswith("Weight.")}
+base = idf.base_parameters(urdf, free=[k for k in urdf.parameter_names if k not in weight], fixed=weight)
+print(base.summary())
+bfit = base.fit([data[r] for r in excitation])
+print(bfit.summary())
+print("\nR² of the measured torque on the swing-ups (not fitted), joint 1 / joint 2")
+predictors = {
+    "URDF, base parameters": lambda r: bfit.predict(data[r]),
+    "hand-written, fitted": lambda r: predict_inputs(system, ee.params, data[r]),
+}
+for name, pred in predictors.items():
+    cells = [f"{r}: " + " / ".join(f"{v:.3f}" for v in r2_score(data[r].info["u_raw"], pred(r))) for r in swing_up]
+    print(f"  {name:>22}:  " + "    ".join(cells))
+
+# %% [markdown]
+# The two fits predict the swing-ups equally well (within 0.01 in R²; leave-one-run-out over the seven
+# runs in `examples/dfki_urdf.py`: median 0.928 against 0.927), and the combinations both models have agree
+# within 2 % ($m_2 r_2$, $I_2$, $m_1 r_1 + m_2 l_1$, $I_r$, the friction). The extra freedom of the URDF model
+# (off-axis centres of mass, one rotor inertia per joint) buys nothing on these records: the hand-written
+# model already has the rig's structure.
+#
+# ## 5. Stäubli TX40: a six-axis industrial arm (FIGAROH's record)
+#
+# One exciting trajectory of a real TX40 at 5 kHz, motor side: encoder angles and torques (FIGAROH's
+# example, Apache-2.0). `jaxlag.models.rigs.staubli.load` turns them to the joint side: gear ratios
+# $N = (32, 32, 45, -48, 45, 32)$ and the wrist coupling (motor 6 turns with $q_5 + q_6$):
+# $q = N_\mathrm{mat}^{-1} q_m$, $\tau = N_\mathrm{mat}^\top \tau_m$, then $q_2 \mathrel{-}= \pi/2$,
+# $q_3 \mathrel{+}= \pi/2$ to meet the URDF's zero. **Checked against gravity:** the record starts at rest in
+# the URDF's $q = 0$ (upper arm horizontal, forearm hanging), where the URDF's a-priori masses need
+# $-23.7$ N m at joint 2 and the motor delivers $-24.3$ to $-25.7$ N m (the rest is static friction);
+# without the shifts the upper arm would stand upright and need nothing.
+
+# %%
+t_tx, q_tx, tau_tx = staubli.load()
+tx40 = staubli.staubli_tx40()
+q0 = jnp.asarray(q_tx[:50].mean(0))
+h = 1e-6
+V = lambda q: float(tx40.potential(q, tx40.defaults))  # noqa: E731
+grav = [(V(q0 + h * e) - V(q0 - h * e)) / (2 * h) for e in jnp.eye(6)]
+print(f"{len(tx40.parameter_names)} parameters. At rest:")
+print("  gravity torque of the URDF's masses " + " ".join(f"{g:7.2f}" for g in grav))
+print("  measured joint torque               " + " ".join(f"{v:7.2f}" for v in tau_tx[:50].mean(0)))
+prot = staubli.preprocess(t_tx, q_tx, tau_tx)  # Butterworth 100 Hz, differences, decimation 10 x 10, 0.1-7.5 s
+fig, axes = plt.subplots(1, 2, figsize=(12, 3.2))
+axes[0].plot(t_tx, q_tx, lw=0.8)
+axes[0].set_xlabel("time [s]")
+axes[0].set_ylabel("joint angle [rad]")
+axes[0].set_title("TX40 record, joint side (5 kHz)", fontsize=9)
+axes[1].plot(t_tx, tau_tx, lw=0.4, alpha=0.5)
+axes[1].plot(prot["t"], prot["tau"], "k.", ms=1.5)
+axes[1].set_xlabel("time [s]")
+axes[1].set_ylabel("joint torque [N m]")
+axes[1].set_title("joint torques: 5 kHz and the protocol's 50 Hz samples (black)", fontsize=9)
+fig.tight_layout()
+
+# %% [markdown]
+# The model is the URDF's tree in standard parameters with FIGAROH's drive: rotor inertia, viscous and
+# Coulomb friction and a torque offset per joint, and the coupled wrist's three terms. Its 61 base
+# parameters, regrouped in FIGAROH's column order, contain all 60 of FIGAROH's combinations exactly (plus
+# joint 6's rotor inertia, which FIGAROH's set lacks). Compiling the 6-DOF inverse dynamics and its
+# regressor takes minutes today (issue 19, item 6), so this notebook shows the results of
+# `examples/staubli_tx40.py` (OLS on the first 80 % of the protocol's samples, R² on the last 20 %);
+# `tests/test_staubli.py` repeats the fit with an independent NumPy Newton–Euler regressor and gets the
+# same R².
+
+# %%
+tx = json.loads((Path("..") / "examples" / "figures" / "staubli_tx40.json").read_text())
+print("held-out torque R² per joint: fitted here | FIGAROH's published OLS values")
+for k in tx["r2_test"]:
+    print(f"  {k}: {tx['r2_test'][k]:.4f} | {tx['r2_test_figaroh_ols'][k]:.4f}")
+cmp = tx["figaroh_comparison"]
+z = np.array([c["z_vs_ols"] for c in cmp if c["identifiable"]])
+exact = sum(c["identifiable"] and c["same_combination"] for c in cmp)
+print(
+    f"FIGAROH's {len(cmp)} base parameters: {exact} are ours exactly; |ours - theirs| / combined std: "
+    f"median {np.median(np.abs(z)):.2f}, max {np.max(np.abs(z)):.2f}"
+)
+print(f"  {'':<60}{'FIGAROH OLS':>12}{'rsd %':>8}{'here':>12}{'rsd %':>8}")
+for c in cmp[:14]:
+    print(f"  {c['expression'][:60]:<60}{c['ols']:12.4g}{c['ols_rsd']:8.1f}{c['value']:12.4g}{c['rsd']:8.1f}")
+fig, ax = plt.subplots(figsize=(12, 8))
+ax.imshow(plt.imread(Path("..") / "examples" / "figures" / "staubli_tx40_torques.png"))
+ax.axis("off")
+
+# %% [markdown]
+# Every FIGAROH base parameter agrees with ours within 2.6 combined standard deviations; the well-determined
+# ones (relative standard deviation below 5 %: the shoulder and elbow inertias, friction, the gravity
+# moments) agree to a few per cent. The held-out torques are predicted with R² 0.96–0.995 except joint 5
+# (0.83, with either parameter set). On the wrist coupling the record is less decisive than on the shifts:
+# without any coupling the motor-side prediction error is as small as with FIGAROH's (0.024/0.019 against
+# 0.025/0.022 N m on motors 5/6), while the coupling with the opposite sign is clearly worse.
 #
 # ## Summary
 
