@@ -37,9 +37,9 @@ chunking over devices and from the XLA loop option there.
 Devices: when ``jax.device_count() > 1`` the batch axis is sharded across the devices with a
 ``NamedSharding`` over a 1-D mesh (padded to a multiple of the device count with copies of element
 0, dropped afterwards), and each device fits its shard in chunks (``shard_map`` of the chunked map,
-no communication). On several hosts, call ``jax.distributed.initialize()`` in every process first;
-the same code then shards over all global devices (each process should pass the full batch or use
-``jax.make_array_from_process_local_data``).
+no communication). Several processes (``jax.distributed``, see :mod:`identification.distributed`): every
+process passes the full batch, fits its own contiguous block on its local devices, and gets the whole
+result through one all-gather of the raw outputs.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import jaxlag
 
+from . import distributed
 from ._program import compile_cached, compiled_fit
 from .experiment import Experiment
 from .methods import Ipopt, Method, MultipleShooting, SingleShooting, as_method, as_shooting
@@ -67,7 +68,7 @@ __all__ = ["fit_batch", "BatchFitResult"]
 
 
 def _mesh_put(tree, n_dev):
-    mesh = Mesh(np.array(jax.devices()), ("batch",))
+    mesh = Mesh(np.array(jax.local_devices()), ("batch",))
     sh = NamedSharding(mesh, PartitionSpec("batch"))
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), tree)
 
@@ -158,7 +159,9 @@ def fit_batch(
         raise ValueError(f"workers must be a positive integer (threads on one device), got {workers!r}")
     if sensitivity is not None and sensitivity not in SENSITIVITIES:
         raise ValueError(f"sensitivity must be one of {SENSITIVITIES}, got {sensitivity!r}")
-    n_dev = jax.device_count()
+    n_dev = jax.local_device_count()  # several processes: each fits its block on its own devices
+    lo, hi = distributed.local_range(B)
+    local = range(lo, hi) if hi > lo else range(1)  # an empty block fits element 0, dropped by the gather
     use_shard = (n_dev > 1) if shard is None else bool(shard)
     nd = n_dev if use_shard else 1
     # measured: chunks of a few elements run fastest with the variational sensitivities, one vmap of a
@@ -167,7 +170,8 @@ def fit_batch(
     guess = dict(guess) if guess is not None else None
     per_elem = {k: np.broadcast_to(np.asarray(v, dtype=float), (B,)) for k, v in (guess or {}).items()}
     probs, z0s, datas = [], [], []
-    for i, e in enumerate(batch):
+    for i in local:
+        e = batch[i]
         g = {k: float(v[i]) for k, v in per_elem.items()} if guess is not None else None
         try:
             problem, _, fixed_v, data, z0 = prepare(
@@ -207,9 +211,10 @@ def fit_batch(
     prog = compiled_fit(problem, method, polish_, False, True, int(chunk), nd)
     # one part per device (sharded) or per worker thread on one device, all of one shape (padded with
     # copies of element 0, dropped afterwards), so that one compiled program serves every part
-    n_parts = 1 if use_shard else max(1, min(int(workers or jaxlag.usable_cores()), -(-B // max(int(chunk), 1))))
-    size = -(-B // (nd * n_parts)) * nd
-    pad = size * n_parts - B
+    nb = len(local)  # this process's elements (all B in one process)
+    n_parts = 1 if use_shard else max(1, min(int(workers or jaxlag.usable_cores()), -(-nb // max(int(chunk), 1))))
+    size = -(-nb // (nd * n_parts)) * nd
+    pad = size * n_parts - nb
     if pad:
         z0 = np.concatenate([z0, np.repeat(z0[:1], pad, axis=0)])
         data = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:1], pad, axis=0)]), data)
@@ -226,7 +231,9 @@ def fit_batch(
     else:
         with ThreadPoolExecutor(n_parts) as pool:
             outs = list(pool.map(lambda a: jax.block_until_ready(compiled(*a, fixed_j)), parts))
-    out: SolveOutput = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:B], *outs)
+    out: SolveOutput = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:nb], *outs)
+    if jax.process_count() > 1:  # every process gets every block (identification.distributed)
+        out = distributed.gather(out, B)
     timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ss = problem.single_shooting()
