@@ -22,13 +22,12 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco  # the test extra (pip install -e '.[test]')
 import numpy as np
+import pinocchio as pin  # the test extra: package 'pin'
 import pytest
 
 from jaxlag import bodies
-
-mujoco = pytest.importorskip("mujoco", reason="mujoco is in the test extra: pip install -e '.[test]'")
-pin = pytest.importorskip("pinocchio", reason="pin (Pinocchio) is in the test extra: pip install -e '.[test]'")
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOTS = ROOT / "tests" / "robots"
