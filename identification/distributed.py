@@ -14,8 +14,11 @@ When ``jax.process_count() > 1``, ``fit_batch``:
   ``SolveOutput`` arrays), so that every process returns the full :class:`~identification.BatchFitResult`
   for all ``B`` elements, equal to a one-process ``fit_batch`` of the same batch.
 
-Experiments outside the local block are not touched (each process may hold placeholders of the right
-shape there, but the simplest use passes the full list everywhere). ``timings`` are this process's own
+Pass the full list everywhere: experiments outside the local block are neither prepared nor fitted,
+but they are read for whether every experiment gives its noise levels (``Experiment.noise``), which
+selects the covariance for the whole batch as in one process. An input error in one process's block
+is raised there only, and the other processes then wait in the gather until JAX's coordination service
+ends the job, so validate the batch first where that matters. ``timings`` are this process's own
 (its block's compile and run, plus the gather and the whole batch's host analysis).
 
 :func:`launch` starts ``P`` local processes for a script (the coordinator on ``127.0.0.1`` and a free
@@ -218,7 +221,7 @@ def launch(
     Args:
         argv: the arguments after ``python`` (e.g. ``["-m", "mypkg.job", "out.json"]``).
         num_processes: the number of processes (≥ 1).
-        cores: optional, per process the CPU cores it is pinned to (``os.sched_setaffinity``).
+        cores: optional, per process the CPU cores it is pinned to (``os.sched_setaffinity``, as ``taskset -c``).
         env: extra environment variables for every process.
         timeout: seconds to wait for all of them (``None``: no limit).
         host: the coordinator's interface.
@@ -245,11 +248,15 @@ def launch(
     for i in range(int(num_processes)):
         e = {**os.environ, **(env or {})}
         e.update({ENV_COORDINATOR: address, ENV_NUM_PROCESSES: str(num_processes), ENV_PROCESS_ID: str(i)})
-        pre = (lambda c=tuple(cores[i]): os.sched_setaffinity(0, c)) if cores is not None else None
+        cmd = [sys.executable, *argv]
+        if cores is not None:  # pin in a trampoline that then execs the command (no preexec_fn: the
+            # parent may be a multithreaded JAX process, and fork + Python code there can deadlock)
+            pin = "import os, sys; os.sched_setaffinity(0, {c!r}); os.execv(sys.executable, sys.argv[1:])"
+            cmd = [sys.executable, "-c", pin.format(c=tuple(int(c) for c in cores[i])), *cmd]
         # files, not pipes: a process blocked on a full pipe while another is waited for would hang
         out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
         files.append((out, err))
-        procs.append(subprocess.Popen([sys.executable, *argv], env=e, stdout=out, stderr=err, preexec_fn=pre))
+        procs.append(subprocess.Popen(cmd, env=e, stdout=out, stderr=err))
     deadline = None if timeout is None else time.monotonic() + timeout
     try:
         for p in procs:

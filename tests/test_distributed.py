@@ -112,3 +112,13 @@ def test_bad_arguments_are_refused():
         distributed.initialize("127.0.0.1:1234")
     with pytest.raises(ValueError, match="num_processes"):
         distributed.launch(["-c", "pass"], 0)
+
+
+def test_launch_sets_the_job_environment_and_pins_cores():
+    core = min(os.sched_getaffinity(0))
+    env = "os.environ['JAXLAG_PROCESS_ID'], os.environ['JAXLAG_NUM_PROCESSES']"
+    code = f"import os; print({env}, *os.sched_getaffinity(0))"
+    procs = distributed.launch(["-c", code], 2, cores=[[core], [core]], timeout=TIMEOUT)
+    assert [p.stdout.split() for p in procs] == [["0", "2", str(core)], ["1", "2", str(core)]]
+    with pytest.raises(ValueError, match="cores"):
+        distributed.launch(["-c", "pass"], 2, cores=[[core]])
