@@ -13,11 +13,13 @@ Performance (measured on this project's 2-core x86 machines; ``benchmarks/fastma
 * Large arrays: ``sincos`` about 5 ns per element against about 30 ns for ``jnp.sin`` + ``jnp.cos``
   (5-6x); ``sin`` alone about 3 ns against 15 ns.
 * Whole simulations (``jaxlag.simulate(..., fast_math=True)``, whose scalarized vector field calls
-  these functions through ``jaxlag.scalarize.FAST_TRIG``): faster for ``vmap``-ed batches, but
-  *slower* for a single trajectory, where every ``sin`` is a scalar: the ~30 ns latency of this
-  dependent chain and the extra XLA fusions it creates cost more than XLA's scalar routine
-  (measured when the fast functions were applied to the Lagrangian, double pendulum, RK4, 2000
-  steps: 1.7x faster for 64 trajectories, 1.5x slower for one). Use it for batched work.
+  these functions through ``jaxlag.scalarize.FAST_TRIG``): faster for ``vmap``-ed batches, where
+  XLA's own float64 sin/cos are per-lane calls of libm's scalar ``sincos`` inside otherwise
+  vectorised loops (seen in the object code), and no faster for a single trajectory, where every
+  ``sin`` is a scalar and the ~30 ns latency of this dependent chain is what XLA's scalar routine
+  costs too. Measured, cart-pendulum, 1000 RK4 steps, per-trajectory parameters, CPU time in one
+  process: 1.6-1.7x the default at B = 1024 and 4096 (with the scalar-state loop and 512-bit vectors
+  that ``fast_math=True`` also selects), 0.93-1.13x for one trajectory. Use it for batched work.
 
 Algorithm
 ---------

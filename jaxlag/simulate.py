@@ -16,8 +16,12 @@ Solvers are objects that own their options (:mod:`jaxlag.solvers`): :class:`~jax
 ``"midpoint"`` with the flat keywords ``substeps``, ``rtol``, ``atol``, ``max_substeps``, ``loop``,
 ``iterations`` still work; a keyword that the chosen solver does not use raises ``ValueError``.
 
-``fast_math=True`` evaluates float64 sin/cos with :mod:`jaxlag.fastmath` (≤ 1 ulp, vectorisable):
-faster for batches under ``vmap``, slower for one trajectory (measured; see ``benchmarks/``).
+``fast_math=True`` evaluates float64 sin/cos with :mod:`jaxlag.fastmath` (≤ 1 ulp, vectorisable), carries
+the RK4 state as separate scalars (under ``vmap``: one contiguous ``(B,)`` array per component) and
+compiles :func:`simulate` with :data:`FAST_MATH_COMPILER_OPTIONS` (512-bit vectors). Measured on the
+cart-pendulum with per-trajectory parameters (2-core AVX-512 machine, CPU time): 1.6–1.7× the default
+at B = 1024 and 4096; for one trajectory no gain (0.93–1.13×, within the noise). Use it for batches
+(``identification/BATCH.md`` has the profile).
 
 Status
 ------
@@ -58,7 +62,7 @@ True
 from __future__ import annotations
 
 import warnings
-from functools import lru_cache, partial
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import jax
@@ -190,7 +194,8 @@ def simulate(
         substeps, rtol, atol, max_substeps, loop, iterations: the solver's options as flat keywords,
             with a string ``solver`` only (``max_substeps`` is ``Dopri5``'s ``max_steps``); ``None``
             means the solver's default. Prefer the object form, e.g. ``solver=jaxlag.RK4(substeps=4)``.
-        fast_math: evaluate sin/cos with :mod:`jaxlag.fastmath` (faster for ``vmap`` batches).
+        fast_math: evaluate sin/cos with :mod:`jaxlag.fastmath` (faster for ``vmap`` batches; no gain for
+            one trajectory; see above).
         throw: raise instead of warning when an eagerly run simulation fails.
 
     Returns:
@@ -235,7 +240,8 @@ def simulate(
     sig = inputs if (inputs is None or isinstance(inputs, Signal)) else None
     fn = None if sig is not None or inputs is None else inputs
     as_f64 = lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64)  # jit transfers it
-    traj = _simulate_jit(system, solver, bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
+    run = _simulate_jit_fast if fast_math else _simulate_jit
+    traj = run(system, solver, bool(fast_math), fn, params, as_f64(q0), as_f64(qd0), ts_, sig)
     if not traced and int(traj.status) != 0:
         msg = f"simulate: {traj.message}"
         if throw:
@@ -244,8 +250,17 @@ def simulate(
     return traj
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _simulate_jit(system, solver, fast_math, input_callable, params, q0, qd0, ts, signal):
+#: XLA options of the ``fast_math=True`` programs of :func:`simulate`: vectorise with 512-bit registers where
+#: the CPU has them (XLA:CPU prefers 256 bits; LLVM keeps 256 on a CPU without AVX-512). The fast trig and
+#: the scalar-state RK4 then run 8 float64 lanes of a ``vmap`` batch per instruction: measured (2-core AVX-512
+#: Xeon, per-trajectory parameters, B = 1024, CPU time) 1.6–1.7× the default path, against 1.0–1.3× with
+#: 256 bits. Pass it to your own ``jax.jit(..., compiler_options=FAST_MATH_COMPILER_OPTIONS)`` around a
+#: ``vmap`` of :func:`simulate_core` with ``fast_math=True`` (``from jaxlag.simulate import
+#: FAST_MATH_COMPILER_OPTIONS``).
+FAST_MATH_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_prefer_vector_width": 512}
+
+
+def _simulate_impl(system, solver, fast_math, input_callable, params, q0, qd0, ts, signal):
     """One compiled program per (system, solver object, fast_math, input callable) and shapes."""
     return simulate_core(
         system,
@@ -257,6 +272,10 @@ def _simulate_jit(system, solver, fast_math, input_callable, params, q0, qd0, ts
         solver=solver,
         fast_math=fast_math,
     )
+
+
+_simulate_jit = jax.jit(_simulate_impl, static_argnums=(0, 1, 2, 3))
+_simulate_jit_fast = jax.jit(_simulate_impl, static_argnums=(0, 1, 2, 3), compiler_options=FAST_MATH_COMPILER_OPTIONS)
 
 
 @lru_cache(maxsize=128)
@@ -279,10 +298,20 @@ def scalar_canonical_field(system, fast_math: bool = False):
 def rk4_path(system, substeps: int, scalar: bool, fast_math: bool, step_jacobians: str = "loop"):
     """:func:`jaxlag.sensitivity.rk4_path` for one system and substep count (cached, so every trace
     shares one custom-derivative function). Its Jacobians use the fast-trig vector field (≤ 1 ulp,
-    vectorised over all stage points) and the second-order structure of ``system.rhs``."""
+    vectorised over all stage points) and the second-order structure of ``system.rhs``. With
+    ``fast_math`` the primal scan carries the state as separate scalars (``scalar_state``): under ``vmap``
+    each component is then one contiguous ``(B,)`` array and the fast trig vectorises over the batch
+    (measured faster there; with libm trig it is slower, so the IEEE path keeps the vector state)."""
     rhs = scalar_rhs(system, fast_math) if scalar else system.rhs
     jac = scalar_rhs(system, True) if scalar else system.rhs
-    return _sens.rk4_path(rhs, substeps, jac_rhs=jac, second_order=system.n, step_jacobians=step_jacobians)
+    return _sens.rk4_path(
+        rhs,
+        substeps,
+        jac_rhs=jac,
+        second_order=system.n,
+        step_jacobians=step_jacobians,
+        scalar_state=bool(fast_math and scalar),
+    )
 
 
 def stage_inputs(system, ts, inputs=None, substeps: int = 1):

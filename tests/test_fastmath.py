@@ -244,3 +244,39 @@ def test_scalarize_rejects_rules_it_would_not_use():
         scalarize(jnp.cumsum, {"cumsum": lambda x, **_: x})
     with pytest.raises(TypeError, match=r"rules for \['sin'\] are not callable"):
         scalarize(jnp.sin, {"sin": 1.0})
+
+
+def test_fast_math_batch_is_struct_of_arrays_without_libm_trig(cart):
+    """``fast_math=True`` under ``vmap`` with per-trajectory parameters (the batch-estimation case): the
+    compiled time loop carries the state as separate ``(B,)`` arrays (batch axis innermost, contiguous)
+    and holds no XLA sin/cos (no libm calls), and the positions equal the plain-jnp path (autodiff EOM,
+    not scalarized, libm trig) to 1e-12; the IEEE program keeps its sin/cos (the check can fail)."""
+    import jaxlag
+    from jaxlag.simulate import FAST_MATH_COMPILER_OPTIONS
+
+    B, N = 8, 40
+    rng = np.random.default_rng(11)
+    ts = jnp.linspace(0.0, 0.4, N + 1)
+    sig = jaxlag.Signal(ts, jnp.asarray(rng.uniform(-1.0, 1.0, (N + 1, cart.n_inputs))))
+    params = {k: jnp.asarray(v * (1.0 + 0.1 * rng.uniform(-1.0, 1.0, B))) for k, v in cart.defaults.items()}
+    q0 = jnp.asarray(rng.uniform(-1.0, 1.0, (B, 2)))
+    qd0 = jnp.asarray(rng.uniform(-1.0, 1.0, (B, 2)))
+
+    def compiled(fast, scalar=True):
+        opts = FAST_MATH_COMPILER_OPTIONS if fast else None
+        one = lambda p, q, v: jaxlag.simulate_core(cart, p, q, v, ts, sig, fast_math=fast, scalar=scalar).q
+        return jax.jit(jax.vmap(one), compiler_options=opts).lower(params, q0, qd0).compile()
+
+    fast, ieee, plain = compiled(True), compiled(False), compiled(False, scalar=False)
+    ref = plain(params, q0, qd0)
+    np.testing.assert_allclose(fast(params, q0, qd0), ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ieee(params, q0, qd0), ref, rtol=0, atol=1e-12)
+    loops = [ln for ln in fast.as_text().splitlines() if " while(" in ln and f"f64[{N},{B}]" in ln]
+    assert loops, "no time loop with per-component (N, B) outputs in the fast program"
+    assert all(f"f64[{B},4]" not in ln and f"f64[{B},2]" not in ln for ln in loops), loops
+    assert not any(op in fast.as_text() for op in (" sine(", " cosine(")), "libm trig in the fast program"
+    assert " sine(" in ieee.as_text() and " cosine(" in ieee.as_text()
+    # the public front door takes the same path for one trajectory (same values)
+    one = {k: float(v[0]) for k, v in params.items()}
+    traj = jaxlag.simulate(system=cart, params=one, q0=q0[0], qd0=qd0[0], ts=ts, inputs=sig, fast_math=True)
+    np.testing.assert_allclose(traj.q, ref[0], rtol=0, atol=1e-12)
