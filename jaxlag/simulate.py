@@ -256,7 +256,9 @@ def simulate(
 #: Xeon, per-trajectory parameters, B = 1024, CPU time) 1.6–1.7× the default path, against 1.0–1.3× with
 #: 256 bits. Pass it to your own ``jax.jit(..., compiler_options=FAST_MATH_COMPILER_OPTIONS)`` around a
 #: ``vmap`` of :func:`simulate_core` with ``fast_math=True`` (``from jaxlag.simulate import
-#: FAST_MATH_COMPILER_OPTIONS``).
+#: FAST_MATH_COMPILER_OPTIONS``), and for a batch of more than a few thousand trajectories map over
+#: chunks of ~1000 (``jax.lax.map(..., batch_size=1024)``: measured 1.5× one ``vmap`` at B = 16384, whose
+#: per-component arrays no longer fit the cache).
 FAST_MATH_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_prefer_vector_width": 512}
 
 
