@@ -155,7 +155,7 @@ _checks = {
 """
 
 
-def test_python_blocks_run_as_pasted(tmp_path):
+def test_python_blocks_run_as_pasted(tmp_path, xla_cache_env):
     blocks = code_blocks(README.read_text(), "python")
     assert len(blocks) >= 3, "the README should show a first fit, a user-defined system and the option objects"
     (tmp_path / "blocks.json").write_text(json.dumps([(line, src) for line, _, src in blocks]))
@@ -163,6 +163,7 @@ def test_python_blocks_run_as_pasted(tmp_path):
     work = tmp_path / "session"
     work.mkdir()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    env.update(xla_cache_env)  # the session's persistent compilation cache (tests/conftest.py)
     p = subprocess.run(
         [sys.executable, "-W", "error::RuntimeWarning", "-c", _DRIVER, str(README)]
         + [str(tmp_path / "blocks.json"), str(tmp_path / "post.py")],
