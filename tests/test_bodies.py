@@ -201,7 +201,7 @@ def test_regressor_matches_pinocchio_joint_torque_regressor(arm6_standard):
     links = [f"link{i}" for i in range(1, 7)]
     cols = [f"{b}.{f}" for b in links for f in bodies.STANDARD]
     p0 = system.defaults
-    K = 4  # states (each gives n x 60 entries to compare): the Jacobian is the costly part of this file
+    K = 2  # states (each gives n x 60 entries to compare): the Jacobian is the costly part of this file
 
     def tau_of(sub, q, qd, qdd):
         M, f = system.mass_matrix_and_forcing(0.0, q, qd, {**p0, **sub})

@@ -2,21 +2,20 @@
 
 Public API (stable)
 -------------------
-``from_urdf(source, *, parametrization="physical", gravity=None, fixed_base=True, planar=False,
-damping="file", coulomb="file", rotor_inertia="file", stiffness="file", offset="file", actuated=None,
-point_forces=None, coulomb_shape="tanh", coulomb_smoothing=0.01, rotor_model="armature", name=None)``
-    the system of a URDF file or string (fixed base), each parameter's default from the file.
-``read_urdf(source, *, fixed_base=True, planar=False) -> Tree``
-    the tree of a URDF, no options applied.
-``to_urdf(system_or_tree, params=None, template=None, *, path=None) -> str``
-    values (e.g. identified) written into a copy of a URDF; read → write → read gives an equal system.
-``Body(name, mass, com, inertia)``, ``Joint(name, parent, child, type, xyz, rpy, axis, ...)``,
-``Tree(bodies, joints, name)``
-    build a tree in code; ``Tree.system(...)`` takes the options of ``from_urdf`` after ``planar``
-    (``parametrization, gravity, actuated, point_forces, coulomb_shape, coulomb_smoothing, rotor_model,
-    name``); ``Tree.frames(q)`` gives world poses; ``Tree.with_params(params, parametrization)``.
-``physical_to_standard(params)``, ``standard_to_physical(params)``
-    map a parameter dict between the two inertial parametrisations.
+* ``from_urdf(source, *, parametrization="physical", gravity=None, fixed_base=True, planar=False,
+  damping="file", coulomb="file", rotor_inertia="file", stiffness="file", offset="file", actuated=None,
+  point_forces=None, coulomb_shape="tanh", coulomb_smoothing=0.01, rotor_model="armature", name=None)``:
+  the system of a URDF file or string (fixed base), each parameter's default from the file.
+* ``read_urdf(source, *, fixed_base=True, planar=False) -> Tree``: the tree of a URDF, no options applied.
+* ``to_urdf(system_or_tree, params=None, template=None, *, path=None) -> str``: values (e.g. identified)
+  written into a copy of a URDF; read → write → read gives an equal system.
+* ``Body(name, mass, com, inertia)``, ``Joint(name, parent, child, type, xyz, rpy, axis, ...)``,
+  ``Tree(bodies, joints, name)``: build a tree in code; ``Tree.system(...)`` takes the options of
+  ``from_urdf`` after ``planar`` (``parametrization, gravity, actuated, point_forces, coulomb_shape,
+  coulomb_smoothing, rotor_model, name``); ``Tree.frames(q)`` gives world poses;
+  ``Tree.with_params(params, parametrization)`` a tree holding new values.
+* ``physical_to_standard(params)``, ``standard_to_physical(params)``: map a parameter dict between the two
+  inertial parametrisations.
 
 Names
 -----

@@ -12,8 +12,9 @@ Frames (URDF's conventions)
     turned by ``q`` about ``axis`` (revolute, continuous), shifted by ``q · axis`` (prismatic), or not at
     all (fixed). Axes are given in the joint frame and normalised. Planar trees live in the x–y plane:
     ``xyz = (x, y)``, ``rpy = angle`` (about z), revolute axes ``±z``, prismatic axes ``(ax, ay)``.
-Energies (per moving body, in its own frame: angular velocity ω, velocity v of the frame origin,
-gravity g_b, with ``h = m c`` and ``I_O`` the inertia about the frame origin)
+Energies (per moving body)
+    In the body's own frame (angular velocity ω, velocity v of the frame origin, gravity g_b, first
+    moment ``h = m c``, ``I_O`` the inertia about the frame origin):
     ``T = ½ m v·v + v·(ω × h) + ½ ωᵀ I_O ω = ½ m v_c·v_c + ½ ωᵀ I_C ω`` and
     ``V = −m g·p − g_b·h = −m g·r_c``. Velocities are propagated from the base outwards in body
     coordinates (no world rotation matrices are formed for T and V; closed-form rotations about the
