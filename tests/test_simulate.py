@@ -497,8 +497,18 @@ def test_blow_up_for_every_solver(pend, pend_tau, ivp):
     programs report success."""
     unstable = {**pend.defaults, "b": -10.0}
     bound = jaxlag.solvers.BLOW_UP_FACTOR * (1 + np.abs(PEND_Y0).max())
-    ref = ivp.piecewise(_pend_ode(unstable), PEND_TS, PEND_Y0)  # the exact motion blows up
-    assert np.abs(ref).max() > 100 * bound
+    # the exact motion blows up: solve_ivp (DOP853) interval by interval, stopped at the first sample past
+    # 100x the bound. The claim is an inequality (the motion ends 1.8x past 100x the bound), so rtol 1e-9
+    # (atol scaled to the state) is ample: it agrees with rtol = atol = 1e-12 to 1e-6 relative here, and
+    # takes 2 s where the 1e-12 reference, following θ̇ ~ 3e8 rad/s through sin θ, takes 80 s.
+    ode, y, past = _pend_ode(unstable), PEND_Y0, False
+    for i in range(PEND_TS.size - 1):
+        scale = np.abs(y).max()
+        y = ivp.piecewise(lambda t, y_, _i, i=i: ode(t, y_, i), PEND_TS[i : i + 2], y, rtol=1e-9, atol=1e-9 * scale)[-1]
+        if np.abs(y).max() > 100 * bound:
+            past = True
+            break
+    assert past and np.all(np.isfinite(y))
     loose = {**DOPRI, "rtol": 1e-6, "atol": 1e-8}
     for kw, code, msg in ((loose, 2, "max_steps"), ({"solver": "midpoint"}, 3, "blew up"), ({}, 3, "blew up")):
         with pytest.warns(RuntimeWarning, match=msg):
