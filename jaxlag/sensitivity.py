@@ -5,7 +5,9 @@ Contract
 :func:`rk4_path` builds ``path(params, y0, t0s, t1s, U) -> ys``: the states after each of the ``N-1``
 sample intervals ``[t0s[i], t1s[i]]`` of ``substeps`` classical RK4 steps of ``y' = f(t, y, params, u)``
 (``U[i]`` the flat stage-input row of interval ``i``, as in :func:`jaxlag.integrators.rk4_advance`). It
-is a ``jax.custom_jvp`` function. Its value is the plain ``lax.scan`` of RK4 steps, bit for bit. Its
+is a ``jax.custom_jvp`` function. Its value is the plain ``lax.scan`` of RK4 steps, bit for bit (for a
+vector field above ``STAGE_LOOP_MIN_EQUATIONS``, one loop over all RK4 stages with the same arithmetic:
+equal to round-off, and one copy of the field in the compiled loop instead of ``4·substeps``). Its
 JVP is the exact derivative of that discrete map — what ``jax.jvp`` through the scan gives, up to
 round-off — computed in another order:
 
@@ -13,7 +15,9 @@ round-off — computed in another order:
 2. the vector-field Jacobians ``F = ∂f/∂y`` and ``G = ∂f/∂θ`` at all ``4·(N-1)·substeps`` stage points,
    vectorised over the points of each stage, for the parameter leaves ``θ`` that carry a tangent (for
    a second-order system only ``∂a`` of the accelerations), by reverse mode on scalar inputs and
-   outputs, scalarized: every entry is one array over the points;
+   outputs, scalarized: every entry is one array over the points (for a vector field above
+   ``ROW_LOOP_MIN_EQUATIONS``, one row per iteration of a loop over stages and rows, which XLA compiles
+   2–3× faster: ``jaxlag/_jaxpr/README.md``, "Speed");
 3. the RK4 step Jacobian ``[A | B] = ∂y_{k+1}/∂(y_k, θ)`` from the stage Jacobians by the chain rule
    through the stages (``K₁ = [F₁|G₁]``, ``K_j = F_j (E + c_j h K_{j-1}) + [0|G_j]``,
    ``[A|B] = E + h/6 (K₁ + 2K₂ + 2K₃ + K₄)``, ``E = [I|0]``), vectorised over the points: by a short
@@ -237,6 +241,42 @@ def _soa_field_jacobian(jac_rhs, with_theta, ns: int, n2: int, dtype):
     return scalarize(jac)
 
 
+def _soa_jacobian_row(jac_rhs, with_theta, ns: int, n2: int, dtype):
+    """One row of :func:`_soa_field_jacobian` per call: ``row(t, ys, ths, us, cts) -> (∂(cts·f)/∂y_c for c),
+    (∂(cts·f)/∂θ_p for p)``, the pullback of the cotangent ``cts`` (a one-hot row selector, given as
+    scalars that the scalarizer cannot fold), scalarized.
+
+    Why: XLA duplicates cheap element-wise producers into every fusion that consumes them, so the
+    ``n_rows·(ns+P)`` entries of the whole Jacobian as separate outputs of one program each re-derived
+    most of it (the three-arm chain: 1805 equations became 11 300 lines of optimized HLO and 20 s of
+    XLA time on the loaded machine). One row per loop iteration is one reverse sweep with ``ns+P``
+    outputs: 5 000 lines, 8 s, and it ran faster too (0.91 against 1.32 ms at 800 points)."""
+    from .scalarize import scalarize
+
+    def acc(t, ys, ths, us):
+        y = jnp.stack(ys)
+        u = jnp.stack(us) if us else jnp.zeros((0,), dtype)
+        f = jac_rhs(t, y, with_theta(jnp.stack(ths) if ths else jnp.zeros((0,), dtype)), u)
+        return tuple(f[i] for i in range(n2, ns))
+
+    def row(t, ys, ths, us, cts):
+        _, pullback = jax.vjp(lambda ys_, ths_: acc(t, ys_, ths_, us), ys, ths)
+        return pullback(tuple(cts))
+
+    return scalarize(row)
+
+
+#: Vector fields of more scalar equations than this get their field Jacobians one row per loop
+#: iteration (:func:`_soa_jacobian_row`) instead of all rows in one program (:func:`_soa_field_jacobian`);
+#: ``None``: never. See ``jaxlag/_jaxpr/README.md`` ("Speed") for the measured crossover.
+ROW_LOOP_MIN_EQUATIONS: int | None = 150
+
+
+def _use_row_loop(rhs, params, y0, t0s, U, substeps: int) -> bool:
+    limit = ROW_LOOP_MIN_EQUATIONS
+    return limit is not None and _field_size(rhs, params, y0, t0s, U, substeps) > limit
+
+
 def _sensitivity_matrices(AB, ns: int, P: int, y0_live: bool, L: int, dtype):
     """``S`` ``(L, ns, Q)`` from ``S_{l+1} = A_l S_l + [B_l | 0]``, ``S_0 = [0 | I]`` (the identity block
     only when the initial state carries a tangent; ``Q = P (+ ns)``); ``AB = [A | B]`` ``(L, ns, ns+P)``.
@@ -261,9 +301,73 @@ def _sensitivity_matrices(AB, ns: int, P: int, y0_live: bool, L: int, dtype):
     return out.reshape(-1, ns, Q)
 
 
-def rk4_path(
-    rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_jacobians: str = "loop", scalar_state: bool = False
-):
+#: A vector field of more scalar equations than this is integrated by a loop over the RK4 stages
+#: (:func:`_stage_loop`) instead of unrolled steps: XLA then compiles one copy of the field instead of
+#: ``4·substeps``. Smaller fields (the cart-pendulum's 104, the DFKI pendulum's 107) keep the unrolled
+#: steps, bit for bit. See ``jaxlag/_jaxpr/README.md`` ("Speed"). ``None`` disables the loop.
+STAGE_LOOP_MIN_EQUATIONS: int | None = 300
+
+
+def _field_size(rhs, params, y0, t0s, U, substeps: int) -> int:
+    """Equations of one evaluation of ``rhs`` at these argument shapes (a trace, no computation)."""
+    m = U.shape[1] // (3 * substeps)
+    spec = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))
+    args = (spec(t0s[0]), spec(y0), jax.tree_util.tree_map(spec, params), jax.ShapeDtypeStruct((m,), U.dtype))
+    return len(jax.make_jaxpr(rhs)(*args).jaxpr.eqns)
+
+
+def _use_stage_loop(rhs, params, y0, t0s, U, substeps: int) -> bool:
+    limit = STAGE_LOOP_MIN_EQUATIONS
+    return limit is not None and _field_size(rhs, params, y0, t0s, U, substeps) > limit
+
+
+def _stage_loop(rhs, params, y0, t0s, t1s, U, substeps: int):
+    """RK4 over every sample interval with ``rhs`` evaluated once per iteration of one loop over all the
+    stages (``4·substeps`` iterations per interval), the same arithmetic as
+    :func:`jaxlag.integrators.rk4_step` operation by operation (stage state ``y + (c·h)·k``, end
+    ``y + (h/6)·(k₁ + 2(k₂ + k₃) + k₄)``), the stage's role selected by its index. Returns the states
+    after each interval ``(N-1, ns)`` and every stage state ``(N-1, substeps, 4, ns)``.
+
+    Why: unrolled, a step of a large vector field is ``4·substeps`` copies of it in the loop body, and
+    XLA's compile time grows with the copies (the three-arm chain's fit: 8 copies of 345 equations).
+    """
+    n_int, ns = t0s.shape[0], y0.shape[0]
+    m = U.shape[1] // (3 * substeps)
+    h = (t1s - t0s) / substeps
+    k = jnp.arange(substeps, dtype=t0s.dtype)
+    t_sub = t0s[:, None] + k[None, :] * h[:, None]  # t0 + k·h, as rk4_advance forms it
+    h_sub = jnp.broadcast_to(h[:, None], t_sub.shape)
+    t_st = jnp.stack([t_sub, t_sub + 0.5 * h_sub, t_sub + 0.5 * h_sub, t_sub + h_sub], axis=-1).reshape(-1)
+    h_st = jnp.repeat(h_sub.reshape(-1), 4)
+    if m:
+        u_st = U.reshape(n_int, substeps, 3, m)[:, :, jnp.asarray(_SLOT), :].reshape(-1, m)
+    else:
+        u_st = jnp.zeros((4 * n_int * substeps, 0), U.dtype)
+    role = jnp.tile(jnp.arange(4, dtype=jnp.int32), n_int * substeps)
+
+    def body(c, x):
+        y, y_in, k1, k23 = c
+        t, hh, u, j = x
+        kj = rhs(t, y_in, params, u)
+        end = y + (hh / 6.0) * (k1 + 2.0 * k23 + kj)  # used at stage 4 only, where k23 = k₂ + k₃
+        nxt = y + jnp.where(j == 2, hh, 0.5 * hh) * kj
+        last = j == 3
+        y_new = jnp.where(last, end, y)
+        carry = (
+            y_new,
+            jnp.where(last, end, nxt),
+            jnp.where(j == 0, kj, k1),
+            jnp.where(j == 1, kj, jnp.where(j == 2, k23 + kj, k23)),
+        )
+        return carry, (y_in, y_new)
+
+    z = jnp.zeros_like(y0)
+    _, (st, yy) = jax.lax.scan(body, (y0, y0, z, z), (t_st, h_st, u_st, role))
+    ys = yy.reshape(n_int, 4 * substeps, ns)[:, -1]
+    return ys, st.reshape(n_int, substeps, 4, ns)
+
+
+def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_jacobians: str = "loop"):
     """``path(params, y0, t0s, t1s, U) -> ys`` for ``y' = rhs(t, y, params, u)`` with ``substeps`` RK4
     steps per interval and a custom forward-mode derivative (see the module docstring).
 
@@ -275,12 +379,6 @@ def rk4_path(
     ``step_jacobians``: ``"loop"`` (default) or ``"fused"``, how the chain rule through the stages is
     laid out (see :func:`_step_jacobians`): ``"fused"`` runs faster under a ``vmap`` of several
     trajectories and compiles slower.
-
-    ``scalar_state``: the primal scan carries the state as ``ns`` separate scalars and runs the RK4
-    stages component by component (same arithmetic), so that under ``vmap`` every component is one
-    contiguous ``(B,)`` array. With a vectorisable vector field (jaxlag's fast trig) this runs faster;
-    with libm ``sin``/``cos`` XLA duplicates the trig calls into each component's kernel and it runs
-    slower (measured; ``identification/BATCH.md``).
     """
     if step_jacobians not in ("loop", "fused"):
         raise ValueError(f"step_jacobians must be 'loop' or 'fused', got {step_jacobians!r}")
@@ -292,52 +390,21 @@ def rk4_path(
     def advance(params, y, t0, t1, Ui):
         return _int.rk4_advance(lambda t, y_, u: rhs(t, y_, params, u), t0, t1, y, substeps, Ui)
 
-    def advance_soa(params, yt, t0, t1, Ui):
-        """``advance`` on the state as a tuple of scalars, with the RK4 arithmetic component by component
-        (the same operations as :func:`jaxlag.integrators.rk4_step`, so the same bits)."""
-        if substeps > 4:  # rk4_advance's fori_loop over substeps
-            y = advance(params, jnp.stack(yt), t0, t1, Ui)
-            return tuple(y[i] for i in range(y.shape[0]))
-        n_y = len(yt)
-        f = lambda t, y_, u: (lambda k: tuple(k[i] for i in range(n_y)))(rhs(t, jnp.stack(y_), params, u))
-        axpy = lambda y_, c, k_: tuple(a + c * b for a, b in zip(y_, k_, strict=True))
-        h = (t1 - t0) / substeps
-        m = Ui.shape[0] // (3 * substeps)
-        for j in range(substeps):
-            b = 3 * m * j
-            u0, um, u1 = Ui[b : b + m], Ui[b + m : b + 2 * m], Ui[b + 2 * m : b + 3 * m]
-            t = t0 + j * h
-            k1 = f(t, yt, u0)
-            k2 = f(t + 0.5 * h, axpy(yt, 0.5 * h, k1), um)
-            k3 = f(t + 0.5 * h, axpy(yt, 0.5 * h, k2), um)
-            k4 = f(t + h, axpy(yt, h, k3), u1)
-            yt = tuple(
-                y_ + (h / 6.0) * (a + 2.0 * (b_ + c) + d) for y_, a, b_, c, d in zip(yt, k1, k2, k3, k4, strict=True)
-            )
-        return yt
-
     def scan_path(params, y0, t0s, t1s, U):
-        if not scalar_state:
+        if _use_stage_loop(rhs, params, y0, t0s, U, substeps):
+            return _stage_loop(rhs, params, y0, t0s, t1s, U, substeps)[0]
 
-            def body(y, xs):
-                y = advance(params, y, *xs)
-                return y, y
+        def body(y, xs):
+            y = advance(params, y, *xs)
+            return y, y
 
-            _, ys = jax.lax.scan(body, y0, (t0s, t1s, U))
-            return ys
-
-        # the state as separate scalars and the RK4 stages component by component: under vmap every
-        # component is one contiguous (B,) array (struct of arrays), where a (ns,) state becomes a
-        # (B, ns) carry and (ns, B) stage arrays (identification/BATCH.md)
-        def body_s(yt, xs):
-            yt = advance_soa(params, yt, *xs)
-            return yt, yt
-
-        _, ys = jax.lax.scan(body_s, tuple(y0[i] for i in range(y0.shape[0])), (t0s, t1s, U))
-        return jnp.stack(ys, axis=-1)
+        _, ys = jax.lax.scan(body, y0, (t0s, t1s, U))
+        return ys
 
     def recorded(params, y0, t0s, t1s, U):
         """The primal scan, also returning every stage state ``(N-1, substeps, 4, n)``."""
+        if _use_stage_loop(rhs, params, y0, t0s, U, substeps):
+            return _stage_loop(rhs, params, y0, t0s, t1s, U, substeps)
         m = U.shape[1] // (3 * substeps)
 
         def body(y, xs):
@@ -393,15 +460,27 @@ def rk4_path(
         U3 = jnp.transpose(U.reshape(L, 3, m), (1, 2, 0))  # (3, m, L)
         u_sl = jnp.stack([U3[j] for j in _SLOT])  # (4, m, L)
         th_list = tuple(theta[i] for i in range(P))
-        jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, dtype), in_axes=(0, 0, None, 0))
         n_rows = ns - n2
+        if _use_row_loop(jac_rhs, params, y0, t0s, U, substeps):
+            # one pullback per iteration of a loop over (stage, row) pairs, its cotangent a loop input
+            row = jax.vmap(_soa_jacobian_row(jac_rhs, with_theta, ns, n2, dtype), in_axes=(0, 0, None, 0, None))
 
-        def stage_jac(a):
-            rows = jac(a[0], tuple(a[1]), th_list, tuple(a[2]))
-            # one stacked output: under vmap every separate loop output is moved (copied) on its own
-            return jnp.stack([jnp.broadcast_to(e, (L,)) for dys, dths in rows for e in (*dys, *dths)])
+            def stage_row(a):
+                dys, dths = row(a[0], tuple(a[1]), th_list, tuple(a[2]), tuple(a[3][i] for i in range(n_rows)))
+                return jnp.stack([jnp.broadcast_to(e, (L,)) for e in (*dys, *dths)])
 
-        ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))  # (4, n_rows·(ns+P), L)
+            rep = lambda x: jnp.repeat(x, n_rows, axis=0)
+            onehot = jnp.tile(jnp.eye(n_rows, dtype=dtype), (4, 1))
+            ent = jax.lax.map(stage_row, (rep(t_st.reshape(4, L)), rep(y_sl), rep(u_sl), onehot))
+        else:
+            jac = jax.vmap(_soa_field_jacobian(jac_rhs, with_theta, ns, n2, dtype), in_axes=(0, 0, None, 0))
+
+            def stage_jac(a):
+                rows = jac(a[0], tuple(a[1]), th_list, tuple(a[2]))
+                # one stacked output: under vmap every separate loop output is moved (copied) on its own
+                return jnp.stack([jnp.broadcast_to(e, (L,)) for dys, dths in rows for e in (*dys, *dths)])
+
+            ent = jax.lax.map(stage_jac, (t_st.reshape(4, L), y_sl, u_sl))  # (4, n_rows·(ns+P), L)
         AB = _step_jacobians(ent.reshape(4, n_rows, ns + P, L), h_sub, ns, n2, fused)  # (L, ns, ns+P): [A | B]
 
         # the sensitivity matrix S_l = ∂y_l/∂(θ, y0) by S_{l+1} = A_l S_l + [B_l | 0], S_0 = [0 | I]: it
