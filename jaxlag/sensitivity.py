@@ -367,7 +367,9 @@ def _stage_loop(rhs, params, y0, t0s, t1s, U, substeps: int):
     return ys, st.reshape(n_int, substeps, 4, ns)
 
 
-def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_jacobians: str = "loop"):
+def rk4_path(
+    rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_jacobians: str = "loop", scalar_state: bool = False
+):
     """``path(params, y0, t0s, t1s, U) -> ys`` for ``y' = rhs(t, y, params, u)`` with ``substeps`` RK4
     steps per interval and a custom forward-mode derivative (see the module docstring).
 
@@ -379,6 +381,12 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
     ``step_jacobians``: ``"loop"`` (default) or ``"fused"``, how the chain rule through the stages is
     laid out (see :func:`_step_jacobians`): ``"fused"`` runs faster under a ``vmap`` of several
     trajectories and compiles slower.
+
+    ``scalar_state``: the primal scan carries the state as ``ns`` separate scalars and runs the RK4
+    stages component by component (same arithmetic), so that under ``vmap`` every component is one
+    contiguous ``(B,)`` array. With a vectorisable vector field (jaxlag's fast trig) this runs faster;
+    with libm ``sin``/``cos`` XLA duplicates the trig calls into each component's kernel and it runs
+    slower (measured; ``identification/BATCH.md``).
     """
     if step_jacobians not in ("loop", "fused"):
         raise ValueError(f"step_jacobians must be 'loop' or 'fused', got {step_jacobians!r}")
@@ -390,16 +398,51 @@ def rk4_path(rhs, substeps: int, *, jac_rhs=None, second_order: int = 0, step_ja
     def advance(params, y, t0, t1, Ui):
         return _int.rk4_advance(lambda t, y_, u: rhs(t, y_, params, u), t0, t1, y, substeps, Ui)
 
+    def advance_soa(params, yt, t0, t1, Ui):
+        """``advance`` on the state as a tuple of scalars, with the RK4 arithmetic component by component
+        (the same operations as :func:`jaxlag.integrators.rk4_step`, so the same bits)."""
+        if substeps > 4:  # rk4_advance's fori_loop over substeps
+            y = advance(params, jnp.stack(yt), t0, t1, Ui)
+            return tuple(y[i] for i in range(y.shape[0]))
+        n_y = len(yt)
+        f = lambda t, y_, u: (lambda k: tuple(k[i] for i in range(n_y)))(rhs(t, jnp.stack(y_), params, u))
+        axpy = lambda y_, c, k_: tuple(a + c * b for a, b in zip(y_, k_, strict=True))
+        h = (t1 - t0) / substeps
+        m = Ui.shape[0] // (3 * substeps)
+        for j in range(substeps):
+            b = 3 * m * j
+            u0, um, u1 = Ui[b : b + m], Ui[b + m : b + 2 * m], Ui[b + 2 * m : b + 3 * m]
+            t = t0 + j * h
+            k1 = f(t, yt, u0)
+            k2 = f(t + 0.5 * h, axpy(yt, 0.5 * h, k1), um)
+            k3 = f(t + 0.5 * h, axpy(yt, 0.5 * h, k2), um)
+            k4 = f(t + h, axpy(yt, h, k3), u1)
+            yt = tuple(
+                y_ + (h / 6.0) * (a + 2.0 * (b_ + c) + d) for y_, a, b_, c, d in zip(yt, k1, k2, k3, k4, strict=True)
+            )
+        return yt
+
     def scan_path(params, y0, t0s, t1s, U):
         if _use_stage_loop(rhs, params, y0, t0s, U, substeps):
             return _stage_loop(rhs, params, y0, t0s, t1s, U, substeps)[0]
+        if not scalar_state:
 
-        def body(y, xs):
-            y = advance(params, y, *xs)
-            return y, y
+            def body(y, xs):
+                y = advance(params, y, *xs)
+                return y, y
 
-        _, ys = jax.lax.scan(body, y0, (t0s, t1s, U))
-        return ys
+            _, ys = jax.lax.scan(body, y0, (t0s, t1s, U))
+            return ys
+
+        # the state as separate scalars and the RK4 stages component by component: under vmap every
+        # component is one contiguous (B,) array (struct of arrays), where a (ns,) state becomes a
+        # (B, ns) carry and (ns, B) stage arrays (identification/BATCH.md)
+        def body_s(yt, xs):
+            yt = advance_soa(params, yt, *xs)
+            return yt, yt
+
+        _, ys = jax.lax.scan(body_s, tuple(y0[i] for i in range(y0.shape[0])), (t0s, t1s, U))
+        return jnp.stack(ys, axis=-1)
 
     def recorded(params, y0, t0s, t1s, U):
         """The primal scan, also returning every stage state ``(N-1, substeps, 4, n)``."""
