@@ -80,7 +80,7 @@ Maintainer notes
   ``mass_matrix_and_forcing`` stay unconstrained on purpose (they are the open-tree dynamics that equation error
   and the reference tests compare).
 * ``γ``'s term ``(Φ̇_q) q̇`` is the second directional derivative of ``Φ`` along ``q̇``: one nested ``jvp``
-  (:func:`_kinematics`), no Hessian.
+  (:func:`kinematics`), no Hessian.
 * A :class:`Constraints` is part of its system's content key (``phi`` by code, closure and globals, the
   options by value), so equal constraint definitions share compiled programs.
 * A projection step inside ``simulate_core`` needs a hook there (a ``Projected(solver)`` case in its solver
@@ -234,8 +234,29 @@ class ConstraintForces(NamedTuple):
 
 
 # ---------------------------------------------------------------------------------------------- the mathematics
-def _kinematics(phi, q, qd, params):
-    """``(Φ, Φ̇, Φ_q, (Φ̇_q) q̇)``: the residual, its rate, its Jacobian and the convective term of ``Φ̈``."""
+def kinematics(phi, q, qd, params):
+    """``(Φ, Φ̇, Φ_q, (Φ̇_q) q̇)``: the residual, its rate, its Jacobian and the convective term of ``Φ̈``.
+
+    Shared by :class:`~jaxlag.LagrangianSystem` (accelerations, constraint forces, state checks) and the
+    projection here; one forward-mode pass of nested ``jvp`` gives ``Φ̇`` and ``(Φ̇_q) q̇`` without a Hessian.
+
+    Args:
+        phi: the constraint function ``phi(q, params) -> (m,)``.
+        q, qd: coordinates and velocities, shape ``(n,)``.
+        params: the parameter dict passed to ``phi``.
+
+    Returns:
+        ``(Phi, Phid, J, conv)``: shapes ``(m,)``, ``(m,)``, ``(m, n)`` and ``(m,)``.
+
+    Raises:
+        Whatever ``phi`` raises; shapes are checked when the system is built.
+
+    >>> import jax.numpy as jnp
+    >>> phi = lambda q, p: jnp.array([q[0] ** 2 + q[1] ** 2 - p["r"] ** 2])  # a point on a circle
+    >>> Phi, Phid, J, conv = kinematics(phi, jnp.array([1.0, 0.0]), jnp.array([0.0, 2.0]), {"r": 1.0})
+    >>> float(Phi[0]), float(Phid[0]), J.tolist(), float(conv[0])
+    (0.0, 0.0, [[2.0, 0.0]], 8.0)
+    """
     f = lambda x: phi(x, params)  # noqa: E731
     J = jax.jacfwd(f)(q)
 
@@ -271,7 +292,7 @@ def constrained_accelerations(system, t, q, qd, params, u=None):
     """``(q̈, λ, Φ_q)`` of a constrained system (used by ``LagrangianSystem.accelerations``)."""
     M, f = system.mass_matrix_and_forcing(t, q, qd, params, u)
     c = system.constraints
-    Phi, Phid, J, conv = _kinematics(c.phi, q, qd, params)
+    Phi, Phid, J, conv = kinematics(c.phi, q, qd, params)
     qdd, lam = _kkt(M, f, J, _gamma(c, Phi, Phid, conv))
     return qdd, lam, J
 

@@ -101,7 +101,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .constraints import ConstraintForces, Constraints, _kinematics, constrained_accelerations
+from .constraints import ConstraintForces, Constraints, constrained_accelerations, kinematics
 from .linalg import spd_solve
 
 __all__ = ["LagrangianSystem", "PointForce", "ParameterError", "check_param_names"]
@@ -799,7 +799,7 @@ class LagrangianSystem:
             (True, [0.0, 0.0])
         """
         self._need_constraints("constraint_residuals")
-        Phi, Phid, _, _ = _kinematics(self.constraints.phi, q, qd, params)
+        Phi, Phid, _, _ = kinematics(self.constraints.phi, q, qd, params)
         return Phi, Phid
 
     def constraint_jacobian(self, q, params):
@@ -1073,5 +1073,5 @@ def _mass_matrix_jit(system, q, qd, params):
 
 @partial(jax.jit, static_argnums=0)
 def _constraint_state_jit(system, q, qd, params):
-    Phi, Phid, J, _ = _kinematics(system.constraints.phi, q, qd, params)
+    Phi, Phid, J, _ = kinematics(system.constraints.phi, q, qd, params)
     return Phi, Phid, J
