@@ -241,8 +241,10 @@ class Joint:
         if len(xyz) not in (2, 3):
             raise ValueError(f"joint {n!r}: xyz must be (x, y, z), or (x, y) in a planar tree; got {self.xyz!r}")
         planar = len(xyz) == 2
+        # the default (0, 0, 0) is the identity in either kind of tree: a planar joint need not spell rpy=0.0
+        rpy_in = 0.0 if planar and isinstance(self.rpy, tuple) and self.rpy == (0.0, 0.0, 0.0) else self.rpy
         rpy = _floats(
-            self.rpy, 1 if planar else 3, f"joint {n!r}: rpy" + (" (one angle in a planar tree)" if planar else "")
+            rpy_in, 1 if planar else 3, f"joint {n!r}: rpy" + (" (one angle in a planar tree)" if planar else "")
         )
         if self.axis is None:
             axis = (1.0, 0.0) if planar and self.type == "prismatic" else (0.0, 0.0, 1.0) if planar else (1.0, 0.0, 0.0)
