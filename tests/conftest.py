@@ -207,7 +207,7 @@ def ivp():
 #: work units (longest first); a stale figure costs balance, never correctness.
 WEIGHTS_S: dict[str, float] = {
     "tests/test_notebooks.py::test_notebook_builds_from_its_script_and_executes": 160.0,
-    "tests/test_simulate.py": 250.0,
+    "tests/test_simulate.py": 180.0,
     "tests/test_gd.py::test_gd_reaches_the_lm_optimum": 130.0,
     "tests/test_gd.py": 150.0,
     "tests/test_docs.py::test_site": 30.0,
@@ -225,6 +225,18 @@ WEIGHTS_S: dict[str, float] = {
     "tests/test_cli.py": 60.0,
     "tests/test_batch.py": 60.0,
     "tests/test_compile_cache.py": 30.0,
+    # session 8's modules (estimates from single-process runs on a loaded machine, divided by the load)
+    "tests/test_bodies.py": 100.0,
+    "tests/test_compile_scaling.py": 60.0,
+    "tests/test_constraints.py": 50.0,
+    "tests/test_urdf.py": 40.0,
+    "tests/test_distributed.py": 40.0,
+    "tests/test_fastmath.py": 40.0,
+    "tests/test_dfki_urdf.py": 35.0,
+    "tests/test_bench_cli.py": 60.0,
+    "tests/test_base_parameters.py": 25.0,
+    "tests/test_inertia.py": 25.0,
+    "tests/test_staubli.py": 15.0,
 }
 DEFAULT_S = 0.5
 
