@@ -17,7 +17,16 @@ Contract
   (XLA:CPU runs one program on one core). Measured, B = 1024 on 2 cores: 233–258 fits/s against
   ~146 with one thread;
 * ``sensitivity`` — default ``"variational"`` for chunks, ``"autodiff"`` for one vmap of a large part
-  (measured faster in each case; see :func:`jaxlag.simulate_core`).
+  (measured faster in each case; see :func:`jaxlag.simulate_core`);
+* ``kernel`` (default ``"auto"``) — where the RK4 trajectories and their forward sensitivities run:
+  ``"c"``, a C kernel generated from the model (``jaxlag/_jaxpr/c.py``), compiled once per model with the
+  system compiler (IEEE flags, cached on disk) and called from the compiled program through ``jax.ffi``,
+  the batch elements in SIMD lanes (``identification/BATCH.md``); ``"xla"``, the XLA program of
+  :mod:`jaxlag.sensitivity`; ``"auto"``, C when it is available and supports the problem (an RK4 solver,
+  the variational sensitivities, a C and C++ compiler, every primitive of the model translated), else
+  XLA. The two agree to round-off (tested to 1e-12). The choice and the reason for a fallback are
+  reported in ``settings["kernel"]`` and ``settings["kernel_fallback"]``. The C kernel evaluates sin/cos
+  with libm also under ``fast_math=True``.
 
 Each element runs the same program as :func:`fit` (``jax.vmap`` of it), so ``fit_batch`` equals a
 loop of ``fit``. Elements are independent: a non-finite simulation in one element is rejected by its
@@ -56,6 +65,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import jaxlag
+from jaxlag import _ckernel
 
 from . import distributed
 from ._program import compile_cached, compiled_fit
@@ -65,6 +75,11 @@ from .problem import SENSITIVITIES, known_noise, prepare
 from .result import BatchFitResult, SolveOutput, host_analysis, package_batch
 
 __all__ = ["fit_batch", "BatchFitResult"]
+
+#: The values of ``fit_batch(..., kernel=)``: ``"auto"`` (C when available and supported), ``"xla"``, ``"c"``.
+KERNELS = ("auto", "xla", "c")
+#: Default ``chunk`` per kernel: the C kernel runs 8 lanes per block, so it takes larger chunks.
+DEFAULT_CHUNK = {"xla": 4, "c": 16}
 
 
 def _mesh_put(tree, n_dev):
@@ -90,7 +105,7 @@ def fit_batch(
     max_interval_ratio: float = 10.0,
     fast_math: bool = False,
     sensitivity: str | None = None,
-    chunk: int = 4,
+    chunk: int | None = None,
     workers: int | None = None,
     shard: bool | None = None,
     segments: int | None = None,
@@ -99,6 +114,7 @@ def fit_batch(
     substeps: int | None = None,
     max_iter: int | None = None,
     options: Mapping[str, Any] | None = None,
+    kernel: str = "auto",
 ) -> BatchFitResult:
     """Fit every experiment of ``batch`` independently, in one vmapped program; see the module docstring.
 
@@ -113,16 +129,20 @@ def fit_batch(
             :func:`identification.fit`.
         segments, polish, continuity_weight, substeps, max_iter, options: as for :func:`identification.fit`.
         sensitivity: ``"variational"`` (default with chunks) or ``"autodiff"`` (default for ``chunk=0``).
-        chunk: elements fitted at a time under ``vmap`` (0: each part in one vmap).
+        chunk: elements fitted at a time under ``vmap`` (0: each part in one vmap; default 4 with the XLA
+            kernel, 16 with the C kernel).
         workers: threads on one device (default: the usable cores).
         shard: shard over the devices (default: when there is more than one).
+        kernel: ``"auto"`` (default), ``"xla"`` or ``"c"``: see the module docstring; the choice is in
+            ``settings["kernel"]``, the reason ``"auto"`` fell back in ``settings["kernel_fallback"]``.
 
     Returns:
         A :class:`~identification.BatchFitResult`.
 
     Raises:
-        ValueError: a bad option, an element that differs in structure from element 0 (named), or an
-            element's own input error (prefixed with its index).
+        ValueError: a bad option (including an unknown ``kernel``, or ``kernel="c"`` where the C kernel is
+            unavailable or does not support the problem: the reason is named), an element that differs in
+            structure from element 0 (named), or an element's own input error (prefixed with its index).
         TypeError: ``batch`` is not a non-empty list of experiments.
 
     >>> import identification as idf, jaxlag
@@ -131,8 +151,8 @@ def fit_batch(
     ...         for s in range(4)]
     >>> res = idf.fit_batch(cart, data, guess={"m1": 1.4, "m2": 0.35, "k": 28.0, "b": 0.21},
     ...                     fixed={"l": 0.8, "g": 9.81})
-    >>> res.params["m1"].shape, bool(res.converged.all())
-    ((4,), True)
+    >>> res.params["m1"].shape, bool(res.converged.all()), res.settings["kernel"] in ("c", "xla")
+    ((4,), True, True)
     """
     max_interval_ratio = float(max_interval_ratio)
     if not max_interval_ratio > 1.0:
@@ -153,6 +173,22 @@ def fit_batch(
     if isinstance(batch, Experiment) or not isinstance(batch, Sequence) or not batch:
         raise TypeError("fit_batch takes a non-empty list of identification.Experiment objects of equal shape")
     B = len(batch)
+    if not isinstance(kernel, str) or kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS} (auto: C when available), got {kernel!r}")
+    # which kernel: the C one needs RK4, the variational sensitivities and a compiler
+    fallback = None
+    if kernel != "xla":
+        if not isinstance(solver, jaxlag.RK4):
+            fallback = f"solver {solver.name!r}: the C kernel integrates RK4 only"
+        elif sensitivity == "autodiff" or (sensitivity is None and chunk == 0):
+            fallback = "sensitivity='autodiff' (chunk=0): the C kernel computes the variational sensitivities"
+        else:
+            fallback = _ckernel.available() or _ckernel.unsupported(system, solver.substeps)
+        if fallback and kernel == "c":
+            raise ValueError(f"fit_batch(kernel='c'): the C kernel is not available here: {fallback}")
+    use_c = kernel != "xla" and fallback is None
+    if chunk is None:
+        chunk = DEFAULT_CHUNK["c" if use_c else "xla"]
     if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 0:
         raise ValueError(f"chunk must be a non-negative integer (0: one vmap over the whole batch), got {chunk!r}")
     if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
@@ -199,8 +235,9 @@ def fit_batch(
         probs.append(problem)
         z0s.append(z0)
         datas.append(data)
-    # the step Jacobians' fused layout: the vmapped program runs faster with it (see jaxlag.sensitivity)
-    problem = replace(probs[0], step_jacobians="fused")
+    # the step Jacobians' fused layout: the vmapped program runs faster with it (see jaxlag.sensitivity);
+    # "c": the generated C kernel (jaxlag/simulate.py's rk4_path)
+    problem = replace(probs[0], step_jacobians="c" if use_c else "fused")
     # stack on the host: jnp.stack of B device arrays compiles a B-operand concatenation (measured
     # 3.2 s of XLA compile for B = 1000)
     z0 = np.stack(z0s)
@@ -224,7 +261,15 @@ def fit_batch(
     ]
     if use_shard:
         parts = [_mesh_put(parts[0], n_dev)]
-    compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
+    try:
+        compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
+    except _ckernel.KernelUnavailable as err:  # raised while tracing: a model the generator cannot translate
+        if kernel == "c":
+            raise ValueError(f"fit_batch(kernel='c'): the C kernel is not available for this problem: {err}") from None
+        fallback, use_c = str(err), False
+        problem = replace(problem, step_jacobians="fused")
+        prog = compiled_fit(problem, method, polish_, False, True, int(chunk), nd)
+        compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
     t0 = time.perf_counter()
     if n_parts == 1:
         outs = [jax.block_until_ready(compiled(*parts[0], fixed_j))]
@@ -255,6 +300,8 @@ def fit_batch(
         "sensitivity": sensitivity,
         "chunk": int(chunk),
         "workers": n_parts,
+        "kernel": "c" if use_c else "xla",
+        "kernel_fallback": fallback,
         "transforms": ss.spec.transform_names,
         "identifiability_rtol": float(identifiability_rtol),
         "max_interval_ratio": max_interval_ratio,

@@ -304,6 +304,10 @@ def rk4_path(system, substeps: int, scalar: bool, fast_math: bool, step_jacobian
     ``fast_math`` the primal scan carries the state as separate scalars (``scalar_state``): under ``vmap``
     each component is then one contiguous ``(B,)`` array and the fast trig vectorises over the batch
     (measured faster there; with libm trig it is slower, so the IEEE path keeps the vector state)."""
+    if step_jacobians == "c":  # the generated C kernel (identification.fit_batch(kernel="c"), jaxlag._ckernel)
+        from . import _ckernel
+
+        return _ckernel.rk4_path(system, substeps)
     rhs = scalar_rhs(system, fast_math) if scalar else system.rhs
     jac = scalar_rhs(system, True) if scalar else system.rhs
     return _sens.rk4_path(
