@@ -89,7 +89,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
-import scipy.stats
 
 from jaxlag.system import LagrangianSystem
 
@@ -846,7 +845,9 @@ def _fit(base: BaseParameters, data, weights) -> BaseParameterFit:
     se = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
-    tq = float(scipy.stats.t.ppf(0.975, dof))
+    from scipy.stats import t as student_t  # imported here: scipy.stats costs ~1 s at `import identification`
+
+    tq = float(student_t.ppf(0.975, dof))
     pred = Yq @ x + r0q
     meas = pred - res
     r2 = r2_score(meas, pred)
