@@ -205,6 +205,7 @@ def fit_batch(
     sensitivity = sensitivity or ("variational" if chunk else "autodiff")
     guess = dict(guess) if guess is not None else None
     per_elem = {k: np.broadcast_to(np.asarray(v, dtype=float), (B,)) for k, v in (guess or {}).items()}
+    t_prep = time.perf_counter()  # the per-element host preparation is part of the reported run time
     probs, z0s, datas = [], [], []
     for i in local:
         e = batch[i]
@@ -261,6 +262,7 @@ def fit_batch(
     ]
     if use_shard:
         parts = [_mesh_put(parts[0], n_dev)]
+    prepare_s = time.perf_counter() - t_prep
     try:
         compiled, compile_s = compile_cached(prog, *parts[0], fixed_j)
     except _ckernel.KernelUnavailable as err:  # raised while tracing: a model the generator cannot translate
@@ -279,7 +281,8 @@ def fit_batch(
     out: SolveOutput = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:nb], *outs)
     if jax.process_count() > 1:  # every process gets every block (identification.distributed)
         out = distributed.gather(out, B)
-    timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t0}
+    program_s = time.perf_counter() - t0
+    timings = {"compile_s": compile_s, "run_s": prepare_s + program_s, "prepare_s": prepare_s, "program_s": program_s}
     t0 = time.perf_counter()
     ss = problem.single_shooting()
     n_z = problem.n_z if (problem.multiple and not polish_) else None

@@ -52,7 +52,9 @@ The whole optimisation is one jit-compiled program per problem structure and dat
 (:mod:`identification._program`): a second fit with new data of the same shapes does not recompile.
 The uncertainty analysis of its optimum runs in NumPy on the host
 (:func:`identification.result.host_analysis`). ``timings``: ``compile_s`` (trace, lower and XLA compile
-of the first call of a structure; ~0 afterwards) and ``run_s`` (the program and the analysis). The
+of the first call of a structure; ~0 afterwards) and ``run_s`` (everything else the call spends: preparation
+with the initial-state guess, the program, the analysis and the packaging), with its parts ``prepare_s``,
+``program_s`` and ``analysis_s`` (analysis and packaging). The
 result carries estimates, standard errors, 95 % confidence intervals, the correlation matrix,
 identifiability (see :mod:`identification.uncertainty`), per-channel fit quality, the history, and a
 status with an actionable message (:class:`identification.status.RESULTS`).
@@ -74,6 +76,7 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 import jaxlag
@@ -197,6 +200,7 @@ def fit(
             method=method,
             identifiability_rtol=identifiability_rtol,
         )
+    t_call = time.perf_counter()
     exps = as_experiments(data)
     problem, guess_v, fixed_v, arrays, z0 = prepare(
         system,
@@ -211,17 +215,21 @@ def fit(
         estimate_initial_state=estimate_initial_state,
         fast_math=fast_math,
         sensitivity=sensitivity,
+        host=True,  # NumPy arrays: the compiled call transfers them itself (cheaper than jnp.asarray each)
+        plausibility=True,
     )
     noise_known = known_noise(exps)
     polish_ = isinstance(shooting, MultipleShooting) and shooting.polish
     prog = compiled_fit(problem, method, polish_, bool(progress), False)
     fixed_j = {k: jnp.asarray(v) for k, v in fixed_v.items()}
+    prepare_s = time.perf_counter() - t_call
     out, timings = run_compiled(prog, z0, arrays, fixed_j)
     t0 = time.perf_counter()
+    out = jax.device_get(out)  # every output in one transfer
     # without the polish the estimate is the multiple-shooting one, with every segment's start unknown
     n_z = problem.n_z if (problem.multiple and not polish_) else None
-    an = host_analysis(problem.single_shooting(), out, noise_known, float(identifiability_rtol), n_z)
-    timings["run_s"] += time.perf_counter() - t0  # the fit's run time includes its analysis
+    ss = problem.single_shooting()
+    an = host_analysis(ss, out, noise_known, float(identifiability_rtol), n_z)
     settings = {
         "method": method.name,
         "solver": solver.name,
@@ -242,4 +250,10 @@ def fit(
         "fast_math": bool(fast_math),
         "sensitivity": sensitivity,
     }
-    return package(problem.single_shooting(), out, an, fixed_v, exps, settings, timings, n_z)
+    res = package(ss, out, an, fixed_v, exps, settings, timings, n_z)
+    timings["prepare_s"] = prepare_s
+    timings["program_s"] = timings["run_s"]
+    timings["analysis_s"] = time.perf_counter() - t0
+    # the fit's run time is the whole call but its compilation: preparation, program, analysis, packaging
+    timings["run_s"] = time.perf_counter() - t_call - timings["compile_s"]
+    return res

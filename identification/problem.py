@@ -30,6 +30,8 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -56,6 +58,8 @@ __all__ = [
     "initial_state_guesses",
     "noise_level",
     "state_ranges",
+    "cached_guesses",
+    "range_nodes",
     "known_noise",
     "SENSITIVITIES",
 ]
@@ -150,6 +154,16 @@ def single_shooting_z(problem: Problem, z):
     return jnp.concatenate(parts)
 
 
+def _powers(tt, deg: int):
+    """``tt[..., None] ** [deg, ..., 1, 0]`` (``(..., deg+1)``, C order): the values of the power ufunc with integer
+    exponents, column by column, with only the powers above 1 through ``pow`` (``x**1 = x`` and ``x**0 = 1`` are
+    exact; the broadcast power spent most of the local fits' time on them)."""
+    V = np.empty(tt.shape + (deg + 1,))
+    for j, e in enumerate(range(deg, -1, -1)):
+        V[..., j] = 1.0 if e == 0 else tt if e == 1 else np.power(tt, np.full(tt.shape, e))
+    return V
+
+
 def _local_fits(t, y, nodes, w: int, N: int):
     """Local quadratic least-squares fits over ``w`` samples around each node (shifted inwards at the ends),
     every channel of ``y`` at once: ``(coef (nodes, k, deg+1), unit standard errors (nodes, deg+1))`` (the
@@ -159,17 +173,17 @@ def _local_fits(t, y, nodes, w: int, N: int):
     lo = np.maximum(0, np.minimum(nodes - w // 2, N - w))
     rows = lo[:, None] + np.arange(w)[None, :]  # (nodes, w)
     tt = t[rows] - t[nodes][:, None]
-    V = tt[..., None] ** np.arange(deg, -1, -1)[None, None, :]  # polyfit's order: highest power first
+    V = _powers(tt, deg)  # polyfit's order: highest power first
     scale = np.sqrt(np.sum(V * V, axis=1))  # (nodes, deg+1)
     scale[scale == 0] = 1.0
     Vs = V / scale[:, None, :]
     Qv, Rv = np.linalg.qr(Vs)  # least squares by QR, all nodes at once
-    coefs = []
-    for j in range(y.shape[1]):
-        rhs = np.einsum("nwk,nw->nk", Qv, y[rows, j])
-        coefs.append(np.linalg.solve(Rv, rhs[..., None])[..., 0] / scale)  # (nodes, deg+1)
+    rhs = np.einsum("nwk,nwj->nkj", Qv, y[rows])  # Qᵀy of every channel by one einsum: (nodes, deg+1, channels)
+    # one solve per channel (one solve with a column per channel rounds differently)
+    coefs = [np.linalg.solve(Rv, rhs[..., j : j + 1])[..., 0] for j in range(y.shape[1])]
+    coefs = np.stack(coefs, axis=1) / scale[:, None, :]  # (nodes, channels, deg+1)
     unit_se = np.sqrt(np.sum(np.linalg.inv(Rv) ** 2, axis=-1)) / scale
-    return np.stack(coefs, axis=1), unit_se
+    return coefs, unit_se
 
 
 def noise_level(y) -> np.ndarray:
@@ -247,15 +261,79 @@ def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
     return x
 
 
-def state_ranges(a, n: int, nodes: int = 64) -> tuple[np.ndarray, np.ndarray]:
+#: at most this many data sets keep their memoized guesses (:func:`cached_guesses`)
+GUESS_CACHE_SIZE = 64
+_GUESSES: OrderedDict = OrderedDict()  # data key -> {node: (2n,) guess}
+
+
+def _data_key(a, n: int, window: int):
+    """What :func:`initial_state_guesses` depends on: the times and observations (by content), the observed
+    components, ``n`` and the first window."""
+    t = np.ascontiguousarray(a["t"], dtype=float)
+    y = np.ascontiguousarray(a["y"], dtype=float)
+    h = hashlib.blake2b(t.tobytes(), digest_size=16)
+    h.update(y.tobytes())
+    return (int(n), tuple(int(k) for k in a["obs_index"]), t.shape, y.shape, int(window), h.digest())
+
+
+def cached_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
+    """:func:`initial_state_guesses` ``(a, n, nodes, window)``, memoized per node on the data's content.
+
+    Each node's guess depends on the data and that node only (a node's window grows and stops on its own), so
+    the guesses at a set of nodes are those of any call that computed them: a later call with other nodes
+    computes only the missing ones, all in one batched call. The memo is keyed by the times and observations
+    themselves (a hash of their bytes), the observed components, ``n`` and ``window``: changed data are a new
+    key, never a stale guess. It keeps the :data:`GUESS_CACHE_SIZE` most recently used data sets.
+
+    Args:
+        a: an experiment's arrays (``t``, ``y``, ``obs_index``).
+        n: the number of coordinates.
+        nodes: sample indices.
+        window: the first window.
+
+    Returns:
+        ``(len(nodes), 2n)``, equal to ``initial_state_guesses(a, n, nodes, window)``.
+
+    >>> import numpy as np
+    >>> t = np.linspace(0.0, 1.0, 51)
+    >>> a = {"t": t, "y": np.stack([np.sin(t)], axis=1), "obs_index": (0,)}
+    >>> bool(np.array_equal(cached_guesses(a, 1, [0, 25]), initial_state_guesses(a, 1, [0, 25])))
+    True
+    """
+    key = _data_key(a, n, window)
+    memo = _GUESSES.get(key)
+    if memo is None:
+        memo = _GUESSES[key] = {}
+        while len(_GUESSES) > GUESS_CACHE_SIZE:
+            _GUESSES.popitem(last=False)
+    else:
+        _GUESSES.move_to_end(key)
+    nodes = [int(k) for k in np.asarray(nodes, dtype=int).ravel()]
+    missing = sorted(set(nodes) - memo.keys())
+    if missing:
+        memo.update(zip(missing, initial_state_guesses(a, n, missing, window), strict=True))
+    return np.array([memo[k] for k in nodes]).reshape(len(nodes), 2 * n)
+
+
+def range_nodes(n_samples: int, nodes: int = 64) -> np.ndarray:
+    """The sample indices :func:`state_ranges` takes the slopes at: ``nodes`` points over the record."""
+    return np.unique(np.linspace(0, n_samples - 1, min(n_samples, nodes)).astype(int))
+
+
+#: every RANGE_STRIDE-th node of :func:`range_nodes` is the cheap first look of the plausibility check
+RANGE_STRIDE = 16
+
+
+def state_ranges(a, n: int, nodes: int = 64, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The range ``(lo, hi)`` each state component shows in an experiment's data, ``(2n,)`` each: observed
     components their data's, a velocity whose position alone is observed that of the slopes of
     :func:`initial_state_guesses` at ``nodes`` points over the record, NaN otherwise (used to flag an
-    implausible estimated initial state)."""
+    implausible estimated initial state). ``stride > 1``: the slopes at every ``stride``-th of those points
+    only, a sub-range of the full one (the guesses come from :func:`cached_guesses`)."""
     y, idx = np.asarray(a["y"], dtype=float), a["obs_index"]
     lo, hi = np.full(2 * n, np.nan), np.full(2 * n, np.nan)
     N = y.shape[0]
-    g = initial_state_guesses(a, n, np.unique(np.linspace(0, N - 1, min(N, nodes)).astype(int)))
+    g = cached_guesses(a, n, range_nodes(N, nodes)[:: int(stride)])
     for j, k in enumerate(idx):
         lo[k], hi[k] = np.min(y[:, j]), np.max(y[:, j])
         if k < n and (k + n) not in idx:
@@ -313,6 +391,7 @@ def prepare(
     fast_math: bool = False,
     sensitivity: str = "variational",
     host: bool = False,
+    plausibility: bool = False,
 ) -> Prepared:
     """Validate the input and build the problem, its data arrays and the starting point.
 
@@ -332,6 +411,9 @@ def prepare(
         fast_math: fast float64 sin/cos (:mod:`jaxlag.fastmath`).
         sensitivity: ``"variational"`` or ``"autodiff"`` (see :func:`jaxlag.simulate_core`).
         host: return the arrays as NumPy (for callers that stack many of them before one transfer).
+        plausibility: guess an estimated initial state in one batched call with the slopes the plausibility
+            check of the result looks at first (``state_ranges(..., stride=RANGE_STRIDE)``), memoized by
+            :func:`cached_guesses`, so the check costs no second pass over the data (the guesses are the same).
 
     Returns:
         :class:`Prepared` ``(problem, guess, fixed, data, z0)``.
@@ -386,7 +468,12 @@ def prepare(
         first = 1 if x0_known else 0
         segs = range(first, n_seg)
         # every segment's start from the data at once (one batched least squares)
-        guesses = initial_state_guesses(a, system.n, [min(s * L, e.n_samples - 1) if n_seg > 1 else 0 for s in segs])
+        at = [min(s * L, e.n_samples - 1) if n_seg > 1 else 0 for s in segs]
+        if plausibility and not x0_known:  # the check's first slopes in the same call (each node is independent)
+            cached_guesses(a, system.n, sorted(set(at) | set(range_nodes(e.n_samples)[::RANGE_STRIDE].tolist())))
+            guesses = cached_guesses(a, system.n, at)
+        else:
+            guesses = initial_state_guesses(a, system.n, at)
         z_nuis.extend(a["x0"] if (s == 0 and known) else g for s, g in zip(segs, guesses, strict=True))
     weight = shooting.continuity_weight if multiple else MultipleShooting().continuity_weight
     problem = Problem(system, spec, tuple(layouts), solver, kinds.pop(), float(weight), bool(fast_math), sensitivity)

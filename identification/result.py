@@ -48,6 +48,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -130,6 +131,7 @@ def host_analysis(
     )
 
 
+@lru_cache(maxsize=256)
 def _t975(dof: int) -> float:
     from scipy.stats import t as student_t
 
@@ -273,7 +275,10 @@ class FitResult:
             ``estimate_initial_state``, ``transforms``, ``identifiability_rtol``, ``known_noise``,
             ``fast_math``, ``sensitivity``.
         timings: seconds: ``compile_s`` (trace and compile on the first fit of a problem structure, ~0
-            afterwards) and ``run_s`` (the optimisation and the analysis).
+            afterwards) and ``run_s`` (the rest of the call: preparation, the optimisation, the analysis and
+            the packaging), and for :func:`identification.fit` its parts ``prepare_s`` (validation, data
+            arrays, initial-state guess), ``program_s`` (the compiled program) and ``analysis_s`` (analysis and
+            packaging).
         n_data: the number of residuals (observed samples × channels, all experiments).
         sigma2: the residual variance behind the covariance: ``2·cost / (n_data − number of unknowns)``,
             or 1 when the noise levels are given (the residuals are then whitened).
@@ -420,7 +425,8 @@ class BatchFitResult:
         identifiable: ``(B,)`` bool: every free parameter of the element is identifiable.
         free: the names of the free parameters.
         settings: what was run (as :attr:`FitResult.settings`, plus the batch's ``chunk``/``workers``).
-        timings: seconds for the whole batch: ``compile_s`` and ``run_s``.
+        timings: seconds for the whole batch: ``compile_s`` and ``run_s`` (the per-element preparation
+            ``prepare_s``, the program ``program_s`` and the batch's analysis).
         fixed: the fixed values, shared by the batch.
         identifiability: ``{name: (B,) array}`` of verdicts (:data:`identification.result.VERDICTS`).
         interval_ratio: ``{name: (B,) array}``: ``max(|lo|, |hi|) / min(|lo|, |hi|)`` of each interval.
@@ -529,18 +535,27 @@ def _notes(spec: ParameterSpec, verdict, ratio, ci, bound, ratio_max: float) -> 
 
 def _implausible_initial_states(problem: Problem, experiments: Sequence, x0s) -> list[str]:
     """Sentences for each estimated initial state with a component far outside the range the data show."""
-    from .problem import state_ranges
+    from .problem import RANGE_STRIDE, state_ranges
 
     names = list(problem.system.coordinates) + [c + "_dot" for c in problem.system.coordinates]
     out = []
+
+    def outside(lo, hi, x):
+        span = hi - lo
+        tol = 0.5 * span + 1e-12 * np.maximum(np.abs(lo), np.abs(hi))
+        return np.isfinite(lo) & ((x < lo - tol) | (x > hi + tol) | ~np.isfinite(x))
+
     for i, (e, lay, x0) in enumerate(zip(experiments, problem.experiments, x0s, strict=True)):
         if lay.x0_known:
             continue
-        lo, hi = state_ranges(e.arrays(problem.system), problem.system.n)
-        span = hi - lo
-        tol = 0.5 * span + 1e-12 * np.maximum(np.abs(lo), np.abs(hi))
+        a = e.arrays(problem.system)
         x = np.asarray(x0, dtype=float)
-        bad = np.isfinite(lo) & ((x < lo - tol) | (x > hi + tol) | ~np.isfinite(x))
+        # first the slopes at every RANGE_STRIDE-th node: their range lies inside the full one, so a state
+        # inside it (with its tolerance) is inside the full range too, and the verdict is the full check's
+        if not np.any(outside(*state_ranges(a, problem.system.n, stride=RANGE_STRIDE), x)):
+            continue
+        lo, hi = state_ranges(a, problem.system.n)
+        bad = outside(lo, hi, x)
         if np.any(bad):
             parts = [f"{names[k]} = {x[k]:.3g} against [{lo[k]:.3g}, {hi[k]:.3g}]" for k in np.flatnonzero(bad)]
             where = "" if len(experiments) == 1 else f" of experiment {i}"
