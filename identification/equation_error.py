@@ -568,14 +568,20 @@ def fit_equation_error(
         R = _residual_jit_impl(system, *arrays, params)
         return (R * wj[None, :]).ravel()
 
-    r_phys_j = jax.jit(r_phys)
-    jac_j = jax.jit(jax.jacfwd(r_phys))
+    def r_and_jac(pvec):
+        # the residual and its Jacobian from one forward-mode pass (jacfwd's primal is the residual): one
+        # program, compiled once per call, for the start, the affinity check and the solution (three
+        # separate programs before: the un-scalarized inverse dynamics of a 6-DOF arm traced and compiled
+        # for each)
+        J, r = jax.jacfwd(lambda p_: (lambda r_: (r_, r_))(r_phys(p_)), has_aux=True)(pvec)
+        return r, J
+
+    rj = jax.jit(r_and_jac)
     p0 = jnp.asarray([guess_v[k] for k in free])
-    r0 = r_phys_j(p0)
-    J = jac_j(p0)
+    r0, J = rj(p0)
     # affinity check at a second point
     p1 = p0 * 1.37 + 0.11 * jnp.where(p0 == 0, 1.0, jnp.abs(p0))
-    r1 = r_phys_j(p1)
+    r1, _ = rj(p1)
     lin = r0 + J @ (p1 - p0)
     affine = bool(np.linalg.norm(np.asarray(r1 - lin)) <= 1e-8 * max(float(np.linalg.norm(np.asarray(r1))), 1e-300))
     if method == "linear" and not affine:
@@ -612,9 +618,7 @@ def fit_equation_error(
         result_p = np.asarray([float(pv[k]) for k in free])
         iters, converged = int(out.iterations), bool(out.converged)
         reason = (reason + "; " if reason.startswith("linear solution") else "") + REASONS[int(out.reason)]
-    pj = jnp.asarray(result_p)
-    r = np.asarray(r_phys_j(pj))
-    Jp = np.asarray(jac_j(pj))
+    r, Jp = (np.asarray(a) for a in rj(jnp.asarray(result_p)))
     cost = 0.5 * float(r @ r)
     dof = max(r.size - len(free), 1)
     sigma2 = 2 * cost / dof

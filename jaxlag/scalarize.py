@@ -124,7 +124,10 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
     def wrapped(*args):
         flat, tree = jax.tree_util.tree_flatten(args)
         flat = [jnp.asarray(x) for x in flat]
-        key = (tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in flat))
+        # the program is built from (shape, dtype) alone (strong types), so weak-typed operands (Python
+        # floats, e.g. a system's default parameters) share it: with weak_type in the key a large field
+        # was scalarized twice per simulate (the field-size probe, then the call: 2 x 3 s for a 6-DOF arm)
+        key = (tree, tuple((x.shape, x.dtype) for x in flat))
         hit = cache.get(key)
         if hit is None:
             avals = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in flat]
@@ -134,3 +137,47 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
         return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return wrapped
+
+
+def evaluate_on_host(fun: Callable, *args):
+    """Evaluate ``fun`` on concrete arguments by constant folding, in NumPy, without compiling it.
+
+    The jaxpr of ``fun`` is walked by the scalarizer's interpreter with every array held as an object
+    array of NumPy scalars, so every element-wise operation folds to a constant (NumPy's float64
+    arithmetic); a primitive without a NumPy fold is applied eagerly by JAX. For a one-off value of a large
+    program this is much cheaper than compiling it: the mass matrix of a 6-DOF arm at one state (thousands
+    of scalar operations) takes a fraction of a second instead of 3–4 s of XLA compile. The values equal
+    the compiled program's to round-off (NumPy's ``sin``/``cos`` may differ from XLA's in the last bit).
+
+    Args:
+        fun: a JAX-traceable function of pytrees of arrays.
+        *args: concrete arguments (arrays, numbers, pytrees of them); no tracers.
+
+    Returns:
+        ``fun(*args)`` with every leaf a NumPy array.
+
+    Raises:
+        TypeError: an argument is a JAX tracer (inside ``jit``/``grad``), which has no value to fold.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from jaxlag.scalarize import evaluate_on_host
+        >>> evaluate_on_host(lambda x: jnp.outer(x, x).sum(axis=0), jnp.array([1.0, 2.0])).tolist()
+        [3.0, 6.0]
+    """
+    import numpy as np
+
+    flat, tree = jax.tree_util.tree_flatten(args)
+    if any(isinstance(x, jax.core.Tracer) for x in flat):
+        raise TypeError("evaluate_on_host: an argument is a JAX tracer; call it on concrete values, outside jit")
+    flat = [np.asarray(x) for x in flat]
+    closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)), return_shape=True)(
+        *flat
+    )
+    leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
+    outs = evaluate(closed.jaxpr, closed.consts, [to_objects(x) for x in flat], ScalarTarget({}, simplify=False))
+    vals = []
+    for o, s in zip(outs, leaves, strict=True):
+        box = o if isinstance(o, np.ndarray) else np.asarray(o, dtype=object)
+        vals.append(np.asarray([np.asarray(e) for e in box.ravel()], dtype=s.dtype).reshape(s.shape))
+    return jax.tree_util.tree_unflatten(out_tree, vals)

@@ -1017,11 +1017,10 @@ class LagrangianSystem:
         import numpy as np
 
         from .linalg import is_positive_definite
+        from .scalarize import evaluate_on_host
 
-        # host arrays go to the jitted function as they are (its C++ dispatch transfers them)
-        M = np.asarray(
-            _mass_matrix_jit(self, np.asarray(q0, dtype=np.float64), np.asarray(qd0, dtype=np.float64), params)
-        )
+        # folded in NumPy, not compiled: XLA took 3-4 s for the mass matrix of a 6-DOF arm (issue 19)
+        M = evaluate_on_host(self.mass_matrix, np.asarray(q0, np.float64), np.asarray(qd0, np.float64), params)
         ok, cond = is_positive_definite(M)
         if not ok:
             raise ValueError(
