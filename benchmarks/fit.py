@@ -672,6 +672,10 @@ def run(
             wall_s=statistics.median(walls),
             wall_s_samples=walls,
             wall_over_run=statistics.median(w / r for w, r in zip(walls, timed, strict=True)),
+            program_s=statistics.median(r["program_s"] for r in (recs[1:] or recs)),
+            wall_over_program=statistics.median(
+                w / r["program_s"] for w, r in zip(walls, recs[1:] or recs, strict=True)
+            ),
             recompile_s_max=max((r["compile_s"] for r in recs[1:]), default=None),
             iterations=statistics.median(r["iterations"] for r in recs),
             converged=sum(r["converged"] for r in recs) / len(recs),
@@ -783,6 +787,8 @@ def run(
                     "wall_s": wall,
                     "compile_s": res.timings["compile_s"],
                     "run_s": res.timings["run_s"],
+                    "prepare_s": res.timings.get("prepare_s"),
+                    "program_s": res.timings.get("program_s", res.timings["run_s"]),
                     "converged": float(np.mean(res.converged)),
                     "iterations_median": float(np.median(res.iterations)),
                     "iterations_max": int(np.max(res.iterations)),
@@ -804,6 +810,8 @@ def run(
                 "wall_over_run": statistics.median(
                     (c["wall_s"] - (c["compile_s"] if c is calls[0] else 0.0)) / c["run_s"] for c in timed
                 ),
+                "program_s": statistics.median(c["program_s"] for c in timed),
+                "prepare_s": statistics.median(c["prepare_s"] or 0.0 for c in timed),
                 "fits_per_s": B / run_s,
                 "compile_s": calls[0]["compile_s"],
                 "recompile_s_max": max((c["compile_s"] for c in calls[1:]), default=None),
@@ -948,6 +956,9 @@ def _fit_record(res, seed: int, wall: float | None = None) -> dict[str, Any]:
         "wall_s": wall,
         "compile_s": res.timings["compile_s"],
         "run_s": res.timings["run_s"],
+        # the compiled program alone (run_s holds the whole call: preparation, program, analysis)
+        "program_s": res.timings.get("program_s", res.timings["run_s"]),
+        "prepare_s": res.timings.get("prepare_s"),
         "iterations": int(res.iterations),
         "converged": bool(res.converged),
         "reason": res.reason,
@@ -1189,15 +1200,19 @@ def issue20_targets(doc) -> list[Target]:
             else "the C residual was not built: " + str(doc.get("c_limit_builds", {}).get("ieee", {}).get("error")),
         )
     )
-    w = lm.get("wall_over_run")
+    # run_s now holds the whole call but its compile (preparation, program, analysis), so wall / run_s is ~1
+    # by construction: the overhead judged is the host work beyond the compiled program (program_s)
+    w = lm.get("wall_over_program", lm.get("wall_over_run"))
     t.append(
         Target(
             "public fit overhead",
-            "wall ≤ 1.1× run_s",
-            f"{w:.2f}× ({lm['wall_s'] * 1e3:.1f} vs {lm['run_s'] * 1e3:.1f} ms)",
+            "wall ≤ 1.1× the program's time",
+            f"{w:.2f}× ({lm['wall_s'] * 1e3:.1f} vs {lm.get('program_s', lm['run_s']) * 1e3:.1f} ms)",
             w,
             w <= 1.1,
-            "median over the timed LM fits of wall / run_s of the same call (initial state estimated)",
+            "median over the timed LM fits (initial state estimated) of wall / program_s of the same call; "
+            f"run_s (the whole call but compile) is {lm['run_s'] * 1e3:.1f} ms, "
+            f"wall / run_s {lm['wall_over_run']:.2f}×",
         )
     )
     Bs = sorted(doc["batch"])
@@ -1212,7 +1227,17 @@ def issue20_targets(doc) -> list[Target]:
             f"{wb:.2f}×",
             wb,
             wb <= 1.1,
-            "; ".join(x for x in (f"B={B}, 1 device, the calls after the compiling one", qnote) if x),
+            "; ".join(
+                x
+                for x in (
+                    f"B={B}, 1 device, the calls after the compiling one; run_s holds the per-element preparation "
+                    f"({fb1['prepare_s']:.2f} s of {fb1['run_s']:.2f} s)"
+                    if fb1.get("prepare_s") is not None
+                    else f"B={B}, 1 device, the calls after the compiling one",
+                    qnote,
+                )
+                if x
+            ),
         )
     )
     c = lm["compile_s"]
@@ -1461,17 +1486,21 @@ def _issue20_tables(doc) -> dict[str, str]:
     rows = []
     for m, s in doc["single"].items():
         if s.get("wall_s") is not None:
-            rows.append([f"identification.fit {m}", fmt_time(s["run_s"]), fmt_time(s["wall_s"]), s["wall_over_run"]])
+            rows.append([f"identification.fit {m}", fmt_time(s.get("program_s")), fmt_time(s["run_s"]),
+                         fmt_time(s["wall_s"]), s["wall_over_run"], s.get("wall_over_program")])  # fmt: skip
     for B, e in sorted(doc["batch"].items()):
         fb = e["fit_batch"]
         if fb.get("wall_s") is not None:
-            rows.append([f"identification.fit_batch lm, B={B}", fmt_time(fb["run_s"]), fmt_time(fb["wall_s"]),
-                         fb["wall_over_run"]])  # fmt: skip
+            rows.append([f"identification.fit_batch lm, B={B}", fmt_time(fb.get("program_s")), fmt_time(fb["run_s"]),
+                         fmt_time(fb["wall_s"]), fb["wall_over_run"],
+                         fb["wall_s"] / fb["program_s"] if fb.get("program_s") else None])  # fmt: skip
     if rows:
         out["overhead"] = (
-            "The public calls' wall time against their reported run_s (medians over the non-compiling calls; "
-            "fit_batch: the calls after the first, or the first minus its compile_s when it is the only one)\n\n"
-            + md_table(["call", "run_s", "wall time", "wall / run_s"], rows)
+            "The public calls' wall time against their reported run_s (the whole call but its compile: "
+            "preparation, program, analysis) and the compiled program's own time program_s (medians over the "
+            "non-compiling calls; fit_batch: the calls after the first, or the first minus its compile_s when it "
+            "is the only one)\n\n"
+            + md_table(["call", "program_s", "run_s", "wall time", "wall / run_s", "wall / program_s"], rows)
         )
     cl = doc.get("c_limit")
     if cl:

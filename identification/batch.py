@@ -71,7 +71,7 @@ from . import distributed
 from ._program import compile_cached, compiled_fit
 from .experiment import Experiment
 from .methods import Ipopt, Method, MultipleShooting, SingleShooting, as_method, as_shooting
-from .problem import SENSITIVITIES, known_noise, prepare
+from .problem import SENSITIVITIES, batch_x0_guesses, known_noise, prepare
 from .result import BatchFitResult, SolveOutput, host_analysis, package_batch
 
 __all__ = ["fit_batch", "BatchFitResult"]
@@ -207,7 +207,9 @@ def fit_batch(
     per_elem = {k: np.broadcast_to(np.asarray(v, dtype=float), (B,)) for k, v in (guess or {}).items()}
     t_prep = time.perf_counter()  # the per-element host preparation is part of the reported run time
     probs, z0s, datas = [], [], []
-    for i in local:
+    # every element's initial-state guess in one batched pass (None: prepare guesses each)
+    x0g = batch_x0_guesses(system, [batch[i] for i in local], shooting, estimate_initial_state)
+    for j, i in enumerate(local):
         e = batch[i]
         g = {k: float(v[i]) for k, v in per_elem.items()} if guess is not None else None
         try:
@@ -225,6 +227,7 @@ def fit_batch(
                 fast_math=fast_math,
                 sensitivity=sensitivity,
                 host=True,
+                x0_guesses=None if x0g is None else [x0g[j]],
             )
         except ValueError as err:
             raise ValueError(f"batch element {i}: {err}") from None

@@ -56,6 +56,8 @@ __all__ = [
     "single_shooting_z",
     "initial_state_guess",
     "initial_state_guesses",
+    "initial_state_guesses_batch",
+    "batch_x0_guesses",
     "noise_level",
     "state_ranges",
     "cached_guesses",
@@ -169,19 +171,26 @@ def _local_fits(t, y, nodes, w: int, N: int):
     every channel of ``y`` at once: ``(coef (nodes, k, deg+1), unit standard errors (nodes, deg+1))`` (the
     coefficients' standard errors for unit noise), columns scaled as ``numpy.polyfit`` does, solved for all
     nodes by one batched QR."""
+    nodes = np.asarray(nodes, dtype=int)
+    return _local_fits_b(t[None], y[None], np.zeros(nodes.size, dtype=int), nodes, w, N)
+
+
+def _local_fits_b(t, y, e, nodes, w: int, N: int):
+    """:func:`_local_fits` of several equal-length records at once: ``t (E, N)``, ``y (E, N, k)``, and one fit
+    per pair ``(record e[i], node nodes[i])`` (each pair's arithmetic is that of a one-record call)."""
     deg = min(2, w - 1)
     lo = np.maximum(0, np.minimum(nodes - w // 2, N - w))
-    rows = lo[:, None] + np.arange(w)[None, :]  # (nodes, w)
-    tt = t[rows] - t[nodes][:, None]
+    rows = lo[:, None] + np.arange(w)[None, :]  # (pairs, w)
+    tt = t[e[:, None], rows] - t[e, nodes][:, None]
     V = _powers(tt, deg)  # polyfit's order: highest power first
-    scale = np.sqrt(np.sum(V * V, axis=1))  # (nodes, deg+1)
+    scale = np.sqrt(np.sum(V * V, axis=1))  # (pairs, deg+1)
     scale[scale == 0] = 1.0
     Vs = V / scale[:, None, :]
-    Qv, Rv = np.linalg.qr(Vs)  # least squares by QR, all nodes at once
-    rhs = np.einsum("nwk,nwj->nkj", Qv, y[rows])  # Qᵀy of every channel by one einsum: (nodes, deg+1, channels)
+    Qv, Rv = np.linalg.qr(Vs)  # least squares by QR, all pairs at once
+    rhs = np.einsum("nwk,nwj->nkj", Qv, y[e[:, None], rows])  # Qᵀy of every channel: (pairs, deg+1, channels)
     # one solve per channel (one solve with a column per channel rounds differently)
-    coefs = [np.linalg.solve(Rv, rhs[..., j : j + 1])[..., 0] for j in range(y.shape[1])]
-    coefs = np.stack(coefs, axis=1) / scale[:, None, :]  # (nodes, channels, deg+1)
+    coefs = [np.linalg.solve(Rv, rhs[..., j : j + 1])[..., 0] for j in range(y.shape[-1])]
+    coefs = np.stack(coefs, axis=1) / scale[:, None, :]  # (pairs, channels, deg+1)
     unit_se = np.sqrt(np.sum(np.linalg.inv(Rv) ** 2, axis=-1)) / scale
     return coefs, unit_se
 
@@ -191,10 +200,10 @@ def noise_level(y) -> np.ndarray:
     deviation of the third differences (noise variance ``20σ²``; a smooth signal sampled finely adds little),
     scaled to a standard deviation. ``0`` for fewer than 8 samples."""
     y = np.asarray(y, dtype=float)
-    if y.shape[0] < 8:
-        return np.zeros(y.shape[1])
-    d3 = np.diff(y, n=3, axis=0)
-    mad = np.median(np.abs(d3 - np.median(d3, axis=0)), axis=0)
+    if y.shape[-2] < 8:
+        return np.zeros(y.shape[:-2] + y.shape[-1:])
+    d3 = np.diff(y, n=3, axis=-2)  # leading axes: several records at once
+    mad = np.median(np.abs(d3 - np.median(d3, axis=-2, keepdims=True)), axis=-2)
     return 1.4826 * mad / np.sqrt(20.0)
 
 
@@ -233,22 +242,29 @@ def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
     array([[0., 1.]])
     """
     t, y, idx = np.asarray(a["t"], dtype=float), np.asarray(a["y"], dtype=float), a["obs_index"]
-    N = t.shape[0]
-    nodes = np.asarray(nodes, dtype=int)
+    nodes = np.asarray(nodes, dtype=int).ravel()
+    return _guesses(t[None], y[None], idx, n, np.zeros(nodes.size, dtype=int), nodes, window)
+
+
+def _guesses(t, y, idx, n: int, e, nodes, window: int) -> np.ndarray:
+    """:func:`initial_state_guesses` of the pairs ``(record e[i], node nodes[i])`` of equal-length records
+    ``t (E, N)``, ``y (E, N, k)`` observing ``idx``: ``(pairs, 2n)``. Each pair's window grows and stops on
+    its own, so a pair's guess is that of a one-record, one-node call, bit for bit."""
+    N = t.shape[1]
     x = np.zeros((nodes.size, 2 * n))
     if nodes.size == 0:
         return x
     w = min(window, N)
-    coef, use = _local_fits(t, y, nodes, w, N)
-    sigma = noise_level(y)  # (k,)
-    growing = np.broadcast_to((sigma > 0) & (w >= 3), coef.shape[:2]).copy()
+    coef, use = _local_fits_b(t, y, e, nodes, w, N)
+    sigma = noise_level(y)[e]  # (pairs, k)
+    growing = ((sigma > 0) & (w >= 3)).copy()
     if w >= 3:
-        half = ICI_GAMMA * sigma[None, :, None] * use[:, None, -2:]  # value and slope
+        half = ICI_GAMMA * sigma[:, :, None] * use[:, None, -2:]  # value and slope
         lo, hi = coef[..., -2:] - half, coef[..., -2:] + half
     while np.any(growing) and w < N:
         w = min(N, max(w + 2, int(round(w * WINDOW_GROWTH))))
-        c2, use = _local_fits(t, y, nodes, w, N)
-        half = ICI_GAMMA * sigma[None, :, None] * use[:, None, -2:]
+        c2, use = _local_fits_b(t, y, e, nodes, w, N)
+        half = ICI_GAMMA * sigma[:, :, None] * use[:, None, -2:]
         lo2, hi2 = np.maximum(lo, c2[..., -2:] - half), np.minimum(hi, c2[..., -2:] + half)
         ok = growing & np.all(lo2 <= hi2, axis=-1)
         coef = np.where(ok[..., None], c2, coef)
@@ -259,6 +275,59 @@ def initial_state_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
         if k < n and (k + n) not in idx:
             x[:, k + n] = coef[:, j, -2] if coef.shape[-1] >= 2 else 0.0  # slope at the node
     return x
+
+
+def initial_state_guesses_batch(arrays: Sequence[Mapping[str, Any]], n: int, window: int = 7) -> np.ndarray | None:
+    """The guess of ``(q, qd)`` at sample 0 of each of several records, ``(E, 2n)``, in one batched pass.
+
+    Equal, bit for bit, to ``initial_state_guesses(a, n, [0], window)[0]`` of each record (every record's
+    windows grow and stop on their own); ``fit_batch`` guesses a batch's initial states this way instead
+    of one pass per element.
+
+    Args:
+        arrays: the records' arrays (:meth:`~identification.Experiment.arrays`), of equal length and
+            observed components.
+        n: the number of coordinates.
+        window: the first window.
+
+    Returns:
+        ``(E, 2n)``, or ``None`` when the records differ in length or observed components (then guess each
+        on its own).
+
+    >>> import numpy as np
+    >>> t = np.linspace(0.0, 1.0, 51)
+    >>> recs = [{"t": t, "y": np.stack([np.sin(c * t)], axis=1), "obs_index": (0,)} for c in (1.0, 2.0)]
+    >>> np.round(initial_state_guesses_batch(recs, 1), 2) + 0.0   # slopes 1 and 2 at t = 0
+    array([[0., 1.],
+           [0., 2.]])
+    """
+    if not arrays:
+        return None
+    idx = tuple(int(k) for k in arrays[0]["obs_index"])
+    shape = np.shape(arrays[0]["y"])
+    if any(tuple(int(k) for k in a["obs_index"]) != idx or np.shape(a["y"]) != shape for a in arrays):
+        return None
+    t = np.stack([np.asarray(a["t"], dtype=float) for a in arrays])
+    y = np.stack([np.asarray(a["y"], dtype=float) for a in arrays])
+    E = t.shape[0]
+    return _guesses(t, y, idx, n, np.arange(E), np.zeros(E, dtype=int), window)
+
+
+def batch_x0_guesses(system, experiments: Sequence[Experiment], shooting=None, estimate_initial_state=None):
+    """The initial-state guesses :func:`prepare` would make for each experiment of a batch fitted one by one
+    (``fit_batch``), all in one pass (:func:`initial_state_guesses_batch`): ``x0_guesses=[g[i]]`` for element
+    ``i``. ``None`` where the batched pass does not apply (multiple shooting, no initial state to estimate,
+    records of different shapes, or an experiment that does not fit the system: :func:`prepare` then
+    reports it)."""
+    if isinstance(shooting, MultipleShooting) or estimate_initial_state is False:
+        return None
+    try:
+        arrs = [e.arrays(system) for e in experiments]
+    except ValueError:
+        return None
+    if not estimate_initial_state and all("x0" in a for a in arrs):
+        return None
+    return initial_state_guesses_batch(arrs, system.n)
 
 
 #: at most this many data sets keep their memoized guesses (:func:`cached_guesses`)
@@ -392,6 +461,7 @@ def prepare(
     sensitivity: str = "variational",
     host: bool = False,
     plausibility: bool = False,
+    x0_guesses: Sequence | None = None,
 ) -> Prepared:
     """Validate the input and build the problem, its data arrays and the starting point.
 
@@ -414,6 +484,8 @@ def prepare(
         plausibility: guess an estimated initial state in one batched call with the slopes the plausibility
             check of the result looks at first (``state_ranges(..., stride=RANGE_STRIDE)``), memoized by
             :func:`cached_guesses`, so the check costs no second pass over the data (the guesses are the same).
+        x0_guesses: per experiment, its initial-state guess ``(2n,)`` when already computed (by
+            :func:`batch_x0_guesses`), used where single shooting estimates it; ``None``: guessed here.
 
     Returns:
         :class:`Prepared` ``(problem, guess, fixed, data, z0)``.
@@ -469,7 +541,9 @@ def prepare(
         segs = range(first, n_seg)
         # every segment's start from the data at once (one batched least squares)
         at = [min(s * L, e.n_samples - 1) if n_seg > 1 else 0 for s in segs]
-        if plausibility and not x0_known:  # the check's first slopes in the same call (each node is independent)
+        if x0_guesses is not None and x0_guesses[i] is not None and n_seg == 1 and not x0_known:
+            guesses = np.asarray(x0_guesses[i], dtype=float).reshape(1, 2 * system.n)
+        elif plausibility and not x0_known:  # the check's first slopes in the same call (each node is independent)
             cached_guesses(a, system.n, sorted(set(at) | set(range_nodes(e.n_samples)[::RANGE_STRIDE].tolist())))
             guesses = cached_guesses(a, system.n, at)
         else:

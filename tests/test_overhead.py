@@ -149,3 +149,25 @@ def test_plausibility_first_look_gives_the_full_verdict(cart):
         full = [k for k in range(4) if fin[k] and not (lo[k] - 0.5 * span[k] <= x[k] <= hi[k] + 0.5 * span[k])]
         notes = _implausible_initial_states(prob, [e], [x])
         assert bool(notes) == bool(full), (x, notes)
+
+
+def test_batched_initial_state_guesses_equal_one_by_one(cart):
+    """fit_batch guesses every element's initial state in one pass: the same values as one call per element."""
+    es = [
+        idf.synthetic_experiment(cart, cart.defaults, duration=2.0, rate=50.0, noise=nz, seed=s)
+        for s, nz in enumerate((0.0, 1e-3, 0.05, 1e-3))
+    ]
+    arrs = [e.arrays(cart) for e in es]
+    got = P.initial_state_guesses_batch(arrs, cart.n)
+    ref = np.stack([P.initial_state_guesses(a, cart.n, [0])[0] for a in arrs])
+    assert np.array_equal(got, ref)
+    assert np.array_equal(P.batch_x0_guesses(cart, es), ref)
+    # and prepare with the batched guess starts where it would have started on its own
+    own = P.prepare(cart, [es[2]], guess=GUESS, fixed=FIXED, host=True)
+    given = P.prepare(cart, [es[2]], guess=GUESS, fixed=FIXED, host=True, x0_guesses=[got[2]])
+    assert np.array_equal(own.z0, given.z0)
+    # where the batched pass does not apply: None (prepare guesses each element)
+    short = idf.synthetic_experiment(cart, cart.defaults, duration=1.0, rate=50.0, noise=1e-3, seed=9)
+    assert P.batch_x0_guesses(cart, [es[0], short]) is None
+    assert P.batch_x0_guesses(cart, es, idf.MultipleShooting(segments=2)) is None
+    assert P.batch_x0_guesses(cart, es, estimate_initial_state=False) is None
