@@ -42,13 +42,23 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
-from ._jaxpr.c import CUnsupportedError, lane_function
+from ._jaxpr.c import C_FAST_TRIG, FAST_TRIG_SOURCE, CUnsupportedError, lane_function
 
 __all__ = ["KernelUnavailable", "rk4_path", "compiler", "available", "unsupported", "LANES", "CFLAGS"]
 
 #: float64 lanes per block (AVX-512: one register; two AVX2 registers)
 LANES = 8
-CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-fPIC", "-shared")
+CFLAGS = (
+    "-O3",
+    "-march=native",
+    "-mprefer-vector-width=512",
+    "-ffp-contract=off",
+    "-fno-math-errno",
+    "-fno-trapping-math",
+    "-fopenmp-simd",
+    "-fPIC",
+    "-shared",
+)
 _TARGET = "jaxlag_lane_call"
 _LOCK = threading.RLock()
 
@@ -173,7 +183,7 @@ _TEMPLATE = r"""
 #define NIN (1 + NS + NP + M)
 #define NROW (NS - N2)
 #define NC (NS + NPL)
-
+%(trig)s
 %(field)s
 %(jac)s
 
@@ -221,7 +231,7 @@ int jaxlag_primal(int64_t n, const int64_t *cnt, const double *const *ins, doubl
                     for (int j = 0; j < M; ++j)
                         for (int l = 0; l < L; ++l)
                             in[1 + NS + NP + j][l] = U[(idx[l] * N1 + i) * W + 3 * M * kk + SLOT[s] * M + j];
-                    field(in, fo);
+                    field(&in[0][0], &fo[0][0]);
                     for (int c = 0; c < NS; ++c)
                         _Pragma("omp simd") for (int l = 0; l < L; ++l) k[s][c][l] = fo[c][l];
                 }
@@ -275,7 +285,7 @@ int jaxlag_sens(int64_t n, const int64_t *cnt, const double *const *ins, double 
                     for (int j = 0; j < M; ++j)
                         for (int l = 0; l < L; ++l)
                             in[1 + NS + NP + j][l] = U[(idx[l] * N1 + i) * W + 3 * M * kk + SLOT[s] * M + j];
-                    field_jac(in, fo);
+                    field_jac(&in[0][0], &fo[0][0]);
                     for (int c = 0; c < NS; ++c)
                         _Pragma("omp simd") for (int l = 0; l < L; ++l) k[s][c][l] = fo[c][l];
                     /* dk = F Ss + [G | 0]: rows < N2 are the velocities (dk = Ss[r + N2]) */
@@ -363,12 +373,16 @@ class _Kernel:
 
 
 @lru_cache(maxsize=64)
-def kernel_source(system, substeps: int, treedef, n_leaves: int, live: tuple, y0_live: bool, ns: int, m: int) -> str:
+def kernel_source(
+    system, substeps: int, treedef, n_leaves: int, live: tuple, y0_live: bool, ns: int, m: int, trig: str = "fast"
+) -> str:
     """The generated C source (raises :class:`~jaxlag._jaxpr.c.CUnsupportedError` for an untranslatable model)."""
     fp, fjp = _programs(system, treedef, n_leaves, live, ns, m)
     label = f"{type(system).__name__} rhs"
+    rules = C_FAST_TRIG if trig == "fast" else None
     with jax.ensure_compile_time_eval():  # constant equations evaluated, not staged into a caller's trace
-        field, jac = lane_function(fp, "field", label), lane_function(fjp, "field_jac", label + " Jacobian")
+        field = lane_function(fp, "field", label, rules)
+        jac = lane_function(fjp, "field_jac", label + " Jacobian", rules)
     return _TEMPLATE % {
         "label": label,
         "lanes": LANES,
@@ -380,18 +394,21 @@ def kernel_source(system, substeps: int, treedef, n_leaves: int, live: tuple, y0
         "y0live": int(y0_live),
         "m": m,
         "sub": substeps,
+        "trig": FAST_TRIG_SOURCE if trig == "fast" else "",
         "field": field,
         "jac": jac,
     }
 
 
 @lru_cache(maxsize=64)
-def kernel(system, substeps: int, treedef, n_leaves: int, live: tuple, y0_live: bool, ns: int, m: int) -> _Kernel:
+def kernel(
+    system, substeps: int, treedef, n_leaves: int, live: tuple, y0_live: bool, ns: int, m: int, trig: str = "fast"
+) -> _Kernel:
     """Generate, compile (cached on disk) and load the kernels for one model and tangent structure."""
     with _LOCK:
         _shim()
         try:
-            src = kernel_source(system, substeps, treedef, n_leaves, live, y0_live, ns, m)
+            src = kernel_source(system, substeps, treedef, n_leaves, live, y0_live, ns, m, trig)
         except CUnsupportedError as err:
             raise KernelUnavailable(str(err)) from None
         path = _build(src, ".c", [compiler(), *CFLAGS, "-std=gnu11"], ["-lm"])
@@ -411,7 +428,7 @@ def _sizes(y0, t0s, U):
 
 
 @lru_cache(maxsize=64)
-def _core(system, substeps: int, treedef, n_leaves: int):
+def _core(system, substeps: int, treedef, n_leaves: int, trig: str):
     def prep(leaves, y0, t0s, t1s, U):
         th = jnp.stack([jnp.asarray(x, jnp.float64) for x in leaves]) if leaves else jnp.zeros((0,), jnp.float64)
         return th, *(jnp.asarray(a, jnp.float64) for a in (y0, t0s, t1s, U))
@@ -426,7 +443,7 @@ def _core(system, substeps: int, treedef, n_leaves: int):
     def primal(*args):
         leaves, (y0, t0s, t1s, U) = args[:n_leaves], args[n_leaves:]
         ns, m = meta(y0, U)
-        k = kernel(system, substeps, treedef, n_leaves, (), False, ns, m)
+        k = kernel(system, substeps, treedef, n_leaves, (), False, ns, m, trig)
         ops = prep(leaves, y0, t0s, t1s, U)
         return _ffi(k.primal, jax.ShapeDtypeStruct((t0s.shape[-1], ns), jnp.float64), *ops)
 
@@ -440,7 +457,7 @@ def _core(system, substeps: int, treedef, n_leaves: int):
         live = tuple(i for i, d in enumerate(dleaves) if not isinstance(d, SymbolicZero))
         y0_live = not isinstance(dy0, SymbolicZero)
         ns, m = meta(y0, U)
-        k = kernel(system, substeps, treedef, n_leaves, live, y0_live, ns, m)
+        k = kernel(system, substeps, treedef, n_leaves, live, y0_live, ns, m, trig)
         n1 = t0s.shape[-1]
         ops = prep(leaves, y0, t0s, t1s, U)
         outs = (jax.ShapeDtypeStruct((n1, ns), jnp.float64), jax.ShapeDtypeStruct((n1, ns, k.nq), jnp.float64))
@@ -450,8 +467,9 @@ def _core(system, substeps: int, treedef, n_leaves: int):
         dz = [jnp.asarray(dleaves[i], jnp.float64).reshape(1) for i in live]
         if y0_live:
             dz.append(jnp.asarray(dy0, jnp.float64))
-        # S·dz as a broadcast product and a sum (XLA:CPU makes a dot of tiny matrices a call per element)
-        return ys, jnp.sum(S * jnp.concatenate(dz), axis=-1)
+        # S·dz as one matrix product over all (sample, state) rows: under jacfwd (a vmap over the tangent
+        # directions) one (N1·ns, Q) × (Q, D) GEMM per element
+        return ys, (S.reshape(n1 * ns, k.nq) @ jnp.concatenate(dz)).reshape(n1, ns)
 
     core = jax.custom_jvp(primal)
     core.defjvp(rule, symbolic_zeros=True)
@@ -475,7 +493,7 @@ def unsupported(system, substeps: int = 1) -> str | None:
 
 
 @lru_cache(maxsize=128)
-def rk4_path(system, substeps: int):
+def rk4_path(system, substeps: int, trig: str = "fast"):
     """``path(params, y0, t0s, t1s, U) -> ys`` as :func:`jaxlag.sensitivity.rk4_path`, primal and JVP in C.
 
     Raises (at trace time) :class:`KernelUnavailable` when the kernel cannot be built or the parameters
@@ -485,6 +503,6 @@ def rk4_path(system, substeps: int):
         leaves, treedef = jax.tree_util.tree_flatten(params)
         if any(jnp.shape(x) != () for x in leaves):
             raise KernelUnavailable("the C kernel takes scalar parameters only")
-        return _core(system, substeps, treedef, len(leaves))(*leaves, y0, t0s, t1s, U)
+        return _core(system, substeps, treedef, len(leaves), trig)(*leaves, y0, t0s, t1s, U)
 
     return path

@@ -3,19 +3,24 @@
 Every scalar of the program becomes one lane vector: ``L`` batch elements side by side, the batch
 innermost and contiguous (struct of arrays). :func:`lane_function` walks a jaxpr with
 :func:`~jaxlag._jaxpr.core.evaluate` and this target, and prints one C function
-``static inline void NAME(const double in[][L], double out[][L])``: inputs and outputs are rows of
-lanes. Statements run in ``#pragma omp simd`` loops over the lanes; a statement that calls libm
-(``sin``, ``exp``, ...) gets a loop of its own (glibc's scalar functions are not vector functions
-without ``-ffast-math``, and one such call would keep a whole loop scalar), and the arithmetic between
-calls is one vectorised loop. Values used only inside their own loop are loop-local scalars; values that
-cross loops are lane arrays.
+``static inline void NAME(const double *restrict in, double *restrict out)``, inputs and outputs rows of
+``L`` lanes (``in[i * L + l]``). Statements run in ``#pragma omp simd`` loops over the lanes; a statement
+that calls libm (``exp``, ``atan2``, ... and ``sin``/``cos`` with the IEEE rules) gets a loop of its own
+(glibc's scalar functions are not vector functions without ``-ffast-math``, and one such call would keep
+a whole loop scalar), and the arithmetic between calls is one vectorised loop. Values used only inside
+their own loop are loop-local scalars; values that cross loops are lane arrays.
 
 Per-primitive rules: :data:`C_RULES` (one C expression per element-wise primitive of
-:data:`~jaxlag._jaxpr.primitives.ELEMENTWISE`, IEEE semantics: no ``-ffast-math`` needed), shared
-subexpressions by a memo, identities folded (``x*1``, ``x+0``); structural and movement primitives are
-the shared object-array rules; calls and custom derivatives are inlined (their primal bodies, as in the
-CasADi target: the kernels differentiate before translating). Fallback: :class:`CUnsupportedError`
-naming the primitive; the batched fit takes the XLA path on it (``identification.fit_batch``).
+:data:`~jaxlag._jaxpr.primitives.ELEMENTWISE`, IEEE semantics: no ``-ffast-math``), or with
+:data:`C_FAST_TRIG` sin/cos by :data:`FAST_TRIG_SOURCE` (:mod:`jaxlag.fastmath`'s algorithm, <= 1 ulp,
+inline arithmetic that vectorises with the rest). Shared subexpressions by a memo; constants folded by
+JAX; the scalarizer's identities folded (``x*0``, ``x*1``, ``x+0``). Structural and movement primitives
+are the shared object-array rules; calls and custom derivatives are inlined (their primal bodies, as in
+the CasADi target: the kernels differentiate before translating). Fallback: :class:`CUnsupportedError`
+naming the primitive; ``identification.fit_batch(kernel="auto")`` takes the XLA path on it.
+
+gcc 12 vectorises these loops only with flat ``restrict`` rows (2-D array parameters: "no vectype") and
+with ``-fno-trapping-math`` (``floor``/``nearbyint`` otherwise stay scalar; the values are unchanged).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import numpy as np
 from .core import Target, bind_default, evaluate, find_subjaxpr, location
 from .primitives import ELEMENTWISE
 
-__all__ = ["CUnsupportedError", "CTarget", "lane_function", "C_RULES"]
+__all__ = ["CUnsupportedError", "CTarget", "lane_function", "C_RULES", "C_FAST_TRIG", "FAST_TRIG_SOURCE"]
 
 
 class CUnsupportedError(NotImplementedError):
@@ -108,7 +113,7 @@ def _ipow(a, p):
 
 
 def _round(a, p):
-    return (f"round({a[0]})" if int(p.get("rounding_method", 0)) == 0 else f"nearbyint({a[0]})"), False
+    return (f"round({a[0]})" if int(p.get("rounding_method", 0)) == 0 else f"rint({a[0]})"), False
 
 
 C_RULES = {
@@ -167,6 +172,44 @@ C_RULES = {
     "pow": lambda a, p: (f"pow({a[0]}, {a[1]})", True),
     "rem": lambda a, p: (f"fmod({a[0]}, {a[1]})", True),
 }
+#: The fast-trig rule table of the C target: float64 sin/cos by :data:`FAST_TRIG_SOURCE` (the algorithm of
+#: :mod:`jaxlag.fastmath`, <= 1 ulp; inline arithmetic, so the lane loops around it vectorise).
+C_FAST_TRIG = {"sin": _u("jl_sin", False), "cos": _u("jl_cos", False)}
+
+#: C source of ``jl_sin``/``jl_cos``: :func:`jaxlag.fastmath.sin`/``cos`` operation by operation
+#: (fdlibm's Cody-Waite reduction by pi/2 in double-double and its degree-13/14 kernels; nan from 2**50).
+FAST_TRIG_SOURCE = r"""
+#define JL_INLINE static inline __attribute__((always_inline))
+JL_INLINE void jl_sincos(double x, double *so, double *co) {
+    const double n = rint(x * 0x1.45f306dc9c883p-1); /* rint: nearbyint does not vectorise */
+    const double a = x - n * 0x1.921fb54400000p+0;
+    double b = -(n * 0x1.0b4611a600000p-34), s = a + b, e1 = b - (s - a);
+    double b2 = -(n * 0x1.3198a2e000000p-69), s2 = s + b2, e2 = b2 - (s2 - s);
+    const double t = (e1 - n * 0x1.b839a252049c1p-104) + e2;
+    const double rh = s2 + t, rl = t - (rh - s2);
+    const double z = rh * rh, w = z * z;
+    const double r = 8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04 + z * 2.75573137070700676789e-06)
+        + z * w * (-2.50507602534068634195e-08 + z * 1.58969099521155010221e-10);
+    const double v = z * rh;
+    const double ks = rh - ((z * (0.5 * rl - v * r) - rl) - v * -1.66666666666666324348e-01);
+    const double rc = z * (4.16666666666666019037e-02
+                           + z * (-1.38888888888741095749e-03 + z * 2.48015872894767294178e-05))
+        + w * w * (-2.75573143513906633035e-07 + z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11));
+    const double hz = 0.5 * z, wc = 1.0 - hz;
+    const double kc = wc + (((1.0 - wc) - hz) + (z * rc - rh * rl));
+    const double q = n - 4.0 * floor(n * 0.25);
+    const int odd = (q == 1.0) | (q == 3.0);
+    const int hopeless = fabs(x) >= 0x1p50;
+    const double sgs = hopeless ? NAN : (q >= 2.0 ? -1.0 : 1.0);
+    const double sgc = hopeless ? NAN : ((q == 1.0) | (q == 2.0) ? -1.0 : 1.0);
+    const double sv = (odd ? kc : ks) / sgs;
+    *co = (odd ? ks : kc) / sgc;
+    *so = fabs(x) < 0x1p-26 ? x : sv;
+}
+JL_INLINE double jl_sin(double x) { double s, c; jl_sincos(x, &s, &c); return s; }
+JL_INLINE double jl_cos(double x) { double s, c; jl_sincos(x, &s, &c); return c; }
+"""
+
 # erf_inv (no libm function) and convert_element_type (handled in CTarget.scalar) are the element-wise
 # primitives without an entry; every other name of the one list has one
 assert set(C_RULES) <= ELEMENTWISE and ELEMENTWISE - set(C_RULES) == {"erf_inv", "convert_element_type"}
@@ -177,8 +220,9 @@ _FLOAT_OK = (np.dtype(np.float64), np.dtype(np.bool_))
 class CTarget(Target):
     """Walks a jaxpr into a list of C statements (``self.stmts``: ``(Sym, expression, calls_libm)``)."""
 
-    def __init__(self, label: str):
+    def __init__(self, label: str, rules=None):
         self.label = label
+        self.rules = {**C_RULES, **(rules or {})}
         self.stmts: list = []
         self.memo: dict = {}
         self.path: list[str] = []
@@ -244,7 +288,7 @@ class CTarget(Target):
             if np.dtype(eqn.params["new_dtype"]) == np.bool_ and np.dtype(in_dtypes[0]) != np.bool_:
                 return self._emit("ne", [xs[0], 0.0], {})
             return xs[0]  # float64 <-> bool as 0.0/1.0 lanes: the value is unchanged
-        if name not in C_RULES:
+        if name not in self.rules:
             raise self.unsupported(eqn)
         out = self._emit(name, list(xs), eqn.params)
         if out is None:
@@ -288,7 +332,7 @@ class CTarget(Target):
         if hit is not None:
             return hit
         args = [x.name if isinstance(x, Sym) else _lit(x) for x in xs]
-        rule = C_RULES[name](args, params)
+        rule = self.rules[name](args, params)
         if rule is None:
             return None
         expr, call = rule
@@ -300,15 +344,18 @@ class CTarget(Target):
         return sym
 
 
-def lane_function(closed, name: str, label: str | None = None) -> str:
-    """C source of ``static inline void name(const double in[][L], double out[][L])`` for a closed jaxpr whose
+def lane_function(closed, name: str, label: str | None = None, rules=None) -> str:
+    """C source of ``static inline void name(const double *restrict in, double *restrict out)`` for a closed jaxpr whose
     inputs and outputs are float64 scalars (shape ``()``) or small arrays of them (flattened in order).
+
+    ``rules``: element-wise rules by primitive name in place of :data:`C_RULES`' (e.g. :data:`C_FAST_TRIG`,
+    which needs :data:`FAST_TRIG_SOURCE` before the function).
 
     Raises:
         CUnsupportedError: a primitive or operand type the C target does not translate.
     """
     jaxpr = closed.jaxpr
-    target = CTarget(label or name)
+    target = CTarget(label or name, rules)
     args, n_in = [], 0
     for v in jaxpr.invars:
         shape = v.aval.shape
@@ -316,7 +363,7 @@ def lane_function(closed, name: str, label: str | None = None) -> str:
             raise CUnsupportedError(f"{target.label}: input of type {v.aval.dtype}; the C kernels take float64", "")
         a = np.empty(shape, dtype=object)
         for idx in np.ndindex(*shape):
-            a[idx] = Sym(f"in[{n_in}][l]")
+            a[idx] = Sym(f"in[{n_in} * L + l]")
             n_in += 1
         args.append(a)
     outs = evaluate(jaxpr, closed.consts, args, target)
@@ -346,14 +393,15 @@ def lane_function(closed, name: str, label: str | None = None) -> str:
         if isinstance(e, Sym) and e.stmt is not None:
             crossing.add(e.name)
 
-    lines = [f"static inline void {name}(const double in[][L], double out[][L]) {{"]
+    # flat restrict pointers: with 2-D array parameters gcc 12 vectorised none of these loops ("no vectype")
+    lines = [f"static inline void {name}(const double *restrict in, double *restrict out) {{"]
     if crossing:
         names = sorted(crossing, key=lambda n: int(n[1:]))
         for i in range(0, len(names), 16):
             lines.append("    double " + ", ".join(f"{n}[L]" for n in names[i : i + 16]) + ";")
 
     def subst(expr: str, deps) -> str:
-        # identifiers of lane arrays are read with [l]; inputs are already "in[i][l]"
+        # identifiers of lane arrays are read with [l]; inputs are already "in[i * L + l]"
         out = expr
         for x in sorted({d.name for d in deps if d.stmt is not None and d.name in crossing}, key=len, reverse=True):
             out = _replace_ident(out, x, f"{x}[l]")
@@ -376,7 +424,7 @@ def lane_function(closed, name: str, label: str | None = None) -> str:
             val = f"{e.name}[l]" if e.stmt is not None else e.name
         else:
             val = _lit(e)
-        lines.append(f"        out[{i}][l] = {val};")
+        lines.append(f"        out[{i} * L + l] = {val};")
     lines.append("    }")
     lines.append("}")
     return "\n".join(lines) + "\n"
