@@ -9,21 +9,25 @@ of arrays, the batch innermost, :mod:`jaxlag._jaxpr.c`).
 
 * primal kernel: classical RK4, ``substeps`` steps per sample interval, the arithmetic of
   :func:`jaxlag.integrators.rk4_step` operation by operation (stage ``y + (c·h)·k``, end
-  ``y + (h/6)·(k₁ + 2(k₂ + k₃) + k₄)``), the scalarized ``system.rhs`` (IEEE, libm trig);
+  ``y + (h/6)·(k₁ + 2(k₂ + k₃) + k₄)``), the ``system.rhs`` scalarized by the C target;
 * sensitivity kernel: the same step and the forward sensitivities ``S = ∂y/∂(θ_live, y0)`` of the
   discrete RK4 map (the stage Jacobians ``[∂f/∂y | ∂f/∂θ]`` from the scalarized reverse-mode Jacobian of
   the accelerations, chained through the stages: ``dk_j = F_j dy_j + [G_j | 0]``), so the tangent is
   ``S·(δθ, δy0)`` — what :mod:`jaxlag.sensitivity` computes, in another order (equal to round-off).
 
-Flags: ``-O3 -march=native -ffp-contract=off -fno-math-errno -fopenmp-simd``: IEEE arithmetic (no
-``-ffast-math``, no fused multiply-add contraction), so the kernels agree with the XLA path to round-off.
+Flags: ``-O3 -march=native -mprefer-vector-width=512 -ffp-contract=off -fno-math-errno
+-fno-trapping-math -fopenmp-simd`` (:data:`CFLAGS`): IEEE arithmetic (no ``-ffast-math``, no fused
+multiply-add contraction), so the kernels agree with the XLA path to round-off. Trig: ``trig="fast"``
+(default) evaluates sin/cos by :mod:`jaxlag.fastmath`'s algorithm in C (<= 1 ulp, vectorised with the
+rest; the XLA path's Jacobians use the same functions), ``trig="ieee"`` by libm (a scalar call per lane).
 
 Build and cache: the generated source and the FFI shim (a small C++ handler against
-``jax.ffi.include_dir()``, built once per jax version) are compiled into ``$XDG_CACHE_HOME/jaxlag/kernels``
-(default ``~/.cache``; ``JAXLAG_KERNEL_CACHE`` overrides), named by a hash of the source and flags, written
-atomically (a temporary file renamed). No compiler, a failed build or a primitive the generator does not
-translate raise :class:`KernelUnavailable` (internal; ``identification.fit_batch(kernel="auto")`` then
-takes the XLA path and reports why).
+``jax.ffi.include_dir()``, built once per jax version; the kernel's address and a hash of its source are
+its attributes, so the persistent compilation cache never mixes two kernels) are compiled into
+``$XDG_CACHE_HOME/jaxlag/kernels`` (default ``~/.cache``; ``JAXLAG_KERNEL_CACHE`` overrides), named by a
+hash of the source and flags, written atomically (a temporary file renamed). No compiler, a failed build
+or a primitive the generator does not translate raise :class:`KernelUnavailable` (internal;
+``identification.fit_batch(kernel="auto")`` then takes the XLA path and reports why).
 """
 
 from __future__ import annotations
@@ -122,7 +126,9 @@ _SHIM = r"""
 #include "xla/ffi/api/ffi.h"
 namespace ffi = xla::ffi;
 typedef int (*lane_kernel)(int64_t n, const int64_t *counts, const double *const *ins, double *const *outs);
-static ffi::Error Impl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t fn) {
+// fn: the kernel's address; key: a hash of its source, so that two kernels never share a compiled program
+// (the persistent compilation cache keys programs by their HLO, which holds both attributes)
+static ffi::Error Impl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t fn, int64_t key) {
   const size_t na = args.size(), nr = rets.size();
   if (na + nr > 32) return ffi::Error(ffi::ErrorCode::kInvalidArgument, "jaxlag lane kernel: too many buffers");
   int64_t counts[32];
@@ -142,12 +148,13 @@ static ffi::Error Impl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t
     outs[i] = static_cast<double *>((*r)->untyped_data());
     counts[na + i] = static_cast<int64_t>((*r)->element_count());
   }
+  (void)key;
   int rc = reinterpret_cast<lane_kernel>(static_cast<intptr_t>(fn))(static_cast<int64_t>(na), counts, ins, outs);
   if (rc != 0) return ffi::Error(ffi::ErrorCode::kInvalidArgument, "jaxlag lane kernel: operand sizes do not match");
   return ffi::Error::Success();
 }
 XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxlag_lane_call, Impl,
-                              ffi::Ffi::Bind().RemainingArgs().RemainingRets().Attr<int64_t>("fn"));
+                              ffi::Ffi::Bind().RemainingArgs().RemainingRets().Attr<int64_t>("fn").Attr<int64_t>("key"));
 """
 
 
@@ -364,10 +371,11 @@ def _programs(system, treedef, n_leaves: int, live: tuple, ns: int, m: int):
 
 
 class _Kernel:
-    def __init__(self, lib, path, nq):
+    def __init__(self, lib, path, nq, key):
         self.lib = lib
         self.path = path
         self.nq = nq
+        self.key = key
         self.primal = ctypes.cast(lib.jaxlag_primal, ctypes.c_void_p).value
         self.sens = ctypes.cast(lib.jaxlag_sens, ctypes.c_void_p).value
 
@@ -413,18 +421,13 @@ def kernel(
             raise KernelUnavailable(str(err)) from None
         path = _build(src, ".c", [compiler(), *CFLAGS, "-std=gnu11"], ["-lm"])
         lib = ctypes.cdll.LoadLibrary(path)
-        return _Kernel(lib, path, len(live) + (ns if y0_live else 0))
+        key = int.from_bytes(hashlib.sha256(src.encode()).digest()[:8], "little", signed=True)
+        return _Kernel(lib, path, len(live) + (ns if y0_live else 0), key)
 
 
-def _ffi(fn: int, outs, *args):
+def _ffi(k, fn: int, outs, *args):
     call = jax.ffi.ffi_call(_TARGET, outs, vmap_method="broadcast_all")
-    return call(*args, fn=np.int64(fn))
-
-
-def _sizes(y0, t0s, U):
-    ns = int(y0.shape[-1])
-    n1 = int(t0s.shape[-1])
-    return ns, n1
+    return call(*args, fn=np.int64(fn), key=np.int64(k.key))
 
 
 @lru_cache(maxsize=64)
@@ -445,7 +448,7 @@ def _core(system, substeps: int, treedef, n_leaves: int, trig: str):
         ns, m = meta(y0, U)
         k = kernel(system, substeps, treedef, n_leaves, (), False, ns, m, trig)
         ops = prep(leaves, y0, t0s, t1s, U)
-        return _ffi(k.primal, jax.ShapeDtypeStruct((t0s.shape[-1], ns), jnp.float64), *ops)
+        return _ffi(k, k.primal, jax.ShapeDtypeStruct((t0s.shape[-1], ns), jnp.float64), *ops)
 
     def rule(primals, tangents):
         leaves, (y0, t0s, t1s, U) = primals[:n_leaves], primals[n_leaves:]
@@ -461,7 +464,7 @@ def _core(system, substeps: int, treedef, n_leaves: int, trig: str):
         n1 = t0s.shape[-1]
         ops = prep(leaves, y0, t0s, t1s, U)
         outs = (jax.ShapeDtypeStruct((n1, ns), jnp.float64), jax.ShapeDtypeStruct((n1, ns, k.nq), jnp.float64))
-        ys, S = _ffi(k.sens, outs, *ops)
+        ys, S = _ffi(k, k.sens, outs, *ops)
         if k.nq == 0:
             return ys, jnp.zeros_like(ys)
         dz = [jnp.asarray(dleaves[i], jnp.float64).reshape(1) for i in live]

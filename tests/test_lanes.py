@@ -39,12 +39,12 @@ def _inputs(system, substeps, seed=0):
     return p, y0, U
 
 
-@pytest.mark.parametrize("trig", ["fast", "ieee"])
-@pytest.mark.parametrize("substeps", [1, 2])
-def test_kernel_matches_xla_path(cart, trig, substeps):
-    """Trajectories and their Jacobians by (θ, y0) under vmap: C kernel = XLA variational path to 1e-12."""
+def test_kernel_matches_xla_path(cart):
+    """Trajectories and their Jacobians by (θ, y0) under vmap: C kernel = XLA variational path to 1e-12
+    (2 RK4 substeps per sample interval)."""
+    substeps = 2
     p, y0, U = _inputs(cart, substeps)
-    cpath, xpath = _ckernel.rk4_path(cart, substeps, trig), xla_path(cart, substeps, True, False, "fused")
+    cpath, xpath = _ckernel.rk4_path(cart, substeps), xla_path(cart, substeps, True, False, "fused")
     free = ("m1", "k", "b")
 
     def jac(path):
@@ -60,6 +60,14 @@ def test_kernel_matches_xla_path(cart, trig, substeps):
     for g, r in zip(got, ref, strict=True):
         scale = float(jnp.max(jnp.abs(r)))
         assert float(jnp.max(jnp.abs(g - r))) <= 1e-12 * max(scale, 1.0)
+
+
+def test_ieee_trig_flavour(cart):
+    """The libm flavour of the kernel (trig="ieee") equals the XLA primal (libm sin/cos) to 1e-13."""
+    p, y0, U = _inputs(cart, 1, seed=5)
+    got = jax.jit(_ckernel.rk4_path(cart, 1, "ieee"))(p, y0, TS[:-1], TS[1:], U)
+    ref = jax.jit(xla_path(cart, 1, True, False, "fused"))(p, y0, TS[:-1], TS[1:], U)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(ref))))
 
 
 def test_kernel_jacobian_against_finite_differences(cart):

@@ -1,6 +1,7 @@
 """The one list of jaxpr primitives the interpreter handles, by class (see ``README.md`` beside this file).
 
-Both targets (the scalarizer and the CasADi translation) handle every primitive of :data:`SUPPORTED`;
+Both targets (the scalarizer and the CasADi translation) handle every primitive of :data:`SUPPORTED` (the
+C target of the batched kernels, :mod:`.c`, all but ``erf_inv``, and falls back to XLA there);
 ``tests/test_jaxpr_conformance.py`` runs each one through both, so a name added here without a test
 case fails that test. Everything else takes the target's fallback (``README.md``, "Fallback").
 Names are as they appear in the jaxprs of jax 0.10.2.
