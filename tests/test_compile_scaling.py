@@ -130,3 +130,92 @@ def test_small_fields_keep_the_unrolled_program():
     assert len(jax.make_jaxpr(scalar_rhs(cart))(0.0, y0, p, jnp.zeros(2)).jaxpr.eqns) == 104
     assert not sens._use_stage_loop(scalar_rhs(cart), p, y0, ts[:-1], U, 1)
     assert not sens._use_row_loop(scalar_rhs(cart, True), p, y0, ts[:-1], U, 1)
+
+
+def test_scalarizer_builds_once_for_weak_and_strong_operands():
+    """A weak-typed call (Python floats, e.g. a system's defaults under jit) reuses the program built for
+    strongly typed operands of the same shape and dtype (the field-size probe of the stage loop), instead
+    of scalarizing the field again."""
+    from jaxlag.scalarize import scalarize
+
+    traces = []
+    f = scalarize(lambda x, p: (traces.append(1), x * p["a"] + jnp.sin(x))[1])
+    spec = jax.ShapeDtypeStruct((), jnp.float64)
+    jax.make_jaxpr(f)(spec, {"a": spec})
+    out = jax.jit(f)(1.0, {"a": 2.0})  # weak-typed tracers
+    assert len(traces) == 1
+    np.testing.assert_allclose(float(out), 2.0 + np.sin(1.0), rtol=1e-15)
+
+
+def test_check_state_mass_matrix_on_the_host_compiles_nothing():
+    """LagrangianSystem.check_state (run by simulate on concrete inputs) evaluates the mass matrix by
+    constant folding (jaxlag.scalarize.evaluate_on_host), not by an XLA program: equal to the double
+    pendulum's closed form, and no program of the mass matrix is compiled."""
+    from jaxlag.scalarize import evaluate_on_host
+
+    s = chain(2)
+    p = dict(s.defaults)
+    q = np.array([0.3, -0.7])
+    names = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda ev, d, **k: names.append(k.get("fun_name", "")) if ev.endswith("backend_compile_duration") else None
+    )
+    M = evaluate_on_host(s.mass_matrix, q, np.zeros(2), p)
+    s.check_state(q, np.zeros(2), p)
+    m1, m2, l1, c1, c2, I1, I2 = (p[k] for k in ("m1", "m2", "l1", "c1", "c2", "I1", "I2"))
+    c = np.cos(q[1])
+    ref = np.array(
+        [
+            [I1 + m1 * c1**2 + I2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * c), I2 + m2 * (c2**2 + l1 * c2 * c)],
+            [I2 + m2 * (c2**2 + l1 * c2 * c), I2 + m2 * c2**2],
+        ]
+    )
+    np.testing.assert_allclose(M, ref, rtol=1e-14, atol=1e-15)
+    assert not [n for n in names if "mass_matrix" in n], names
+    with pytest.raises(TypeError, match="tracer"):
+        jax.jit(lambda x: evaluate_on_host(jnp.sin, x))(1.0)
+
+
+def test_equation_error_compiles_the_inverse_dynamics_once():
+    """fit_equation_error (affine residual: the linear path) compiles one program holding the inverse
+    dynamics (the residual and its Jacobian together, for the start, the affinity check and the
+    solution), and recovers the parameters of noise-free data of a 2-link chain."""
+    import identification as idf
+    from identification.equation_error import equation_error_data, fit_equation_error
+
+    s = chain(2)
+    p = dict(s.defaults)
+    free = ["m1", "m2", "b1", "b2"]
+    ts = np.linspace(0.0, 2.0, 201)
+    u = np.stack([0.3 * np.sin(3.0 * ts), 0.2 * np.cos(2.0 * ts)], axis=1)
+    exp = idf.synthetic_experiment(s, p, duration=2.0, rate=100.0, noise=0.0, inputs=u, substeps=4)
+    q = np.stack([np.asarray(exp.observations[c]) for c in s.coordinates], axis=1)
+    U = np.stack([np.asarray(exp.inputs[k]) for k in s.inputs], axis=1)
+    d = equation_error_data(s, t=np.asarray(exp.t), q=q, u=U, window=21, order=6)
+    big = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda ev, dur, **k: big.append(k.get("fun_name", "")) if ev.endswith("jaxpr_trace_duration") else None
+    )
+    res = fit_equation_error(s, d, guess={k: p[k] * 1.2 for k in free}, fixed={k: p[k] for k in p if k not in free})
+    assert res.method == "linear"
+    traced = [n for n in big if n in ("r_and_jac", "r_phys", "<lambda>")]
+    assert traced == ["r_and_jac"], big
+    for k in free:
+        assert abs(res.params[k] / p[k] - 1.0) < 1e-3, (k, res.params[k], p[k])
+
+
+@pytest.fixture(scope="module")
+def arm6():
+    from pathlib import Path
+
+    from jaxlag import bodies
+
+    return bodies.from_urdf((Path(__file__).parent / "robots" / "arm6.urdf").read_text(), coulomb=False)
+
+
+def test_arm6_scalarized_field_size(arm6):
+    """The 6-DOF spatial test arm's scalarized vector field (pinned: 4 206 equations at this commit, 4 541
+    before its quarter-turn joint frames were made exact, 7 670 traced before scalarization)."""
+    p = {k: jnp.asarray(v) for k, v in arm6.defaults.items()}
+    n = len(jax.make_jaxpr(scalar_rhs(arm6))(0.0, jnp.full(12, 0.1), p, jnp.zeros(6)).jaxpr.eqns)
+    assert n <= 4300, n

@@ -699,7 +699,7 @@ class Tree:
             if planar:
                 Ro, po = j.rpy[0], j.xyz
             else:
-                R = rpy_to_matrix(j.rpy)
+                R = _snapped(rpy_to_matrix(j.rpy))
                 Ro = None if j.rpy == (0.0, 0.0, 0.0) else tuple(R.reshape(-1).tolist())
                 po = j.xyz
             if j.parent in static:  # a parent fixed to the world: the joint frame is a constant
@@ -709,7 +709,7 @@ class Tree:
                     pJ = pp + _rot2(Rp) @ np.asarray(j.xyz)
                     frame = (ang, tuple(pJ.tolist()))
                 else:
-                    RJ = Rp @ rpy_to_matrix(j.rpy)
+                    RJ = _snapped(Rp @ rpy_to_matrix(j.rpy))
                     pJ = pp + Rp @ np.asarray(j.xyz)
                     frame = (tuple(RJ.reshape(-1).tolist()), tuple(pJ.tolist()))
                 if not j.movable:
@@ -819,6 +819,18 @@ def _dupes(names, what):
         seen.add(n)
     if dup:
         raise ValueError(f"{what} names must be unique; repeated: {sorted(set(dup))}")
+
+
+def _snapped(R: np.ndarray) -> np.ndarray:
+    """``R`` with entries within 1e-15 of 0 or ±1 made exact: a quarter turn's ``cos(π/2) = 6.1e-17`` is zero,
+    so the energies' constant folding drops its products (issue 19: the 6-DOF test arm's quarter-turn joint
+    frames were 96 multiplications by 6.1e-17 in its scalarized vector field, each differentiated again).
+    The rotation changes by less than one unit in the last place of its unit entries."""
+    R = np.array(R, dtype=float)
+    R[np.abs(R) < 1e-15] = 0.0
+    near = np.abs(np.abs(R) - 1.0) < 1e-15
+    R[near] = np.sign(R[near])
+    return R
 
 
 def _rot2(a: float) -> np.ndarray:
