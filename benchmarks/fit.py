@@ -792,7 +792,9 @@ def run(
                     "converged": float(np.mean(res.converged)),
                     "iterations_median": float(np.median(res.iterations)),
                     "iterations_max": int(np.max(res.iterations)),
-                    "settings": {k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices")},
+                    "settings": {
+                        k: res.settings.get(k) for k in ("sensitivity", "chunk", "devices", "kernel", "kernel_fallback")
+                    },
                 }
             )
         timed = calls[1:] or calls  # the first (compiling) call is the warm-up when there are more
@@ -823,6 +825,24 @@ def run(
         }
         if B in cfg["naive_batch_sizes"]:
             entry["naive_jax_lm"] = _naive_batch(prog, barr[:B], est, budget=10.0)
+        if B == Bmax and res.settings.get("kernel") == "c":
+            # the default ran the generated C kernel (kernel="auto"): the XLA path beside it, same data
+            log(f"fit_batch B={B}, kernel='xla' ...")
+            xcalls = []
+            for _ in range(max(cfg["batch_calls"].get(B, 1), 2)):
+                rx = idf.fit_batch(cart, bexps[:B], guess=GUESS, fixed=FIXED, method="lm", kernel="xla")
+                xcalls.append({"compile_s": rx.timings["compile_s"], "run_s": rx.timings["run_s"]})
+            x_run = statistics.median(c["run_s"] for c in xcalls[1:])
+            entry["fit_batch_xla"] = {
+                "B": B,
+                "run_s": x_run,
+                "fits_per_s": B / x_run,
+                "compile_s": xcalls[0]["compile_s"],
+                "c_over_xla": x_run / run_s,
+                "rel_diff_max": max(
+                    float(np.max(np.abs(np.asarray(rx.params[k]) - est[k]) / np.abs(est[k]))) for k in GUESS
+                ),
+            }
         batch[B] = entry
     # fit_batch with the initial state known, at the smallest B (the default above estimates it)
     Bk = min(sizes)
