@@ -50,6 +50,7 @@ True
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 
 import jax
@@ -139,6 +140,19 @@ def scalarize(fun: Callable, rules: Mapping[str, Callable] | None = None, *, sim
     return wrapped
 
 
+@functools.lru_cache(maxsize=128)
+def _host_jaxpr(fun: Callable, tree, avals: tuple):
+    """The jaxpr of ``fun`` at these argument shapes, traced once per (function, shapes): a warm
+    :func:`evaluate_on_host` of a bound method (``system.mass_matrix``, which ``simulate`` checks at every call)
+    only walks it. Functions that are not hashable, or new each call (lambdas), are traced every time."""
+    flat = [jax.ShapeDtypeStruct(shape, dtype) for shape, dtype in avals]
+    closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)), return_shape=True)(
+        *flat
+    )
+    leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
+    return closed, tuple(leaves), out_tree
+
+
 def evaluate_on_host(fun: Callable, *args):
     """Evaluate ``fun`` on concrete arguments by constant folding, in NumPy, without compiling it.
 
@@ -171,10 +185,13 @@ def evaluate_on_host(fun: Callable, *args):
     if any(isinstance(x, jax.core.Tracer) for x in flat):
         raise TypeError("evaluate_on_host: an argument is a JAX tracer; call it on concrete values, outside jit")
     flat = [np.asarray(x) for x in flat]
-    closed, out_shape = jax.make_jaxpr(lambda *fl: fun(*jax.tree_util.tree_unflatten(tree, fl)), return_shape=True)(
-        *flat
-    )
-    leaves, out_tree = jax.tree_util.tree_flatten(out_shape)
+    avals = tuple((x.shape, x.dtype) for x in flat)
+    try:
+        hash(fun)
+    except TypeError:
+        closed, leaves, out_tree = _host_jaxpr.__wrapped__(fun, tree, avals)
+    else:
+        closed, leaves, out_tree = _host_jaxpr(fun, tree, avals)
     outs = evaluate(closed.jaxpr, closed.consts, [to_objects(x) for x in flat], ScalarTarget({}, simplify=False))
     vals = []
     for o, s in zip(outs, leaves, strict=True):
