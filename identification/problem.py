@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import threading
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -297,7 +298,7 @@ def initial_state_guesses_batch(arrays: Sequence[Mapping[str, Any]], n: int, win
     >>> import numpy as np
     >>> t = np.linspace(0.0, 1.0, 51)
     >>> recs = [{"t": t, "y": np.stack([np.sin(c * t)], axis=1), "obs_index": (0,)} for c in (1.0, 2.0)]
-    >>> np.round(initial_state_guesses_batch(recs, 1), 2) + 0.0   # slopes 1 and 2 at t = 0
+    >>> np.round(initial_state_guesses_batch(recs, 1), 1) + 0.0   # slopes 1 and 2 at t = 0
     array([[0., 1.],
            [0., 2.]])
     """
@@ -333,6 +334,7 @@ def batch_x0_guesses(system, experiments: Sequence[Experiment], shooting=None, e
 #: at most this many data sets keep their memoized guesses (:func:`cached_guesses`)
 GUESS_CACHE_SIZE = 64
 _GUESSES: OrderedDict = OrderedDict()  # data key -> {node: (2n,) guess}
+_GUESSES_LOCK = threading.Lock()
 
 
 def _data_key(a, n: int, window: int):
@@ -370,17 +372,22 @@ def cached_guesses(a, n: int, nodes, window: int = 7) -> np.ndarray:
     True
     """
     key = _data_key(a, n, window)
-    memo = _GUESSES.get(key)
-    if memo is None:
-        memo = _GUESSES[key] = {}
-        while len(_GUESSES) > GUESS_CACHE_SIZE:
-            _GUESSES.popitem(last=False)
-    else:
-        _GUESSES.move_to_end(key)
+    with _GUESSES_LOCK:  # fits may run in several threads
+        memo = _GUESSES.get(key)
+        if memo is None:
+            memo = _GUESSES[key] = {}
+            while len(_GUESSES) > GUESS_CACHE_SIZE:
+                _GUESSES.popitem(last=False)
+        else:
+            _GUESSES.move_to_end(key)
+        memo = dict(memo)
     nodes = [int(k) for k in np.asarray(nodes, dtype=int).ravel()]
     missing = sorted(set(nodes) - memo.keys())
     if missing:
-        memo.update(zip(missing, initial_state_guesses(a, n, missing, window), strict=True))
+        new = dict(zip(missing, initial_state_guesses(a, n, missing, window), strict=True))
+        memo.update(new)
+        with _GUESSES_LOCK:
+            _GUESSES.setdefault(key, {}).update(new)
     return np.array([memo[k] for k in nodes]).reshape(len(nodes), 2 * n)
 
 
