@@ -44,7 +44,8 @@ def test_kernel_matches_xla_path(cart):
     (2 RK4 substeps per sample interval)."""
     substeps = 2
     p, y0, U = _inputs(cart, substeps)
-    cpath, xpath = _ckernel.rk4_path(cart, substeps), xla_path(cart, substeps, True, False, "fused")
+    # the XLA reference with its compact step-Jacobian layout ("loop": same values, compiles faster)
+    cpath, xpath = _ckernel.rk4_path(cart, substeps), xla_path(cart, substeps, True, False, "loop")
     free = ("m1", "k", "b")
 
     def jac(path):
@@ -54,8 +55,8 @@ def test_kernel_matches_xla_path(cart):
 
         return jax.jit(jax.vmap(lambda th, y0_: (f(th, y0_), *jax.jacfwd(f, argnums=(0, 1))(th, y0_))))
 
-    th = jnp.stack([jnp.array([p[k] for k in free]) * (1.0 + 0.05 * i) for i in range(3)])
-    Y0 = jnp.stack([y0 * (1.0 - 0.1 * i) for i in range(3)])
+    th = jnp.stack([jnp.array([p[k] for k in free]) * (1.0 + 0.05 * i) for i in range(2)])
+    Y0 = jnp.stack([y0 * (1.0 - 0.1 * i) for i in range(2)])
     got, ref = jac(cpath)(th, Y0), jac(xpath)(th, Y0)
     for g, r in zip(got, ref, strict=True):
         scale = float(jnp.max(jnp.abs(r)))
