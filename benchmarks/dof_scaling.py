@@ -1,8 +1,9 @@
 """Compile and run time against the number of degrees of freedom (issue 19, item 6).
 
 ``python -m benchmarks.dof_scaling [--quick] [--max-dof 7] [--out PATH]``: for planar N-link pendulum
-chains (N = 1 … 7, relative joint angles, a torque at every joint; :func:`chain`) and the MultiArm rig's
-three-arm chain (a spatial 6–7 DOF arm from ``jaxlag.bodies`` is still to be added), it measures
+chains (N = 1 … 7, relative joint angles, a torque at every joint; :func:`chain`), the MultiArm rig's
+three-arm chain and the 6-DOF spatial test arm of ``tests/robots/arm6.urdf`` (:func:`arm6`, by
+``jaxlag.bodies.from_urdf``; ``--arm6 simulate`` leaves out its fits, which compile for minutes), it measures
 
 * the size of the scalarized vector field (equations of ``jaxlag.simulate.scalar_rhs``) and of the
   field-Jacobian program of the variational equations (all rows, or for a large field the one row
@@ -13,9 +14,11 @@ three-arm chain (a spatial 6–7 DOF arm from ``jaxlag.bodies`` is still to be a
 * the output-error fit (``identification.fit``, multiple shooting as in ``examples/multiarm.py``, the
   masses and dampers free): compile and run (``FitResult.timings``);
 
-prints a markdown table and a fitted exponent ``k`` of ``compile ∝ DOF^k`` (least squares on log-log,
-N ≥ 2), and writes ``benchmarks/results/dof_scaling.json``. Every model is a new system, so every
-figure is a cold compile (the persistent compilation cache is off). ``--quick``: N ≤ 4, shorter
+and the CPU time of this process for the first simulate call and for each fit call (compile and run:
+``*_cpu_s``, the figure to compare on a loaded machine, where the wall-clock durations above are inflated
+by the other processes); prints a markdown table and a fitted exponent ``k`` of ``compile ∝ DOF^k``
+(least squares on log-log, N ≥ 2), and writes ``benchmarks/results/dof_scaling.json``. Every model is a
+new system, so every figure is a cold compile (the persistent compilation cache is off). ``--quick``: N ≤ 4, shorter
 records. Not part of ``python -m benchmarks`` (the lead integrates it); the full run takes ~4 min on
 the shared 2-core machine.
 """
@@ -95,6 +98,19 @@ def chain(n: int, **overrides):
     )
 
 
+ARM6_URDF = Path(__file__).resolve().parents[1] / "tests" / "robots" / "arm6.urdf"
+#: the arm's free parameters in the fits: the link masses and the joint dampers
+ARM6_FREE = [f"link{i}.m" for i in range(1, 7)] + [f"joint{i}.damping" for i in range(1, 7)]
+
+
+def arm6():
+    """The 6-DOF spatial test arm of ``tests/robots/arm6.urdf`` (revolute joints, general axes and joint
+    frames, Coulomb friction off), by :func:`jaxlag.bodies.from_urdf`."""
+    from jaxlag import bodies
+
+    return bodies.from_urdf(ARM6_URDF.read_text(), coulomb=False)
+
+
 def excitation(ts, n: int, amplitude: float = 0.3):
     """A multisine torque per joint (distinct frequencies and phases), ``(len(ts), n)``."""
     import jaxlag
@@ -145,7 +161,7 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(samples)
 
 
-def rhs_sizes(system) -> dict:
+def rhs_sizes(system, free=None) -> dict:
     """Equations of the scalarized vector field and of the variational equations' field Jacobian."""
     from jaxlag import sensitivity as sens
     from jaxlag.simulate import scalar_rhs
@@ -159,7 +175,7 @@ def rhs_sizes(system) -> dict:
     t_scalarize = time.perf_counter() - t0
     raw = len(jax.make_jaxpr(system.rhs)(0.0, y, params, u).jaxpr.eqns)
     names = sorted(params)
-    free = [k for k in names if k[0] in "mb" and k[1:].isdigit()]
+    free = free or [k for k in names if k[0] in "mb" and k[1:].isdigit()]
 
     def with_theta(th):
         return {**params, **{k: th[i] for i, k in enumerate(free)}}
@@ -190,7 +206,7 @@ def rhs_sizes(system) -> dict:
     }
 
 
-def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=None, q0=None) -> dict:
+def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=None, q0=None, fits=True) -> dict:
     import identification as idf
     import jaxlag
     from identification.equation_error import equation_error_data, fit_equation_error
@@ -201,18 +217,21 @@ def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=No
     fixed = {k: v for k, v in p.items() if k not in free}
     guess = {k: p[k] * 1.15 for k in free}
     row = {"dof": n, "model": label, "n_free": len(free)}
-    row.update(rhs_sizes(system))
+    row.update(rhs_sizes(system, free))
     q0 = np.full(n, 0.2) if q0 is None else np.asarray(q0, float)
     qd0 = np.zeros(n)
 
     # simulate, B = 1, 1000 steps
     ts = np.linspace(0.0, 10.0, 1001)
     U = excitation(ts, m) if m else None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tr = jaxlag.simulate(system, p, q0, qd0, ts, U)
     jax.block_until_ready(tr.q)
     row["simulate_compile_s"] = time.perf_counter() - t0
+    row["simulate_first_call_cpu_s"] = time.process_time() - c0
     row["simulate_run_s"] = _median_time(lambda: jaxlag.simulate(system, p, q0, qd0, ts, U).q, 5)
+    if not fits:
+        return row
 
     # synthetic record for both fits
     duration, rate = (3.0, 100.0) if quick else (6.0, 100.0)
@@ -234,15 +253,17 @@ def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=No
     # equation error: every compile of the call counted by JAX's duration events
     ee_data = equation_error_data(system, t=t, q=q, u=u, window=21, order=4)
     times: dict = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with clock.measure(times):
         ee = fit_equation_error(system, ee_data, guess=guess, fixed=fixed)
     wall = time.perf_counter() - t0
+    row["ee_call_cpu_s"] = time.process_time() - c0
     row["ee_compile_s"] = times["trace"] + times["lower"] + times["xla"]
     row["ee_run_s"] = wall - row["ee_compile_s"]
     row["ee_method"] = ee.method
 
     # output error, multiple shooting
+    c0 = time.process_time()
     oe = idf.fit(
         system,
         exp,
@@ -254,6 +275,7 @@ def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=No
         positive=free,
         max_iter=20,
     )
+    row["oe_call_cpu_s"] = time.process_time() - c0
     row["oe_compile_s"] = oe.timings["compile_s"]
     row["oe_run_s"] = oe.timings["run_s"]
     row["oe_converged"] = bool(oe.converged)
@@ -263,7 +285,9 @@ def measure_model(system, clock: _CompileClock, quick: bool, label: str, free=No
 
 def exponent(rows, key: str, min_dof: int = 2) -> float | None:
     """Least-squares slope of log(value) against log(DOF) over the chains with DOF ≥ ``min_dof``."""
-    pts = [(r["dof"], r[key]) for r in rows if r["model"].startswith("chain") and r["dof"] >= min_dof and r[key] > 0]
+    pts = [
+        (r["dof"], r[key]) for r in rows if r["model"].startswith("chain") and r["dof"] >= min_dof and r.get(key, 0) > 0
+    ]
     if len(pts) < 2:
         return None
     x = np.log([a for a, _ in pts])
@@ -276,11 +300,20 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="chains N = 1..4 and shorter records")
     ap.add_argument("--max-dof", type=int, default=None, help="largest chain (default 7; --quick: 4)")
     ap.add_argument("--out", default=str(RESULT), help=f"JSON output (default {RESULT})")
+    ap.add_argument(
+        "--arm6",
+        choices=("none", "simulate", "all"),
+        default=None,
+        help="the 6-DOF spatial test arm (tests/robots/arm6.urdf): not at all, simulate only, or simulate and "
+        "both fits (default: all; --quick: none)",
+    )
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_compilation_cache", False)  # cold compiles
     from benchmarks.common import machine_info, md_table, write_json
 
     max_dof = a.max_dof or (4 if a.quick else 7)
+    if a.arm6 is None:
+        a.arm6 = "none" if a.quick else "all"
     clock = _CompileClock()
     rows = []
     t_start = time.perf_counter()
@@ -289,16 +322,28 @@ def main(argv=None) -> int:
         from jaxlag.models.rigs.multiarm import multiarm
 
         models.append(("multiarm3", lambda: multiarm(3), None))
+    if a.arm6 != "none":
+        models.append(("arm6", arm6, ARM6_FREE))
     for label, make, free in models:
-        rows.append(measure_model(make(), clock, a.quick, label, free))
+        fits = not (label == "arm6" and a.arm6 == "simulate")
+        rows.append(measure_model(make(), clock, a.quick, label, free, fits=fits))
         r = rows[-1]
         print(
             f"{label}: rhs {r['rhs_eqns']} eqns, simulate {r['simulate_compile_s']:.2f} s, "
-            f"ee {r['ee_compile_s']:.2f} s, oe {r['oe_compile_s']:.2f} s",
+            f"ee {r.get('ee_compile_s', float('nan')):.2f} s, oe {r.get('oe_compile_s', float('nan')):.2f} s",
             file=sys.stderr,
             flush=True,
         )
-    keys = ("simulate_compile_s", "ee_compile_s", "oe_compile_s", "rhs_eqns", "jacobian_eqns")
+    keys = (
+        "simulate_compile_s",
+        "simulate_first_call_cpu_s",
+        "ee_compile_s",
+        "ee_call_cpu_s",
+        "oe_compile_s",
+        "oe_call_cpu_s",
+        "rhs_eqns",
+        "jacobian_eqns",
+    )
     fits = {k: exponent(rows, k) for k in keys}
     table = md_table(
         [
@@ -307,11 +352,14 @@ def main(argv=None) -> int:
             "rhs equations",
             "Jacobian equations",
             "simulate compile [s]",
+            "simulate 1st call CPU [s]",
             "simulate run [ms]",
             "eq.-error fit compile [s]",
             "eq.-error fit run [s]",
             "output-error fit compile [s]",
             "output-error fit run [s]",
+            "eq.-error call CPU [s]",
+            "output-error call CPU [s]",
         ],
         [
             [
@@ -320,15 +368,14 @@ def main(argv=None) -> int:
                 r["rhs_eqns"],
                 r["jacobian_eqns"],
                 r["simulate_compile_s"],
+                r["simulate_first_call_cpu_s"],
                 r["simulate_run_s"] * 1e3,
-                r["ee_compile_s"],
-                r["ee_run_s"],
-                r["oe_compile_s"],
-                r["oe_run_s"],
+                *(r.get(k, float("nan")) for k in ("ee_compile_s", "ee_run_s", "oe_compile_s", "oe_run_s")),
+                *(r.get(k, float("nan")) for k in ("ee_call_cpu_s", "oe_call_cpu_s")),
             ]
             for r in rows
         ],
-        align="rl" + "r" * 8,
+        align="rl" + "r" * 11,
     )
     print(table)
     print()
