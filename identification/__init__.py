@@ -1,10 +1,10 @@
 """identification: fit the physical parameters of a jaxlag system to measured trajectories.
 
 Public names: :class:`Experiment`, :func:`fit`, :func:`fit_batch`, :class:`FitResult`,
-:class:`BatchFitResult`, :func:`synthetic_experiment`; the method objects :class:`LevenbergMarquardt`,
-:class:`GradientDescent`, :class:`Adam`, :class:`Ipopt` and the shooting schemes :class:`SingleShooting`,
-:class:`MultipleShooting` (:mod:`identification.methods`); the parameter transforms :class:`Log`,
-:class:`Bounded`, :class:`Identity` (:mod:`identification.transforms`); the status enum :class:`RESULTS`
+:class:`BatchFitResult`, :func:`synthetic_experiment`, :func:`synthetic_experiments`; the method objects
+:class:`LevenbergMarquardt`, :class:`GradientDescent`, :class:`Adam`, :class:`Ipopt` and the shooting schemes
+:class:`SingleShooting`, :class:`MultipleShooting` (:mod:`identification.methods`); the parameter transforms
+:class:`Log`, :class:`Bounded`, :class:`Identity` (:mod:`identification.transforms`); the status enum :class:`RESULTS`
 (:mod:`identification.status`); and the optimizers in :mod:`identification.optimizers`. Importing it
 switches on float64 (through jaxlag).
 
@@ -37,7 +37,7 @@ from .methods import (  # noqa: E402
 )
 from .result import BatchFitResult, FitResult  # noqa: E402
 from .status import RESULTS  # noqa: E402
-from .synthetic import synthetic_experiment  # noqa: E402
+from .synthetic import synthetic_experiment, synthetic_experiments  # noqa: E402
 from .transforms import Bounded, Identity, Log  # noqa: E402
 
 __all__ = [
@@ -49,6 +49,7 @@ __all__ = [
     "BatchFitResult",
     "METHODS",
     "synthetic_experiment",
+    "synthetic_experiments",
     "optimizers",
     "LevenbergMarquardt",
     "GradientDescent",

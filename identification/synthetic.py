@@ -4,7 +4,8 @@
 ``substeps`` per sample interval (default 1: the same discretisation the fit uses, so noise-free
 data have an exact optimum; pass more for data from a finer integration) under the model's default
 excitation, observes the positions (or ``observe=``) and adds Gaussian noise of standard deviation
-``noise``.
+``noise``. ``synthetic_experiments(system, params, *, seeds, ...)`` draws a Monte-Carlo batch: one
+simulation, independent noise per seed, experiment ``i`` equal to ``synthetic_experiment(..., seed=seeds[i])``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import jaxlag
 
 from .experiment import Experiment
 
-__all__ = ["synthetic_experiment"]
+__all__ = ["synthetic_experiment", "synthetic_experiments"]
 
 
 def synthetic_experiment(
@@ -71,6 +72,65 @@ def synthetic_experiment(
         >>> e.n_samples, e.observed, sorted(e.inputs)
         (51, ('x', 'theta'), ['F1', 'F2'])
     """
+    clean = _clean_record(system, params, duration, rate, q0, qd0, inputs, observe, substeps, free_response)
+    return _noisy(clean, noise, seed, give_initial_state, noise_known)
+
+
+def synthetic_experiments(
+    system,
+    params: Mapping[str, float] | None = None,
+    *,
+    seeds: Sequence[int],
+    duration: float = 10.0,
+    rate: float = 100.0,
+    noise: float = 0.0,
+    q0=None,
+    qd0=None,
+    inputs=None,
+    observe: Sequence[str] | None = None,
+    substeps: int = 1,
+    free_response: bool = False,
+    give_initial_state: bool = False,
+    noise_known: bool = False,
+) -> list[Experiment]:
+    """A Monte-Carlo batch: one simulation of ``system``, observed with independent noise once per seed.
+
+    The experiments differ only in their measurement noise, which is what a coverage study or a parametric
+    bootstrap of one design needs (e.g. ``identification.fit_batch`` over them). The trajectory is simulated
+    once, so a thousand experiments cost one simulation and a thousand noise draws; experiment ``i`` equals
+    ``synthetic_experiment(system, params, seed=seeds[i], ...)`` with the same other arguments, value for value.
+
+    Args:
+        system: the :class:`~jaxlag.LagrangianSystem`.
+        params: parameter values; missing names take the system's defaults (``None``: the defaults).
+        seeds: one noise seed (``numpy.random.default_rng``) per experiment, a non-empty sequence of ints.
+        duration, rate, noise, q0, qd0, inputs, observe, substeps: as in :func:`synthetic_experiment`.
+        free_response, give_initial_state, noise_known: as in :func:`synthetic_experiment`.
+
+    Returns:
+        A list of ``len(seeds)`` :class:`~identification.Experiment` objects.
+
+    Raises:
+        ValueError: ``seeds`` empty or not integers; and what :func:`synthetic_experiment` raises.
+
+    Example:
+        >>> import identification as idf, jaxlag
+        >>> cart = jaxlag.models.cart_pendulum()
+        >>> batch = idf.synthetic_experiments(cart, seeds=range(3), duration=1.0, rate=50.0, noise=1e-3)
+        >>> len(batch), batch[0].n_samples, bool((batch[0].observations["x"] != batch[1].observations["x"]).any())
+        (3, 51, True)
+    """
+    seeds = list(seeds)
+    if not seeds or not all(isinstance(s, (int, np.integer)) and not isinstance(s, bool) for s in seeds):
+        raise ValueError(
+            f"synthetic_experiments: seeds must be a non-empty sequence of ints (one per experiment), got {seeds!r}"
+        )
+    clean = _clean_record(system, params, duration, rate, q0, qd0, inputs, observe, substeps, free_response)
+    return [_noisy(clean, noise, int(s), give_initial_state, noise_known) for s in seeds]
+
+
+def _clean_record(system, params, duration, rate, q0, qd0, inputs, observe, substeps, free_response) -> dict:
+    """The noise-free simulated record that the noisy experiments are drawn from."""
     params = dict(system.defaults if params is None else {**system.defaults, **params})
     N = int(round(duration * rate)) + 1
     ts = np.arange(N) / rate
@@ -88,11 +148,19 @@ def synthetic_experiment(
     names = list(system.coordinates) + [c + "_dot" for c in system.coordinates]
     X = np.concatenate([np.asarray(traj.q), np.asarray(traj.qd)], axis=1)
     observe = tuple(system.coordinates) if observe is None else tuple(observe)
-    rng = np.random.default_rng(seed)
-    obs = {k: X[:, names.index(k)] + noise * rng.standard_normal(N) for k in observe}
+    unknown = [k for k in observe if k not in names]
+    if unknown:
+        raise ValueError(f"synthetic_experiment: unknown channels {unknown} in observe=; choose from {names}")
+    clean = {k: X[:, names.index(k)] for k in observe}
     inp = {nm: u[:, j] for j, nm in enumerate(system.inputs)}
-    kw = {}
-    if give_initial_state:
-        kw = {"q0": q0, "qd0": qd0}
-    nz = {k: noise for k in observe} if (noise_known and noise > 0) else None
-    return Experiment(t=ts, observations=obs, inputs=inp, noise=nz, **kw)
+    return {"t": ts, "clean": clean, "inputs": inp, "q0": q0, "qd0": qd0}
+
+
+def _noisy(clean: dict, noise: float, seed: int, give_initial_state: bool, noise_known: bool) -> Experiment:
+    """One experiment: the clean record plus Gaussian noise of standard deviation ``noise`` from ``seed``."""
+    N = clean["t"].shape[0]
+    rng = np.random.default_rng(seed)
+    obs = {k: x + noise * rng.standard_normal(N) for k, x in clean["clean"].items()}
+    kw = {"q0": clean["q0"], "qd0": clean["qd0"]} if give_initial_state else {}
+    nz = {k: noise for k in obs} if (noise_known and noise > 0) else None
+    return Experiment(t=clean["t"], observations=obs, inputs=dict(clean["inputs"]), noise=nz, **kw)

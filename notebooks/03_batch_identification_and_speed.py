@@ -41,7 +41,7 @@ UNIT = {"m1": "kg", "m2": "kg", "k": "N/m", "b": "N s/m"}
 B = 1000
 
 t0 = time.perf_counter()
-batch = [idf.synthetic_experiment(cart, truth, duration=4.0, rate=50.0, noise=1e-3, seed=s) for s in range(B)]
+batch = idf.synthetic_experiments(cart, truth, seeds=range(B), duration=4.0, rate=50.0, noise=1e-3)  # one simulation
 rng = np.random.default_rng(2024)
 factor = 1 + rng.choice([-1.0, 1.0], (B, 4)) * rng.uniform(0.3, 0.5, (B, 4))  # 30-50 % off, either side
 guesses = {name: truth[name] * factor[:, i] for i, name in enumerate(FREE)}

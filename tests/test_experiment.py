@@ -475,3 +475,37 @@ def test_npz_preserves_column_order_for_every_order(columns, tmp_path):
         if idf.Experiment.from_npz(path).observed != perm:
             lost.append(perm)
     assert not lost, f"from_npz reordered the columns for {len(lost)} of 24 orders, e.g. {lost[0]}"
+
+
+def test_monte_carlo_batch_is_one_record_with_independent_noise(cart):
+    """synthetic_experiments: experiment i is synthetic_experiment(seed=seeds[i]) (same clean record, same
+    draw), and the noise around the noise-free record is N(0, σ²), independent between experiments."""
+    kw = {"duration": 2.0, "rate": 50.0, "give_initial_state": True, "noise_known": True}
+    sigma, seeds = 1e-2, list(range(40, 72))
+    batch = idf.synthetic_experiments(cart, cart.defaults, seeds=seeds, noise=sigma, **kw)
+    assert len(batch) == len(seeds)
+    for i in (0, 7, len(seeds) - 1):
+        _assert_same(batch[i], idf.synthetic_experiment(cart, cart.defaults, seed=seeds[i], noise=sigma, **kw))
+    clean = idf.synthetic_experiment(cart, cart.defaults, noise=0.0, **{**kw, "noise_known": False})
+    E = np.stack(
+        [np.concatenate([e.observations[k] - clean.observations[k] for k in clean.observations]) for e in batch]
+    )
+    assert E.shape == (len(seeds), 2 * 101)
+    # the sample standard deviation of 6464 N(0, σ²) draws is within 5 % of σ with overwhelming probability
+    assert abs(E.std() / sigma - 1) < 0.05
+    # pairwise correlations of independent 202-vectors: |r| < 0.35 (about 5 standard errors of 1/sqrt(202))
+    C = np.corrcoef(E)
+    assert np.max(np.abs(C[~np.eye(len(seeds), dtype=bool)])) < 0.35
+    assert all(e.noise == {"x": sigma, "theta": sigma} for e in batch)
+    np.testing.assert_array_equal(batch[3].q0, clean.q0)
+
+
+@pytest.mark.parametrize("seeds", [[], [1.5, 2], [True], "ab"])
+def test_monte_carlo_batch_rejects_bad_seeds(cart, seeds):
+    with pytest.raises(ValueError, match="seeds must be a non-empty sequence of ints"):
+        idf.synthetic_experiments(cart, seeds=seeds, duration=0.5, rate=20.0)
+
+
+def test_synthetic_unknown_channel_names_the_choices(cart):
+    with pytest.raises(ValueError, match=r"unknown channels \['y'\] in observe=; choose from"):
+        idf.synthetic_experiment(cart, duration=0.5, rate=20.0, observe=("x", "y"))
