@@ -59,8 +59,11 @@ def chain4():
     return _case(4)
 
 
-def _paths(s, free, fixed, ts, U, substeps):
+def _paths(s, free, fixed, ts, U, substeps, reference_field=None):
+    """The looped path and its reference, an ordinary scan of RK4 steps over ``reference_field`` (default the
+    system's own ``rhs``) differentiated by JAX."""
     rhs = scalar_rhs(s, False)
+    field = s.rhs if reference_field is None else reference_field
     path = sens.rk4_path(rhs, substeps, jac_rhs=scalar_rhs(s, True), second_order=s.n)
 
     def custom(th, y0):
@@ -71,7 +74,7 @@ def _paths(s, free, fixed, ts, U, substeps):
 
         def body(y, xs):
             t0, t1, Ui = xs
-            y = _int.rk4_advance(lambda t, y_, u: s.rhs(t, y_, params, u), t0, t1, y, substeps, Ui)
+            y = _int.rk4_advance(lambda t, y_, u: field(t, y_, params, u), t0, t1, y, substeps, Ui)
             return y, y
 
         return jax.lax.scan(body, y0, (ts[:-1], ts[1:], U))[1]
@@ -109,10 +112,19 @@ def test_large_field_is_one_copy_per_loop_and_one_row_per_iteration(chain4):
     assert _eqns(jx) <= 3350, _eqns(jx)  # pinned: 3 189 at this commit
 
 
-def test_stage_and_row_loops_match_the_plain_scan(chain4):
-    """Values and derivatives of the looped path equal JAX's differentiation of a plain RK4 scan."""
-    s, free, fixed, ts, U, y0, theta = chain4
-    custom, plain = _paths(s, free, fixed, ts, U, 2)
+def test_stage_and_row_loops_match_the_plain_scan(monkeypatch):
+    """Values and derivatives of the looped path equal JAX's differentiation of a plain RK4 scan. The 2-link
+    chain (193 equations) with both thresholds lowered below its size takes the same looped path as a large
+    field, at a fraction of the 4-link chain's compile time (the paths' arithmetic does not depend on size)."""
+    monkeypatch.setattr(sens, "STAGE_LOOP_MIN_EQUATIONS", 100)
+    monkeypatch.setattr(sens, "ROW_LOOP_MIN_EQUATIONS", 50)
+    s, free, fixed, ts, U, y0, theta = _case(2)
+    p = {k: jnp.asarray(v) for k, v in s.defaults.items()}
+    assert sens._use_stage_loop(scalar_rhs(s), p, y0, ts[:-1], U, 2)
+    assert sens._use_row_loop(scalar_rhs(s, True), p, y0, ts[:-1], U, 2)
+    # the reference differentiates a plain scan of the same scalarized field (so that it isolates the loops'
+    # bookkeeping; the scalarizer has its own conformance tests): 4x cheaper to compile than the autodiff EOM
+    custom, plain = _paths(s, free, fixed, ts, U, 2, reference_field=scalar_rhs(s, False))
     np.testing.assert_allclose(jax.jit(custom)(theta, y0), jax.jit(plain)(theta, y0), rtol=1e-13, atol=1e-13)
     Jc = jax.jit(jax.jacfwd(custom, argnums=(0, 1)))(theta, y0)
     Jr = jax.jit(jax.jacfwd(plain, argnums=(0, 1)))(theta, y0)
