@@ -117,8 +117,11 @@ def test_batch_equals_loop_of_fit(batch_fit, loop_fits):
 
 def test_chunking_and_one_vmap_agree(cart, noisy_batch, batch_fit):
     """Chunks with a remainder (5 elements, chunks of 3) and one vmap of the batch (chunk=0, autodiff
-    sensitivities) give the default (chunks of 4, variational) results."""
-    assert batch_fit.settings["chunk"] == 4 and batch_fit.settings["sensitivity"] == "variational"
+    sensitivities, so the XLA kernel) give the default (the kernel's default chunk, variational) results."""
+    from identification.batch import DEFAULT_CHUNK
+
+    kernel = batch_fit.settings["kernel"]
+    assert batch_fit.settings["chunk"] == DEFAULT_CHUNK[kernel] and batch_fit.settings["sensitivity"] == "variational"
     for kw, n in (({"chunk": 3, "workers": 2}, 5), ({"chunk": 0, "workers": 1}, B)):
         res = idf.fit_batch(cart, noisy_batch[:n], guess=GUESS, fixed=FIXED, **kw)
         assert res.settings["chunk"] == kw["chunk"]
@@ -137,7 +140,8 @@ def test_chunking_and_one_vmap_agree(cart, noisy_batch, batch_fit):
 def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     """Vmapped LAPACK kernels split their batch over XLA's thread pool and block a pool thread, so two
     batched programs running at once (worker threads, devices) deadlock. The batched fit must have none:
-    its LM solves and Jacobian reductions are jax.numpy (jaxlag.linalg)."""
+    its LM solves and Jacobian reductions are jax.numpy (jaxlag.linalg). The one custom call allowed is the
+    generated C kernel's (``kernel="c"``), which runs on the calling thread."""
     import dataclasses
     import re
 
@@ -145,7 +149,8 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     from identification.problem import prepare
 
     problem, _, fixed_v, data, z0 = prepare(cart, [noisy_batch[0]], guess=GUESS, fixed=FIXED, host=True)
-    problem = dataclasses.replace(problem, step_jacobians="fused")  # as fit_batch builds it
+    kernel = batch_fit.settings["kernel"]
+    problem = dataclasses.replace(problem, step_jacobians="c" if kernel == "c" else "fused")  # as fit_batch does
     settings = batch_fit.settings
     prog = compiled_fit(problem, idf.LevenbergMarquardt(), False, False, True, settings["chunk"], 1)
     stack = lambda a: jax.numpy.asarray(np.stack([a] * (B // settings["workers"])))
@@ -155,7 +160,8 @@ def test_batched_program_has_no_custom_calls(cart, noisy_batch, batch_fit):
     )
     assert compile_count() == count, "expected the program fit_batch compiled for this batch (cached)"
     assert batch_fit.settings["options"]["linear_solver"] is None  # the engine's choice: jnp in a batch
-    assert not re.findall(r'custom_call_target="([^"]+)"', compiled.as_text())
+    targets = set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text()))
+    assert targets == ({"jaxlag_lane_call"} if kernel == "c" else set()), targets
 
 
 def test_batch_estimates_are_sensible(batch_fit):
@@ -225,7 +231,7 @@ def test_two_devices_equal_single_device(batch_fit, two_device_run):
     got = json.loads(line[-1][len("RESULT") :])
     assert got["device_count"] == 2
     assert got["devices"] == 2
-    assert got["chunk"] == 4  # each device fits its shard in chunks (shard_map of lax.map)
+    assert got["chunk"] == batch_fit.settings["chunk"]  # each device fits its shard in chunks (shard_map of lax.map)
     assert jax.device_count() == 1 and batch_fit.settings["devices"] == 1
     assert got["n"] == len(DEVICE_SEEDS)
     for i in range(len(DEVICE_SEEDS)):
