@@ -227,7 +227,7 @@ WEIGHTS_S: dict[str, float] = {
     "tests/test_compile_cache.py": 30.0,
     # session 8's modules (estimates from single-process runs on a loaded machine, divided by the load)
     "tests/test_bodies.py": 100.0,
-    "tests/test_compile_scaling.py": 60.0,
+    "tests/test_compile_scaling.py": 45.0,
     "tests/test_constraints.py": 50.0,
     "tests/test_urdf.py": 40.0,
     "tests/test_distributed.py": 40.0,
@@ -237,6 +237,9 @@ WEIGHTS_S: dict[str, float] = {
     "tests/test_base_parameters.py": 25.0,
     "tests/test_inertia.py": 25.0,
     "tests/test_staubli.py": 15.0,
+    # session 9's modules (CPU seconds of a -n 2 run at load 4-9, scaled like the others)
+    "tests/test_lanes.py": 80.0,
+    "tests/test_overhead.py": 25.0,
 }
 DEFAULT_S = 0.5
 
