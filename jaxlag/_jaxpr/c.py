@@ -25,11 +25,9 @@ with ``-fno-trapping-math`` (``floor``/``nearbyint`` otherwise stay scalar; the 
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import numpy as np
 
-from .core import Target, bind_default, evaluate, find_subjaxpr, location
+from .core import CallTrackingTarget, bind_default, evaluate, find_subjaxpr, location
 from .primitives import ELEMENTWISE
 
 __all__ = ["CUnsupportedError", "CTarget", "lane_function", "C_RULES", "C_FAST_TRIG", "FAST_TRIG_SOURCE"]
@@ -217,16 +215,15 @@ assert set(C_RULES) <= ELEMENTWISE and ELEMENTWISE - set(C_RULES) == {"erf_inv",
 _FLOAT_OK = (np.dtype(np.float64), np.dtype(np.bool_))
 
 
-class CTarget(Target):
+class CTarget(CallTrackingTarget):
     """Walks a jaxpr into a list of C statements (``self.stmts``: ``(Sym, expression, calls_libm)``)."""
 
     def __init__(self, label: str, rules=None):
+        super().__init__()
         self.label = label
         self.rules = {**C_RULES, **(rules or {})}
         self.stmts: list = []
         self.memo: dict = {}
-        self.path: list[str] = []
-        self.calls: list = []
         self.add = lambda a, b: self._emit("add", [a, b], {})
         self.mul = lambda a, b: self._emit("mul", [a, b], {})
         self.max = lambda a, b: self._emit("max", [a, b], {})
@@ -254,18 +251,6 @@ class CTarget(Target):
             f"primitive '{name}' in {self.label}{inside}{where} is not supported by the C kernel generator{why}",
             name,
         )
-
-    @contextmanager
-    def inside(self, eqn):
-        name = eqn.primitive.name
-        label = eqn.params.get("name", name)
-        self.path.append(f"{name} {label!r}" if label != name else name)
-        self.calls.append(eqn)
-        try:
-            yield
-        finally:
-            self.path.pop()
-            self.calls.pop()
 
     def constant_equation(self, eqn, ins):
         ins = [_arr(a) for a in ins]

@@ -15,12 +15,11 @@ nested in and its source line.
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import contextmanager
 
 import casadi as ca
 import numpy as np
 
-from .core import Target, bind_default, location
+from .core import CallTrackingTarget, bind_default, location
 from .primitives import ELEMENTWISE
 
 __all__ = ["CasadiTarget", "UnsupportedPrimitiveError", "SCALAR_RULES", "const_objects", "is_symbolic", "operand"]
@@ -232,7 +231,7 @@ def _fmin(a, b):
     return min(a, b)
 
 
-class CasadiTarget(Target):
+class CasadiTarget(CallTrackingTarget):
     """Translation of one user function, labelled ``label`` in error messages."""
 
     add = staticmethod(lambda a, b: a + b)
@@ -243,9 +242,8 @@ class CasadiTarget(Target):
     is_constant = staticmethod(lambda e: not is_symbolic(e))
 
     def __init__(self, label: str):
+        super().__init__()
         self.label = label
-        self.path: list[str] = []
-        self.calls: list = []  # the call equations enclosing the current one
 
     def unsupported(self, eqn, why: str = "") -> UnsupportedPrimitiveError:
         name = eqn.primitive.name
@@ -258,18 +256,6 @@ class CasadiTarget(Target):
             "sum instead of cumsum); see jaxlag.casadi.SUPPORTED"
         )
         return UnsupportedPrimitiveError(msg, name, self.label)
-
-    @contextmanager
-    def inside(self, eqn):
-        name = eqn.primitive.name
-        label = eqn.params.get("name", name)
-        self.path.append(f"{name} {label!r}" if label != name else name)
-        self.calls.append(eqn)
-        try:
-            yield
-        finally:
-            self.path.pop()
-            self.calls.pop()
 
     def constant_equation(self, eqn, ins):
         """Constants only: JAX evaluates it (any primitive, exact semantics)."""

@@ -113,6 +113,28 @@ class Target:
         yield
 
 
+class CallTrackingTarget(Target):
+    """A target that keeps the call equations enclosing the current one (``self.calls``) and their labels
+    (``self.path``), so that its errors say where in the user's function a primitive sits (the CasADi and C
+    targets)."""
+
+    def __init__(self):
+        self.path: list[str] = []
+        self.calls: list = []
+
+    @contextmanager
+    def inside(self, eqn):
+        name = eqn.primitive.name
+        label = eqn.params.get("name", name)
+        self.path.append(f"{name} {label!r}" if label != name else name)
+        self.calls.append(eqn)
+        try:
+            yield
+        finally:
+            self.path.pop()
+            self.calls.pop()
+
+
 def _elementwise(target: Target, eqn, ins):
     out_aval = eqn.outvars[0].aval
     shape = out_aval.shape
